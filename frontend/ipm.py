@@ -1,0 +1,94 @@
+"""Inverse perspective mapping: a camera frame -> a metric bird's-eye view (BEV) of the ground.
+
+BEV layout (the same for every producer and consumer in skyfix): the image's up (-v) is the body's
+forward (+x), its right (+u) the body's right (-y); one pixel is ``gsd_m`` metres. The camera's
+ground point (the point on the ground below the optical centre) sits at pixel ``origin_px`` =
+(u0, v0), usually below the bottom row. A BEV pixel (u, v) is the ground point
+``x_fwd = (v0 - v) * gsd_m``, ``y_left = (u0 - u) * gsd_m`` (pixel centres at integers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fusion.core.camera import Intrinsics, pixel_from_ground
+from fusion.core.config import IpmConfig
+
+
+@dataclass(frozen=True)
+class Bev:
+    """A metric bird's-eye view. ``image``: HxW[x3] uint8; ``valid``: HxW bool (pixels that saw the
+    ground); ``origin_px``: the camera's ground point (u0, v0) in BEV pixels; ``gsd_m``: m/pixel."""
+
+    image: np.ndarray
+    valid: np.ndarray
+    gsd_m: float
+    origin_px: tuple[float, float]
+
+    def ground_from_px(self, uv_px: np.ndarray) -> np.ndarray:
+        """(N, 2) BEV pixels -> (N, 2) ground (x forward, y left) metres from the camera's ground point."""
+        uv = np.atleast_2d(np.asarray(uv_px, dtype=np.float64))
+        u0, v0 = self.origin_px
+        return np.stack([(v0 - uv[:, 1]) * self.gsd_m, (u0 - uv[:, 0]) * self.gsd_m], axis=1)
+
+    def px_from_ground(self, xy_m: np.ndarray) -> np.ndarray:
+        """(N, 2) ground (x forward, y left) metres -> (N, 2) BEV pixels."""
+        xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
+        u0, v0 = self.origin_px
+        return np.stack([u0 - xy[:, 1] / self.gsd_m, v0 - xy[:, 0] / self.gsd_m], axis=1)
+
+
+def bev_grid(cfg: IpmConfig) -> tuple[int, int, tuple[float, float]]:
+    """(width, height, origin_px) of the BEV that covers [near_m, far_m] ahead and +-half_width_m."""
+    w = int(round(2 * cfg.half_width_m / cfg.gsd_m))
+    h = int(round((cfg.far_m - cfg.near_m) / cfg.gsd_m))
+    u0 = (w - 1) / 2.0
+    # row v has x_fwd = (v0 - v) * gsd; the top row's centre sits half a pixel inside far_m
+    v0 = cfg.far_m / cfg.gsd_m - 0.5
+    return w, h, (u0, v0)
+
+
+class PinholeIpm:
+    """IPM through the full pinhole model (intrinsics, distortion, height, pitch and roll).
+
+    ``project(image, pitch_rad, roll_rad) -> Bev``; the remap tables are cached per (pitch, roll).
+    """
+
+    def __init__(self, cfg: IpmConfig, intrinsics: Intrinsics, height_m: float) -> None:
+        self.cfg = cfg
+        self.intr = intrinsics
+        self.height_m = float(height_m)
+        self.width, self.height, self.origin_px = bev_grid(cfg)
+        self._cache: dict[tuple[float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def maps(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """float32 remap tables (map_u, map_v) from BEV pixels to image pixels, and the valid mask."""
+        key = (round(float(pitch_rad), 6), round(float(roll_rad), 6))
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        uu, vv = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        u0, v0 = self.origin_px
+        g = self.cfg.gsd_m
+        xy = np.stack([(v0 - vv.ravel()) * g, (u0 - uu.ravel()) * g], axis=1)
+        uv = pixel_from_ground(self.intr, self.height_m, pitch_rad, roll_rad, xy)
+        mu = uv[:, 0].reshape(self.height, self.width).astype(np.float32)
+        mv = uv[:, 1].reshape(self.height, self.width).astype(np.float32)
+        valid = (np.isfinite(mu) & np.isfinite(mv) & (mu >= 0) & (mu <= self.intr.width - 1)
+                 & (mv >= 0) & (mv <= self.intr.height - 1))
+        mu[~valid] = -1
+        mv[~valid] = -1
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[key] = (mu, mv, valid)
+        return mu, mv, valid
+
+    def project(self, image: np.ndarray, pitch_rad: float, roll_rad: float) -> Bev:
+        mu, mv, valid = self.maps(pitch_rad, roll_rad)
+        # INTER_AREA is not supported by remap; linear is fine at BEV resolutions coarser than the image
+        bev = cv2.remap(image, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
+        return Bev(bev, valid, self.cfg.gsd_m, self.origin_px)

@@ -1,0 +1,157 @@
+"""The measurement records between the front end and the back end.
+
+All positions are metres in the working CRS (a projected CRS, UTM by default): ``x`` easting,
+``y`` northing. Headings (``yaw``) are radians, counter-clockwise from east (ENU). Covariances are
+in the world (map) frame unless a docstring says otherwise. Times are seconds on the sequence
+clock (64-bit floats: epochs may be Unix time).
+
+The back end accepts only these types: a latitude/longitude never reaches it unconverted
+(:class:`GeoPosition` is what loaders hold before conversion, and nothing downstream takes it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _as_cov(cov: object, n: int, name: str) -> np.ndarray:
+    c = np.array(cov, dtype=np.float64)
+    if c.shape != (n, n):
+        raise ValueError(f"{name}: covariance must be {n}x{n}, got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError(f"{name}: covariance has non-finite entries")
+    if not np.allclose(c, c.T, atol=1e-12 * max(1.0, float(np.abs(c).max()))):
+        raise ValueError(f"{name}: covariance is not symmetric")
+    c = 0.5 * (c + c.T)
+    if np.linalg.eigvalsh(c).min() <= 0:
+        raise ValueError(f"{name}: covariance is not positive definite")
+    c.setflags(write=False)
+    return c
+
+
+@dataclass(frozen=True)
+class GeoPosition:
+    """A WGS84 position as read from a file. Convert with ``fusion.core.geodesy.WorkingFrame``."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float | None = None
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """A GNSS position in the working CRS.
+
+    ``sigma_m`` is the 1-sigma horizontal error per axis that the back end should assume (from the
+    receiver's ``sigma_h`` where given, else the configured default); ``sigma_h_reported`` keeps the
+    receiver's own figure (68 % radius), or NaN.
+    """
+
+    t: float
+    x: float
+    y: float
+    sigma_m: float
+    sigma_h_reported: float = float("nan")
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.t) and np.isfinite(self.x) and np.isfinite(self.y)):
+            raise ValueError(f"GpsFix at t={self.t}: non-finite time or position")
+        if not (self.sigma_m > 0 and np.isfinite(self.sigma_m)):
+            raise ValueError(f"GpsFix at t={self.t}: sigma_m must be positive, got {self.sigma_m}")
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+
+@dataclass(frozen=True)
+class FixQuality:
+    """The evidence behind a visual fix (all optional, NaN/0 where a matcher has none)."""
+
+    matches: int = 0
+    inliers: int = 0
+    residual_px: float = float("nan")
+    score: float = float("nan")  # a matcher's own peak/confidence measure
+    scale: float = float("nan")  # fitted BEV -> aerial scale (1 = metric agreement)
+    yaw_rad: float = float("nan")  # heading implied by the fit
+
+
+@dataclass(frozen=True)
+class AbsoluteFix:
+    """Where the front end says the camera's ground point stood, in the working CRS.
+
+    ``cov`` is the 2x2 position covariance in m^2 (world frame, x east, y north).
+    """
+
+    frame: int
+    t: float
+    x: float
+    y: float
+    cov: np.ndarray
+    quality: FixQuality = field(default_factory=FixQuality)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cov", _as_cov(self.cov, 2, f"AbsoluteFix frame {self.frame}"))
+        if not (np.isfinite(self.x) and np.isfinite(self.y)):
+            raise ValueError(f"AbsoluteFix frame {self.frame}: non-finite position")
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+
+@dataclass(frozen=True)
+class OdometryDelta:
+    """Planar motion from frame ``frame_i`` to frame ``frame_j``, in the body frame of ``frame_i``.
+
+    ``dx`` forward, ``dy`` left (m), ``dyaw`` counter-clockwise (rad). ``cov`` is 3x3 in the order
+    (dx, dy, dyaw), the same order as gtsam's Pose2 tangent. ``source`` names the producer
+    (``bev``, ``vo``, ``kiss-icp``, ``external``, ``sim``).
+    """
+
+    frame_i: int
+    frame_j: int
+    dx: float
+    dy: float
+    dyaw: float
+    cov: np.ndarray
+    source: str = "unknown"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cov", _as_cov(self.cov, 3, f"OdometryDelta {self.frame_i}->{self.frame_j}"))
+        if not all(np.isfinite(v) for v in (self.dx, self.dy, self.dyaw)):
+            raise ValueError(f"OdometryDelta {self.frame_i}->{self.frame_j}: non-finite motion")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The back end's answer for one frame: position (working CRS, m), yaw (rad, CCW from east).
+
+    ``cov`` is 3x3 over (x, y, yaw) in the world frame (x east, y north), m^2 and rad^2.
+    """
+
+    frame: int
+    t: float
+    x: float
+    y: float
+    yaw: float
+    cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cov", _as_cov(self.cov, 3, f"Estimate frame {self.frame}"))
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+    @property
+    def sigma_xy(self) -> tuple[float, float]:
+        return float(np.sqrt(self.cov[0, 0])), float(np.sqrt(self.cov[1, 1]))
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Wrap radians to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + np.pi) % (2 * np.pi) - np.pi

@@ -1,0 +1,1 @@
+"""Loaders and writers: sequence folders (v1), orthophotos, trajectories, run outputs."""
