@@ -61,7 +61,7 @@ class Intrinsics:
     def from_hfov(cls, width: int, height: int, hfov_deg: float,
                   distortion: tuple[float, ...] = (0.0,) * 5) -> Intrinsics:
         """Square pixels, principal point at the image centre ((w-1)/2, (h-1)/2)."""
-        f = (width / 2.0) / np.tan(np.deg2rad(hfov_deg) / 2.0)
+        f = float((width / 2.0) / np.tan(np.deg2rad(hfov_deg) / 2.0))
         return cls(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0,
                    tuple(float(d) for d in distortion))  # type: ignore[arg-type]
 

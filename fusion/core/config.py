@@ -68,6 +68,8 @@ class AerialConfig(Section):
     sigma_k: float = Field(3.0, gt=0)
     min_margin_m: float = Field(5.0, ge=0)
     max_margin_m: float = Field(40.0, gt=0)
+    max_heading_search_deg: float = Field(30.0, ge=0, le=90)
+    min_valid_fraction: float = Field(0.5, ge=0, le=1)
 
 
 class MatcherConfig(Section):

@@ -1,0 +1,232 @@
+"""The ``skyfix`` command line: thin argument parsing over library functions.
+
+Each command builds its configuration and calls one function of ``fusion.pipeline`` (or of the
+module that owns the job), which a test or a notebook can call too. A known error
+(:class:`fusion.core.errors.SkyfixError`) prints one line and exits 1; ``--debug`` shows the
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from fusion.core.errors import SkyfixError
+
+EXAMPLES = {
+    "demo": "skyfix demo --out demo-out",
+    "simulate": "skyfix simulate /tmp/seq --preset set-like --seed 3",
+    "localize": "skyfix localize /tmp/seq --out /tmp/run --debug-images",
+    "smooth": "skyfix smooth /tmp/seq --out /tmp/run",
+    "filter": "skyfix filter /tmp/seq --out /tmp/run-online --estimator ekf",
+    "evaluate": "skyfix evaluate /tmp/run/trajectory.csv /tmp/seq/reference.csv --align none --json",
+    "fuse": "skyfix fuse --frames seq/frames.csv --gps seq/gps.csv --odometry run/odometry.csv "
+            "--fixes run/fixes.csv --out /tmp/fused",
+    "import": "skyfix import ride.mp4 --track ride.gpx --aerial ortho.tif --out /tmp/seq --rate 2 "
+              "--hfov 120 --height 1.9",
+    "bench": "skyfix bench --quick --json bench.json",
+    "config": "skyfix config show demo",
+}
+
+
+def _cmd(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_text, description=help_text, epilog=f"example:\n  {EXAMPLES[name]}",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    return p
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", "-c", default=None,
+                   help="preset name in configs/ or a YAML file (default: the sequence's kind, else default)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config value, e.g. --set matcher.name=orb (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="skyfix", description="Correct a ground vehicle's GNSS track with its camera "
+                                 "and an aerial orthophoto.")
+    ap.add_argument("--debug", action="store_true", help="show tracebacks")
+    ap.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = _cmd(sub, "demo", "simulate the embedded demo world, run everything, print the table")
+    p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder (default: demo-out)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", default="demo", help="simulator preset (default: demo)")
+
+    p = _cmd(sub, "simulate", "write a synthetic sequence folder with ground truth")
+    p.add_argument("out", type=Path)
+    p.add_argument("--preset", default="demo")
+    p.add_argument("--seed", type=int, default=0)
+
+    p = _cmd(sub, "localize", "front end only: visual fixes and odometry to files")
+    p.add_argument("seq", type=Path)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--debug-images", action="store_true", help="write BEV, matches and overlay per frame")
+    _add_config_args(p)
+
+    for name, text in (("smooth", "offline: the whole pipeline with batch smoothing"),
+                       ("filter", "online: frame by frame, causal, latency reported")):
+        p = _cmd(sub, name, text)
+        p.add_argument("seq", type=Path)
+        p.add_argument("--out", type=Path, required=True)
+        if name == "filter":
+            p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
+        _add_config_args(p)
+
+    p = _cmd(sub, "evaluate", "ATE / RPE of any trajectory against a reference")
+    p.add_argument("est", type=Path)
+    p.add_argument("ref", type=Path)
+    p.add_argument("--align", choices=["none", "se2", "se3", "sim3"], default="none")
+    p.add_argument("--max-dt", type=float, default=0.05, help="max time difference for association (s)")
+    p.add_argument("--est-format", default="auto")
+    p.add_argument("--ref-format", default="auto")
+    p.add_argument("--crs", default=None, help="working CRS for lat/lon files (default: from the sequence/UTM)")
+    p.add_argument("--json", action="store_true", help="print every figure as JSON")
+
+    p = _cmd(sub, "fuse", "the back end alone, on measurements you already have")
+    p.add_argument("--frames", type=Path, required=True, help="frames.csv (frame,t)")
+    p.add_argument("--gps", type=Path, required=True, help="gps.csv (t,lat,lon[,sigma_h])")
+    p.add_argument("--odometry", type=Path, default=None, help="odometry.csv, or a TUM / KITTI pose file")
+    p.add_argument("--fixes", type=Path, default=None, help="fixes.csv")
+    p.add_argument("--crs", default=None, help="working CRS (default: UTM zone of the first GPS fix)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--online", action="store_true", help="causal estimate instead of batch smoothing")
+    p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
+    _add_config_args(p)
+
+    p = _cmd(sub, "import", "an action-camera video, a GPX/NMEA track and an orthophoto -> a sequence")
+    p.add_argument("video", type=Path)
+    p.add_argument("--track", type=Path, required=True, help="GPX or NMEA file")
+    p.add_argument("--aerial", type=Path, required=True, help="GeoTIFF, or PNG/JPEG with a .json georeference")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--rate", type=float, default=2.0, help="frames per second to sample (default 2)")
+    p.add_argument("--hfov", type=float, default=None, help="horizontal field of view, degrees")
+    p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
+    p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
+
+    p = _cmd(sub, "bench", "speed, memory and accuracy figures, as JSON too")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", type=Path, default=None)
+
+    p = _cmd(sub, "config", "show the resolved configuration")
+    p.add_argument("action", choices=["show", "list"])
+    p.add_argument("preset", nargs="?", default=None)
+    return ap
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``["matcher.name=orb", "ipm.gsd_m=0.1"]`` -> nested dict; values parsed as YAML scalars."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise SkyfixError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        key, val = item.split("=", 1)
+        parts = key.strip().split(".")
+        d = out
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = yaml.safe_load(val)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.version:
+        from fusion import __version__
+
+        print(f"skyfix {__version__}")
+        return 0
+    if not args.command:
+        ap.print_help()
+        return 1
+    try:
+        return int(_dispatch(args) or 0)
+    except SkyfixError as e:
+        if args.debug:
+            traceback.print_exc()
+        print(f"skyfix {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"skyfix {args.command}: interrupted; finished outputs are intact", file=sys.stderr)
+        return 130
+    except Exception as e:  # an unexpected failure: still one line unless --debug
+        if args.debug:
+            traceback.print_exc()
+        print(f"skyfix {args.command}: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
+              "traceback)", file=sys.stderr)
+        return 2
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from fusion import pipeline
+
+    c = args.command
+    if c == "config":
+        from fusion.core.config import available_presets, config_to_yaml, load_config
+
+        if args.action == "list":
+            print("\n".join(available_presets()))
+        else:
+            print(config_to_yaml(load_config(args.preset)), end="")
+        return 0
+    if c == "simulate":
+        res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed)
+        print(res)
+        return 0
+    if c == "demo":
+        return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset)
+    overrides = parse_overrides(getattr(args, "overrides", []) or [])
+    if c == "localize":
+        print(pipeline.localize_sequence(args.seq, args.out, preset=args.config, overrides=overrides,
+                                         debug_images=args.debug_images).summary())
+        return 0
+    if c == "smooth":
+        print(pipeline.smooth_sequence(args.seq, args.out, preset=args.config, overrides=overrides).summary())
+        return 0
+    if c == "filter":
+        if args.estimator:
+            overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
+        print(pipeline.filter_sequence(args.seq, args.out, preset=args.config, overrides=overrides).summary())
+        return 0
+    if c == "fuse":
+        if args.estimator:
+            overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
+        print(pipeline.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
+                                  crs=args.crs, out=args.out, online=args.online, preset=args.config,
+                                  overrides=overrides).summary())
+        return 0
+    if c == "evaluate":
+        from fusion.evaluate import evaluate_files
+
+        res = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
+                             est_format=args.est_format, ref_format=args.ref_format, crs=args.crs)
+        if args.json:
+            import json
+
+            print(json.dumps(res.to_json(), indent=2))
+        else:
+            print(res.to_text())
+        return 0
+    if c == "import":
+        from fusion.importer import import_video
+
+        cam: dict[str, Any] = {"height_m": args.height}
+        if args.hfov is not None:
+            cam["hfov_deg"] = args.hfov
+        p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
+                         time_offset_s=args.time_offset)
+        print(f"wrote sequence {p}")
+        return 0
+    if c == "bench":
+        from fusion.bench import run_bench
+
+        return run_bench(quick=args.quick, json_path=args.json)
+    raise SkyfixError(f"unknown command {c!r}")
