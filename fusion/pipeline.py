@@ -1,0 +1,571 @@
+"""The pipeline: the only code (with evaluate and the CLI) that wires the front end and the back end.
+
+Offline (``smooth_sequence``):
+  1. stream the frames once: calibration (roll, pitch) and odometry between consecutive frames;
+  2. smooth GPS + odometry with the factor graph: a prior position, covariance and heading for
+     every frame that is far better than raw GPS (the heading from the odometry, not the GPS track);
+  3. stream the frames again: the visual front end registers each BEV against the aerial window
+     cut around that prior, giving fixes with covariances (or the reason why not);
+  4. smooth GPS + odometry + fixes: an estimate for every frame.
+Online (``filter_sequence``): one causal pass; each frame's prior comes from the online
+estimator's prediction, its fix enters the estimator before the frame's estimate is read.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion.cache import StepCache, cache_key
+from fusion.core.config import Config, config_to_yaml, load_config
+from fusion.core.errors import InputError, SkyfixError
+from fusion.core.types import AbsoluteFix, Estimate, FixQuality, GpsFix, OdometryDelta
+from fusion.io.csvtable import atomic_write_text
+from fusion.io.run import FrameStatus, write_fixes_csv, write_odometry_csv
+from fusion.io.sequence import Sequence, load_sequence
+from fusion.progress import progress_bar
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RunSummary:
+    """What a run did, in figures (printed by the CLI as a few lines)."""
+
+    out: Path
+    mode: str
+    n_frames: int
+    statuses: list[FrameStatus] = field(default_factory=list)
+    odometry: list[OdometryDelta] = field(default_factory=list)
+    estimates: list[Estimate] = field(default_factory=list)
+    latency_s: np.ndarray | None = None
+    metrics: dict[str, Any] | None = None
+    notes: list[str] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_fixes(self) -> int:
+        return sum(1 for s in self.statuses if s.status == "ok")
+
+    def summary(self) -> str:
+        lines = [f"{self.mode}: {self.n_frames} frames -> {self.out}"]
+        if self.statuses:
+            c = Counter(s.status for s in self.statuses)
+            reasons = ", ".join(f"{k} {v}" for k, v in sorted(c.items(), key=lambda kv: -kv[1]) if k != "ok")
+            lines.append(f"  visual fixes: {self.n_fixes}/{self.n_frames} frames "
+                         f"({100.0 * self.n_fixes / max(self.n_frames, 1):.1f} %)" + (f"; no fix: {reasons}"
+                                                                                       if reasons else ""))
+        if self.odometry or self.statuses:
+            lines.append(f"  odometry: {len(self.odometry)}/{max(self.n_frames - 1, 0)} frame pairs")
+        if self.estimates:
+            lines.append(f"  localised: {len(self.estimates)}/{self.n_frames} frames")
+        if self.latency_s is not None and len(self.latency_s):
+            lat = 1e3 * np.asarray(self.latency_s)
+            lines.append(f"  latency per frame: mean {lat.mean():.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
+        if self.metrics:
+            for k, v in self.metrics.items():
+                if isinstance(v, dict) and "value" in v:
+                    lines.append(f"  {k}: {v['value']:.3f} {v.get('unit', '')}")
+        for n in self.notes:
+            lines.append(f"  note: {n}")
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+def resolve_config(preset: str | Path | None, overrides: dict[str, Any] | None) -> Config:
+    return load_config(preset or "default", overrides)
+
+
+def _prepare_out(out: Path, cfg: Config) -> None:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SkyfixError(f"{out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.yaml", config_to_yaml(cfg))
+
+
+def gps_at(gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """GPS position interpolated at time ``t`` and its covariance (m^2), or None without GPS nearby."""
+    if not gps:
+        return None
+    ts = np.array([g.t for g in gps])
+    k = int(np.searchsorted(ts, t))
+    if k == 0 or k == len(gps):
+        g = gps[0] if k == 0 else gps[-1]
+        dt = abs(g.t - t)
+        if dt > 5.0:
+            return None
+        s = g.sigma_m + 1.5 * dt  # unknown motion beyond the track's ends
+        return g.xy, np.eye(2) * s * s
+    a, b = gps[k - 1], gps[k]
+    w = (t - a.t) / (b.t - a.t)
+    if b.t - a.t > 10.0:
+        return None
+    xy = (1 - w) * a.xy + w * b.xy
+    s = (1 - w) * a.sigma_m + w * b.sigma_m
+    return xy, np.eye(2) * s * s
+
+
+def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tuple[float, float]:
+    """Heading (rad, CCW from east) of the GPS track around ``t`` and a sigma (rad); the sigma is
+    large where the track moves little compared with its noise."""
+    if len(gps) < 2:
+        return 0.0, math.pi
+    ts = np.array([g.t for g in gps])
+    a = gps[int(np.clip(np.searchsorted(ts, t - span_s), 0, len(gps) - 1))]
+    b = gps[int(np.clip(np.searchsorted(ts, t + span_s), 0, len(gps) - 1))]
+    d = b.xy - a.xy
+    dist = float(np.hypot(*d))
+    if dist < 1e-6:
+        return 0.0, math.pi
+    sigma = min(math.pi, math.atan2(2.0 * math.sqrt(a.sigma_m * b.sigma_m) * 0.5, dist) + math.radians(10))
+    return math.atan2(d[1], d[0]), sigma
+
+
+# ---------------------------------------------------------------------------------------------
+# front end pieces (built lazily: heavy imports stay out of the CLI's start-up)
+# ---------------------------------------------------------------------------------------------
+class _FrontEnd:
+    """Calibration, odometry and the visual localizer for one sequence."""
+
+    def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True) -> None:
+        from frontend.calibration import make_calibrator
+        from frontend.odometry import make_odometry
+
+        self.seq = seq
+        self.cfg = cfg
+        self.calibrator = make_calibrator(cfg.calibration, seq.camera)
+        self.odometry = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm,
+                                      lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None)
+        self.localizer = None
+        if need_localizer:
+            from frontend.localize import FrameLocalizer
+
+            if seq.aerial_path is None:
+                raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
+            self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial())
+
+    def attitude(self, image: np.ndarray, prev: Any) -> Any:
+        return self.calibrator.estimate(image, prev=prev)
+
+
+def _attitude_to_json(att: Any) -> dict[str, Any]:
+    return {"pitch": float(att.pitch_rad), "roll": float(att.roll_rad), "sp": float(att.sigma_pitch_rad),
+            "sr": float(att.sigma_roll_rad), "status": str(att.status), "method": str(att.method)}
+
+
+def _attitude_from_json(d: dict[str, Any]) -> Any:
+    from frontend.calibration import Attitude
+
+    return Attitude(d["pitch"], d["roll"], d["sp"], d["sr"], d["status"], d["method"])
+
+
+def _delta_to_json(d: OdometryDelta | None, status: str) -> dict[str, Any]:
+    if d is None:
+        return {"status": status}
+    return {"status": status, "i": d.frame_i, "j": d.frame_j, "v": [d.dx, d.dy, d.dyaw],
+            "cov": np.asarray(d.cov).tolist(), "src": d.source}
+
+
+def _delta_from_json(v: dict[str, Any]) -> OdometryDelta | None:
+    if "v" not in v:
+        return None
+    return OdometryDelta(int(v["i"]), int(v["j"]), *v["v"], cov=np.array(v["cov"]), source=v["src"])
+
+
+def _status_to_json(s: FrameStatus) -> dict[str, Any]:
+    d: dict[str, Any] = {"status": s.status, "t": s.t}
+    if s.fix is not None:
+        q = s.fix.quality
+        d.update(x=s.fix.x, y=s.fix.y, cov=np.asarray(s.fix.cov).tolist(),
+                 q=[q.matches, q.inliers, q.residual_px, q.score, q.scale, q.yaw_rad])
+    return d
+
+
+def _status_from_json(frame: int, d: dict[str, Any]) -> FrameStatus:
+    if "x" not in d:
+        return FrameStatus(frame, d["t"], d["status"])
+    q = d["q"]
+    fix = AbsoluteFix(frame, d["t"], d["x"], d["y"], np.array(d["cov"]),
+                      FixQuality(int(q[0]), int(q[1]), float(q[2]), float(q[3]), float(q[4]), float(q[5])))
+    return FrameStatus(frame, d["t"], "ok", fix)
+
+
+def _read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """Image and LiDAR scan of row ``i``; an unreadable file becomes a status, not a crash."""
+    img = scan = None
+    status = "ok"
+    try:
+        img = seq.read_image(i)
+    except InputError as e:
+        status = "bad-image"
+        _warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
+    if seq.frames.lidar is not None:
+        try:
+            scan = seq.read_lidar(i)
+        except InputError as e:
+            _warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
+    return img, scan, status
+
+
+_WARNED: dict[str, list[str]] = {}
+
+
+def _warn_once(seq: Sequence, msg: str) -> None:
+    _WARNED.setdefault(str(seq.root), []).append(msg)
+
+
+# ---------------------------------------------------------------------------------------------
+# pass 1: attitude and odometry
+# ---------------------------------------------------------------------------------------------
+def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bool) -> tuple[list[Any], list[
+        OdometryDelta], dict[int, str]]:
+    from frontend.odometry import OdometryFrame
+
+    n = len(seq)
+    attitudes: list[Any] = []
+    deltas: list[OdometryDelta] = []
+    odo_status: dict[int, str] = {}
+    prev_att = None
+    fids = seq.frames.frame
+    all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
+                     for k, f in enumerate(fids))
+    with progress_bar("calibration + odometry", n, enabled=progress and None) as advance:
+        for i in range(n):
+            f = int(fids[i])
+            ca, co = cache.get("att", f), cache.get("odo", f)
+            if all_cached and ca is not None:
+                att = _attitude_from_json(ca)
+                if i > 0:
+                    d = _delta_from_json(co)
+                    odo_status[f] = co["status"]
+                    if d is not None:
+                        deltas.append(d)
+                attitudes.append(att)
+                prev_att = att
+                advance(1)
+                continue
+            img, scan, st = _read_frame(seq, i)
+            if img is not None:
+                att = fe.attitude(img, prev_att)
+            else:
+                from frontend.calibration import Attitude
+
+                att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), st, "none")
+            attitudes.append(att)
+            if np.isfinite(att.pitch_rad):
+                prev_att = att
+            ofr = OdometryFrame(frame=f, t=float(seq.frames.t[i]), index=i, image=img, scan=scan,
+                                pitch_rad=att.pitch_rad if np.isfinite(att.pitch_rad) else None,
+                                roll_rad=att.roll_rad if np.isfinite(att.roll_rad) else None)
+            res = fe.odometry.push(ofr)
+            cache.put("att", f, _attitude_to_json(att))
+            if res is not None:
+                odo_status[f] = res.status
+                if res.ok:
+                    deltas.append(res.delta)
+                cache.put("odo", f, _delta_to_json(res.delta if res.ok else None, res.status))
+            advance(1)
+    return attitudes, deltas, odo_status
+
+
+# ---------------------------------------------------------------------------------------------
+# the commands
+# ---------------------------------------------------------------------------------------------
+def _backend_smooth(seq: Sequence, gps: list[GpsFix], fixes: list[AbsoluteFix], deltas: list[OdometryDelta],
+                    cfg: Config) -> list[Estimate]:
+    from backend import smooth
+
+    return smooth(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg.backend)
+
+
+def _localize_pass(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[Any], priors: list[Estimate] | None,
+                   gps: list[GpsFix], cache: StepCache, *, progress: bool,
+                   debug_dir: Path | None) -> list[FrameStatus]:
+    out: list[FrameStatus] = []
+    n = len(seq)
+    with progress_bar("visual fixes", n, enabled=progress and None) as advance:
+        for i in range(n):
+            f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
+            c = cache.get("fix", f)
+            if c is not None and debug_dir is None:
+                out.append(_status_from_json(f, c))
+                advance(1)
+                continue
+            st = _localize_one(seq, fe, cfg, i, attitudes[i], priors[i] if priors else None, gps, debug_dir)
+            cache.put("fix", f, _status_to_json(st))
+            out.append(st)
+            advance(1)
+    return out
+
+
+def _prior_for(est: Estimate | None, gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    if est is not None:
+        cov = np.asarray(est.cov)
+        return est.xy, cov[:2, :2], float(est.yaw), float(math.sqrt(max(cov[2, 2], 1e-8)))
+    g = gps_at(gps, t)
+    if g is None:
+        return None
+    yaw, syaw = heading_from_track(gps, t)
+    return g[0], g[1], yaw, syaw
+
+
+def _localize_one(seq: Sequence, fe: _FrontEnd, cfg: Config, i: int, att: Any, prior_est: Estimate | None,
+                  gps: list[GpsFix], debug_dir: Path | None) -> FrameStatus:
+    f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
+    if att.status != "ok":
+        return FrameStatus(f, t, str(att.status))
+    prior = _prior_for(prior_est, gps, t)
+    if prior is None:
+        return FrameStatus(f, t, "no-prior")
+    img, _, st = _read_frame(seq, i)
+    if img is None:
+        return FrameStatus(f, t, st)
+    assert fe.localizer is not None
+    res = fe.localizer.localize(f, t, img, prior[0], prior[1], prior[2], prior[3], attitude=att)
+    if debug_dir is not None and getattr(res, "debug", None):
+        _write_debug(debug_dir, f, res.debug)
+    if res.status == "ok" and res.fix is not None:
+        return FrameStatus(f, t, "ok", res.fix)
+    return FrameStatus(f, t, str(res.status))
+
+
+def _write_debug(debug_dir: Path, frame: int, images: dict[str, np.ndarray]) -> None:
+    import cv2
+
+    from fusion.io.csvtable import atomic_write_bytes
+
+    for name, img in images.items():
+        ok, buf = cv2.imencode(".png", img)
+        if ok:
+            atomic_write_bytes(debug_dir / f"{frame:06d}_{name}.png", buf.tobytes())
+
+
+def localize_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
+                      overrides: dict[str, Any] | None = None, debug_images: bool = False,
+                      progress: bool = True) -> RunSummary:
+    """Front end only: fixes.csv and odometry.csv (and config.yaml) in ``out``."""
+    cfg = resolve_config(preset, overrides)
+    seq = load_sequence(seq_path)
+    return _run_offline(seq, cfg, Path(out), smooth_final=False, debug_images=debug_images, progress=progress)
+
+
+def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
+                    overrides: dict[str, Any] | None = None, progress: bool = True,
+                    debug_images: bool = False) -> RunSummary:
+    """Offline: the whole pipeline with batch smoothing; writes the run folder."""
+    cfg = resolve_config(preset, overrides)
+    seq = load_sequence(seq_path)
+    return _run_offline(seq, cfg, Path(out), smooth_final=True, debug_images=debug_images, progress=progress)
+
+
+def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, debug_images: bool,
+                 progress: bool) -> RunSummary:
+    _prepare_out(out, cfg)
+    gps = seq.gps.fixes(cfg.gps)
+    timings: dict[str, float] = {}
+    cache = StepCache(out / ".cache" / f"frontend-{cache_key(seq.root, cfg, 'offline')}.jsonl")
+    try:
+        t0 = time.perf_counter()
+        fe = _FrontEnd(seq, cfg)
+        attitudes, deltas, _ = _pass_motion(seq, fe, cache, progress=progress)
+        timings["calibration+odometry_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        priors = _backend_smooth(seq, gps, [], deltas, cfg) if (gps or deltas) else None
+        timings["prior_smoothing_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        debug_dir = out / "debug" if debug_images else None
+        statuses = _localize_pass(seq, fe, cfg, attitudes, priors, gps, cache, progress=progress,
+                                  debug_dir=debug_dir)
+        timings["visual_fixes_s"] = time.perf_counter() - t0
+    finally:
+        cache.close()
+    write_fixes_csv(out / "fixes.csv", statuses)
+    write_odometry_csv(out / "odometry.csv", deltas)
+    summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
+                         timings_s=timings, notes=list(_WARNED.pop(str(seq.root), []))[:5])
+    if not smooth_final:
+        return summary
+    t0 = time.perf_counter()
+    fixes = [s.fix for s in statuses if s.fix is not None]
+    summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
+    timings["smoothing_s"] = time.perf_counter() - t0
+    _write_trajectory_outputs(out, seq, summary, cfg)
+    return summary
+
+
+def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
+                    overrides: dict[str, Any] | None = None, progress: bool = True) -> RunSummary:
+    """Online: one causal pass; each frame's estimate uses only what arrived up to its time."""
+    from backend import make_online
+
+    cfg = resolve_config(preset, overrides)
+    seq = load_sequence(seq_path)
+    out = Path(out)
+    _prepare_out(out, cfg)
+    gps = seq.gps.fixes(cfg.gps)
+    fe = _FrontEnd(seq, cfg)
+    from frontend.odometry import OdometryFrame
+
+    est = make_online(cfg.backend, cfg.online)
+    gi = 0
+    statuses: list[FrameStatus] = []
+    deltas: list[OdometryDelta] = []
+    estimates: list[Estimate] = []
+    latency = np.zeros(len(seq))
+    prev_att = None
+    with progress_bar("online", len(seq), enabled=progress and None) as advance:
+        for i in range(len(seq)):
+            f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
+            img, scan, st = _read_frame(seq, i)
+            t_start = time.perf_counter()
+            while gi < len(gps) and gps[gi].t <= t:
+                est.add_gps(gps[gi])
+                gi += 1
+            if img is not None:
+                att = fe.attitude(img, prev_att)
+                prev_att = att if np.isfinite(att.pitch_rad) else prev_att
+            else:
+                from frontend.calibration import Attitude
+
+                att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), st, "none")
+            res = fe.odometry.push(OdometryFrame(frame=f, t=t, index=i, image=img, scan=scan,
+                                                 pitch_rad=att.pitch_rad if np.isfinite(att.pitch_rad) else None,
+                                                 roll_rad=att.roll_rad if np.isfinite(att.roll_rad) else None))
+            delta = res.delta if (res is not None and res.ok) else None
+            if delta is not None:
+                deltas.append(delta)
+            pred = est.add_frame(f, t, delta)
+            fs = _localize_one(seq, fe, cfg, i, att, pred if gi or pred is not None else None, gps, None)
+            if fs.fix is not None:
+                est.add_fix(fs.fix)
+            e = est.estimate()
+            latency[i] = time.perf_counter() - t_start
+            statuses.append(fs)
+            estimates.append(e)
+            advance(1)
+    write_fixes_csv(out / "fixes.csv", statuses)
+    write_odometry_csv(out / "odometry.csv", deltas)
+    summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
+                         latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5])
+    _write_trajectory_outputs(out, seq, summary, cfg)
+    atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
+        f"{int(f)},{1e3 * v:.4f}\n" for f, v in zip(seq.frames.frame, latency, strict=True)))
+    return summary
+
+
+def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg: Config) -> None:
+    from fusion.io.trajectory import write_run_trajectory
+
+    write_run_trajectory(out, summary.estimates, seq.working)
+    if seq.reference is not None:
+        from fusion.report import evaluate_run
+
+        summary.metrics = evaluate_run(out, seq, summary, cfg)
+
+
+def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | None, crs: str | None,
+               out: Path, online: bool = False, preset: str | Path | None = None,
+               overrides: dict[str, Any] | None = None) -> RunSummary:
+    """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes)."""
+    from fusion.core.geodesy import WorkingFrame
+    from fusion.io.run import read_fixes_csv, read_odometry_csv
+    from fusion.io.sequence import read_frames_csv, read_gps_csv
+
+    cfg = resolve_config(preset, overrides)
+    fr = read_frames_csv(Path(frames))
+    track = read_gps_csv(Path(gps))
+    working = WorkingFrame(crs) if crs else WorkingFrame.utm_for(float(track.lon_deg[0]), float(track.lat_deg[0]))
+    track.x, track.y = working.to_xy(track.lon_deg, track.lat_deg)
+    g = track.fixes(cfg.gps)
+    deltas: list[OdometryDelta] = []
+    if odometry is not None:
+        deltas = _read_any_odometry(Path(odometry), fr, cfg)
+    fx: list[AbsoluteFix] = []
+    statuses: list[FrameStatus] = []
+    if fixes is not None:
+        statuses = read_fixes_csv(Path(fixes))
+        fx = [s.fix for s in statuses if s.fix is not None]
+    out = Path(out)
+    _prepare_out(out, cfg)
+    latency = None
+    if online:
+        from backend import filter_online
+
+        ests, latency = filter_online(fr.frame, fr.t, g, fx, deltas, cfg.backend, estimator=cfg.online.estimator)
+    else:
+        from backend import smooth
+
+        ests = smooth(fr.frame, fr.t, g, fx, deltas, cfg.backend)
+    summary = RunSummary(out, "fuse" + (" (online)" if online else ""), len(fr), statuses, deltas, ests,
+                         latency_s=latency)
+    from fusion.io.trajectory import write_run_trajectory
+
+    write_run_trajectory(out, ests, working)
+    return summary
+
+
+def _read_any_odometry(path: Path, frames: Any, cfg: Config) -> list[OdometryDelta]:
+    from fusion.io.csvtable import read_csv
+    from fusion.io.run import read_odometry_csv
+
+    try:
+        head = read_csv(path, allow_empty=True).header
+    except InputError:
+        head = []
+    if "frame_i" in head:
+        return read_odometry_csv(path)
+    from frontend.odometry.external import deltas_from_file
+
+    return deltas_from_file(path, frames.frame, frames.t, cfg.odometry)
+
+
+# ---------------------------------------------------------------------------------------------
+# simulate and demo
+# ---------------------------------------------------------------------------------------------
+def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0) -> str:
+    from fusion.sim import PRESETS, simulate
+
+    if preset not in PRESETS:
+        raise SkyfixError(f"unknown simulator preset {preset!r}; available: {', '.join(sorted(PRESETS))}")
+    t0 = time.perf_counter()
+    with progress_bar(f"simulating {preset}", 100) as advance:
+        last = [0]
+
+        def cb(done: int, total: int) -> None:
+            k = int(100 * done / max(total, 1))
+            advance(k - last[0])
+            last[0] = k
+
+        res = simulate(Path(out), preset, seed, progress=cb)
+    return f"wrote {out}: preset {preset}, seed {seed}, {res.n_frames} frames in {time.perf_counter() - t0:.1f} s"
+
+
+def run_demo(out: Path, *, seed: int = 0, preset: str = "demo",
+             printer: Callable[[str], None] = print) -> int:
+    """Simulate the demo world, run the front end, the offline smoother and the online filter,
+    print the tables and write the report folder."""
+    out = Path(out)
+    seq_dir = out / "sequence"
+    printer(simulate_cmd(seq_dir, preset=preset, seed=seed))
+    t0 = time.perf_counter()
+    off = smooth_sequence(seq_dir, out / "smooth", preset="demo")
+    printer(off.summary())
+    on = filter_sequence(seq_dir, out / "filter", preset="demo")
+    printer(on.summary())
+    from fusion.report import write_demo_report
+
+    report = write_demo_report(out, seq_dir, off, on)
+    printer(report.table_text)
+    printer(f"report: {report.path} (ran in {time.perf_counter() - t0:.1f} s)")
+    return 0

@@ -1,0 +1,59 @@
+"""The CLI: every command has --help with an example; known errors are one line and exit 1."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fusion.cli import EXAMPLES, build_parser, main, parse_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "fusion", *args], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("cmd", sorted(EXAMPLES))
+def test_help_has_an_example(cmd: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as ei:
+        build_parser().parse_args([cmd, "--help"])
+    assert ei.value.code == 0
+    assert f"example:\n  {EXAMPLES[cmd]}" in capsys.readouterr().out
+
+
+def test_bad_sequence_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    (tmp_path / "seq").mkdir()
+    r = run_cli("smooth", str(tmp_path / "seq"), "--out", str(tmp_path / "run"))
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "sequence.yaml" in lines[0] and "file not found" in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_debug_shows_the_traceback(tmp_path: Path) -> None:
+    (tmp_path / "seq").mkdir()
+    r = run_cli("--debug", "localize", str(tmp_path / "seq"), "--out", str(tmp_path / "run"))
+    assert r.returncode == 1 and "Traceback" in r.stderr
+
+
+def test_config_show_and_bad_override(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "show", "demo"]) == 0
+    assert "preset: demo" in capsys.readouterr().out
+    assert main(["config", "show", "nope"]) == 1
+    err = capsys.readouterr().err
+    assert "unknown preset 'nope'" in err and len(err.strip().splitlines()) == 1
+
+
+def test_parse_overrides() -> None:
+    assert parse_overrides(["matcher.name=orb", "ipm.gsd_m=0.1", "calibration.pitch_deg=null"]) == {
+        "matcher": {"name": "orb"}, "ipm": {"gsd_m": 0.1}, "calibration": {"pitch_deg": None}}
+    from fusion.core.errors import SkyfixError
+
+    with pytest.raises(SkyfixError, match="SECTION.KEY=VALUE"):
+        parse_overrides(["matcher.name"])
