@@ -140,6 +140,7 @@ class _FrontEnd:
 
     def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True) -> None:
         from frontend.calibration import make_calibrator
+
         from frontend.odometry import make_odometry
 
         self.seq = seq
@@ -240,7 +241,7 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bo
     fids = seq.frames.frame
     all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
                      for k, f in enumerate(fids))
-    with progress_bar("calibration + odometry", n, enabled=progress and None) as advance:
+    with progress_bar("calibration + odometry", n, enabled=None if progress else False) as advance:
         for i in range(n):
             f = int(fids[i])
             ca, co = cache.get("att", f), cache.get("odo", f)
@@ -294,9 +295,9 @@ def _localize_pass(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[An
                    debug_dir: Path | None) -> list[FrameStatus]:
     out: list[FrameStatus] = []
     n = len(seq)
-    with progress_bar("visual fixes", n, enabled=progress and None) as advance:
+    with progress_bar("visual fixes", n, enabled=None if progress else False) as advance:
         for i in range(n):
-            f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
+            f = int(seq.frames.frame[i])
             c = cache.get("fix", f)
             if c is not None and debug_dir is None:
                 out.append(_status_from_json(f, c))
@@ -424,7 +425,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     estimates: list[Estimate] = []
     latency = np.zeros(len(seq))
     prev_att = None
-    with progress_bar("online", len(seq), enabled=progress and None) as advance:
+    with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
             img, scan, st = _read_frame(seq, i)
@@ -479,7 +480,7 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
                overrides: dict[str, Any] | None = None) -> RunSummary:
     """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes)."""
     from fusion.core.geodesy import WorkingFrame
-    from fusion.io.run import read_fixes_csv, read_odometry_csv
+    from fusion.io.run import read_fixes_csv
     from fusion.io.sequence import read_frames_csv, read_gps_csv
 
     cfg = resolve_config(preset, overrides)

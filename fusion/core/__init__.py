@@ -3,7 +3,7 @@
 This package imports numpy, pyproj and pydantic only; every other skyfix package may use it.
 """
 
-from fusion.core.errors import SkyfixError, InputError
+from fusion.core.errors import InputError, SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, FixQuality, GpsFix, OdometryDelta
 
 __all__ = [

@@ -31,15 +31,42 @@ class GpsConfig(Section):
 
 
 class CalibrationConfig(Section):
-    """Roll and pitch per frame. ``method``: ``fixed`` (sequence.yaml or the values below),
-    ``horizon`` (vanishing points / horizon from line segments), ``auto`` (fixed where the sequence
-    gives the angles, else geometric)."""
+    """Roll and pitch per frame (frontend/calibration.py). ``method``: ``fixed`` (the values below,
+    else sequence.yaml's camera.pitch_deg/roll_deg), ``horizon`` (a Manhattan-world fit of the
+    vanishing points of line segments: road-parallel, road-transverse and vertical lines; the ground's
+    vanishing line is the horizon), ``auto`` (fixed where the config or the sequence gives the pitch,
+    else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
-    method: Literal["fixed", "horizon", "ground-flow", "auto"] = "auto"
+    Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
+    segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than
+    ``max_width_px`` are downscaled first; a segment supports a vanishing point when its direction is
+    within ``inlier_deg``. Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle
+    against the previous frame's estimate, with the per-frame process noise ``pitch_process_deg`` and
+    ``roll_process_deg`` (pitch drifts slowly, roll jitters)."""
+
+    method: Literal["fixed", "horizon", "auto"] = "auto"
     pitch_deg: float | None = None
     roll_deg: float | None = None
+    fixed_sigma_deg: float = Field(0.5, gt=0)
     max_abs_roll_deg: float = Field(4.0, gt=0)
-    smoothing_frames: int = Field(5, ge=1)
+    min_pitch_deg: float = Field(-20.0, ge=-60, le=60)
+    max_pitch_deg: float = Field(40.0, ge=-60, le=80)
+    max_search_roll_deg: float = Field(15.0, gt=0, le=45)
+    max_width_px: int = Field(960, ge=64)
+    min_segment_frac: float = Field(0.03, gt=0, lt=1)
+    inlier_deg: float = Field(1.0, gt=0, le=10)
+    min_segments: int = Field(8, ge=3)
+    min_sigma_deg: float = Field(0.05, gt=0)
+    smooth: bool = True
+    pitch_process_deg: float = Field(0.3, gt=0)
+    roll_process_deg: float = Field(2.0, gt=0)
+
+    @model_validator(mode="after")
+    def _pitch_range(self) -> CalibrationConfig:
+        if self.max_pitch_deg <= self.min_pitch_deg:
+            raise ValueError(f"calibration.max_pitch_deg ({self.max_pitch_deg}) must exceed "
+                             f"calibration.min_pitch_deg ({self.min_pitch_deg})")
+        return self
 
 
 class IpmConfig(Section):
@@ -80,6 +107,16 @@ class MatcherConfig(Section):
     max_keypoints: int = Field(2000, gt=0)
     ratio: float = Field(0.8, gt=0, le=1)
     threads: int = Field(2, ge=1)
+    cache_aerial_features: bool = True  # keypoints of the whole orthophoto computed once
+    sift_contrast: float = Field(0.02, gt=0)
+    # dense: masked NCC of doubled-angle gradient images, rotation search, coarse to fine
+    dense_coarse_factor: int = Field(4, ge=1, le=8)
+    dense_coarse_step_deg: float = Field(2.0, gt=0)
+    dense_fine_step_deg: float = Field(0.5, gt=0)
+    dense_noise_k: float = Field(2.0, gt=0)  # edge-strength softness, in median gradient magnitudes
+    dense_exclusion_m: float = Field(1.5, gt=0)  # radius around the peak excluded for the second peak
+    dense_spread_tau: float = Field(0.03, gt=0)  # NCC drop that weighs a secondary peak by 1/e
+    dense_cov_scale: float = Field(1.0, gt=0)  # multiplies the curvature covariance
 
 
 class RegistrationConfig(Section):
@@ -96,8 +133,15 @@ class RegistrationConfig(Section):
 
 
 class OdometryConfig(Section):
-    """Relative motion between frames. ``source``: ``bev``, ``vo``, ``kiss-icp``, ``external``
-    (a TUM/KITTI pose file at ``external_path``) or ``none``."""
+    """Relative motion between frames (frontend.odometry.ODOMETRY). ``source``: ``bev`` (rigid fit of
+    consecutive metric BEVs), ``vo`` (monocular essential matrix, scale from the camera height),
+    ``kiss-icp`` (LiDAR), ``external`` (a TUM/KITTI pose file at ``external_path``), ``auto``
+    (kiss-icp where the sequence has LiDAR, else bev with vo as fallback per pair) or ``none``.
+
+    Covariance floor of every source, added to the fit's own covariance: sigma of dx, dy is
+    ``max(min_sigma_m, sigma_frac * step_m)``; sigma of dyaw is ``sigma_yaw_deg``, plus
+    ``sigma_yaw_deg_per_m * step_m``.
+    """
 
     source: Literal["auto", "bev", "vo", "kiss-icp", "external", "none"] = "auto"
     external_path: Path | None = None
@@ -106,27 +150,86 @@ class OdometryConfig(Section):
     min_range_m: float = Field(1.0, ge=0)
     sigma_frac: float = Field(0.02, gt=0)
     sigma_yaw_deg: float = Field(0.5, gt=0)
+    # --- shared by all sources ---
+    min_sigma_m: float = Field(0.02, gt=0)
+    sigma_yaw_deg_per_m: float = Field(0.0, ge=0)
+    max_speed_mps: float = Field(70.0, gt=0)
+    # --- camera odometry (bev, vo) ---
+    features: Literal["sift", "orb"] = "sift"
+    max_features: int = Field(1500, gt=0)
+    ratio: float = Field(0.8, gt=0, le=1)
+    min_inliers: int = Field(15, ge=4)
+    bev_ransac_m: float = Field(0.15, gt=0)
+    bev_max_scale_dev: float = Field(0.05, ge=0)
+    vo_ransac_px: float = Field(1.0, gt=0)
+    vo_max_ground_m: float = Field(30.0, gt=0)
+    vo_fallback: bool = True
+    # --- kiss-icp ---
+    deskew: bool = False
+    threads: int = Field(2, ge=1)
+    max_icp_iterations: int = Field(500, ge=1)
+    min_points: int = Field(200, ge=10)
+    # --- external trajectories ---
+    external_format: Literal["auto", "tum", "kitti"] = "auto"
+    external_frame: Literal["body", "camera"] = "body"
+    external_scale: float = Field(1.0, gt=0)
+    external_max_gap_s: float = Field(0.5, gt=0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> OdometryConfig:
+        if self.max_range_m <= self.min_range_m:
+            raise ValueError(f"odometry.max_range_m ({self.max_range_m}) must exceed odometry.min_range_m "
+                             f"({self.min_range_m})")
+        if self.source == "external" and self.external_path is None:
+            raise ValueError("odometry.source 'external' needs odometry.external_path")
+        return self
 
 
 class BackendConfig(Section):
-    """The factor graph: robust kernels, the GPS bias model, and the optimiser."""
+    """The factor graph: robust kernels, the GPS bias model, and the optimiser.
+
+    GPS: ``gps_bias`` adds a first-order Gauss-Markov bias (per-axis sigma ``gps_bias_sigma_m``, time
+    constant ``gps_bias_tau_s``), one bias state per ``gps_bias_step_s`` of GPS time. The white part of a
+    fix's noise is ``gps_white_sigma_m`` when set, else ``max(sqrt(sigma^2 - bias_sigma^2), 0.3 sigma)``
+    from the fix's own ``sigma_m``. A fix within ``gps_time_tol_s`` of a frame is applied to that frame;
+    any other fix to a node at its own time, tied to the nearer neighbouring frame by the odometry.
+    Visual fixes: the batch solve runs Huber first (convex), then ``fix_kernel``, then refits with the
+    fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``.
+    Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
+    ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
+    """
 
     gps_bias: bool = True
     gps_bias_sigma_m: float = Field(3.0, gt=0)
     gps_bias_tau_s: float = Field(60.0, gt=0)
+    gps_bias_step_s: float = Field(5.0, gt=0)
+    gps_white_sigma_m: float | None = Field(None, gt=0)
+    gps_time_tol_s: float = Field(0.005, ge=0)
     gps_kernel: Literal["gaussian", "huber", "cauchy"] = "huber"
     fix_kernel: Literal["gaussian", "huber", "cauchy"] = "cauchy"
     kernel_k: float = Field(1.345, gt=0)
+    refit_inliers: bool = True
+    fix_gate_sigma: float = Field(3.5, gt=0)
     no_odometry_sigma_m: float = Field(5.0, gt=0)
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)
+    heading_prior_sigma_deg: float = Field(180.0, gt=0)
     max_iterations: int = Field(100, ge=1)
 
 
 class OnlineConfig(Section):
-    """Causal mode: ``estimator`` isam2 (incremental smoothing) or ekf (filterpy)."""
+    """Causal mode: ``estimator`` isam2 (incremental smoothing) or ekf (filterpy).
+
+    ``lag_s``: None keeps the whole history in iSAM2; a number uses gtsam's IncrementalFixedLagSmoother
+    with that lag (bounded cost per frame). A visual fix whose Mahalanobis innovation against the current
+    estimate exceeds ``fix_gate_sigma`` is rejected; accepted ones enter with a Huber kernel. The EKF
+    rejects GPS fixes beyond ``gps_gate_sigma`` and down-weights them (Huber) beyond ``backend.kernel_k``.
+    """
 
     estimator: Literal["isam2", "ekf"] = "isam2"
-    lag_s: float | None = None
+    lag_s: float | None = Field(None, gt=0)
+    relinearize_threshold: float = Field(0.05, gt=0)
+    fix_gate_sigma: float = Field(4.0, gt=0)
+    gps_gate_sigma: float = Field(6.0, gt=0)
 
 
 class EvaluateConfig(Section):

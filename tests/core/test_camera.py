@@ -3,8 +3,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fusion.core.camera import (Intrinsics, R_body_from_cam, ground_from_pixel, ground_homography,
-                                pixel_from_ground)
+from fusion.core.camera import (
+    Intrinsics,
+    R_body_from_cam,
+    ground_from_pixel,
+    ground_homography,
+    pixel_from_ground,
+)
 
 INTR = Intrinsics.from_hfov(960, 540, 90.0)
 

@@ -11,8 +11,15 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.geodesy import WorkingFrame
 from fusion.core.raster import Orthophoto, RasterGeoref
 from fusion.io.run import FrameStatus, read_fixes_csv, read_odometry_csv, write_fixes_csv, write_odometry_csv
-from fusion.io.sequence import (Frames, GpsTrack, LidarMeta, Reference, SequenceMeta, load_sequence,
-                                write_sequence)
+from fusion.io.sequence import (
+    Frames,
+    GpsTrack,
+    LidarMeta,
+    Reference,
+    SequenceMeta,
+    load_sequence,
+    write_sequence,
+)
 
 
 @pytest.mark.parametrize("aerial_format", ["tif", "png"])

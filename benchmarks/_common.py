@@ -1,0 +1,59 @@
+"""Shared by the benchmark scripts: figures with units, printed and collected as JSON.
+
+``rec = Recorder("backend")``; ``rec.add("batch_50k", 4.2, "s", goal="< 10 s", ok=True)``;
+``rec.finish()`` prints nothing more and, when ``SKYFIX_BENCH_JSON`` names a file (``skyfix bench``
+sets it), writes every figure there. Machine facts are recorded once per run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def machine() -> dict[str, Any]:
+    try:
+        mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError):
+        mem_gib = float("nan")
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": round(mem_gib, 1), "python": sys.version.split()[0],
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def peak_rss_mib() -> float:
+    """Peak resident memory of this process so far (MiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+class Recorder:
+    def __init__(self, suite: str) -> None:
+        self.suite = suite
+        self.figures: list[dict[str, Any]] = []
+
+    def add(self, name: str, value: float, unit: str, **extra: Any) -> None:
+        self.figures.append({"suite": self.suite, "name": name, "value": float(value), "unit": unit, **extra})
+        tail = "".join(f"  [{k}: {v}]" for k, v in extra.items())
+        print(f"{self.suite:>10} | {name:<48} {value:>12.4g} {unit}{tail}", flush=True)
+
+    def finish(self) -> None:
+        path = os.environ.get("SKYFIX_BENCH_JSON")
+        if not path:
+            return
+        p = Path(path)
+        data = json.loads(p.read_text()) if p.exists() else {"machine": machine(), "figures": []}
+        data["figures"].extend(self.figures)
+        p.write_text(json.dumps(data, indent=1))

@@ -1,0 +1,56 @@
+"""``skyfix bench``: run every benchmark script in ``benchmarks/`` and collect their figures.
+
+Each script prints its figures with units and, through ``benchmarks/_common.Recorder``, adds them
+to one JSON file. Scripts run one after the other in fresh processes (so peak memory is per
+script), with ``--quick`` passed through.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fusion.core.errors import SkyfixError
+
+ROOT = Path(__file__).resolve().parents[1]
+ORDER = ["bench_backend.py", "bench_frontend.py", "bench_calibration.py", "bench_odometry.py", "bench_sim.py",
+         "bench_accuracy.py"]
+
+
+def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[str] | None = None) -> int:
+    bdir = ROOT / "benchmarks"
+    if not bdir.is_dir():
+        raise SkyfixError(f"{bdir}: no benchmarks folder (skyfix bench runs from a source checkout)")
+    scripts = sorted(bdir.glob("bench_*.py"), key=lambda p: (ORDER.index(p.name) if p.name in ORDER else 99, p.name))
+    if only:
+        scripts = [s for s in scripts if any(o in s.name for o in only)]
+    fd, tmp = tempfile.mkstemp(suffix=".json")
+    os.close(fd)
+    os.unlink(tmp)
+    env = {**os.environ, "SKYFIX_BENCH_JSON": tmp, "PYTHONPATH": str(ROOT)}
+    failures = []
+    t0 = time.perf_counter()
+    for s in scripts:
+        print(f"== {s.name}{' --quick' if quick else ''}", flush=True)
+        r = subprocess.run([sys.executable, str(s)] + (["--quick"] if quick else []), env=env, cwd=ROOT)
+        if r.returncode != 0:
+            failures.append(s.name)
+    data = json.loads(Path(tmp).read_text()) if Path(tmp).exists() else {"figures": []}
+    data["quick"] = quick
+    data["total_s"] = round(time.perf_counter() - t0, 1)
+    data["failed"] = failures
+    if json_path is not None:
+        from fusion.io.csvtable import atomic_write_text
+
+        atomic_write_text(Path(json_path), json.dumps(data, indent=1))
+        print(f"wrote {json_path}: {len(data['figures'])} figures in {data['total_s']} s")
+    Path(tmp).unlink(missing_ok=True)
+    if failures:
+        print(f"failed: {', '.join(failures)}", file=sys.stderr)
+        return 1
+    return 0
