@@ -170,14 +170,19 @@ def align(est_xyz: np.ndarray, ref_xyz: np.ndarray, kind: str = "se3") -> Alignm
     if n < _MIN_POSES[kind]:
         raise SkyfixError(f"{kind} alignment needs at least {_MIN_POSES[kind]} associated poses, got {n}")
     if kind == "none":
-        return Alignment("none", np.eye(3), np.zeros(3), 1.0)
+        return Alignment(kind, np.eye(3), np.zeros(3), 1.0)
     if kind == "se2":
         r2, t2, _ = _umeyama(a[:, :2], b[:, :2], False)
         R = np.eye(3)
         R[:2, :2] = r2
-        return Alignment("se2", R, np.array([t2[0], t2[1], 0.0]), 1.0)
-    R, t, c = _umeyama(a, b, kind == "sim3")
-    return Alignment(kind, R, t, c)
+        out = Alignment("se2", R, np.array([t2[0], t2[1], 0.0]), 1.0)
+    else:
+        R, t, c = _umeyama(a, b, kind == "sim3")
+        out = Alignment(kind, R, t, c)
+    if np.array_equal(a, b):
+        # identical inputs: the identity is the exact optimum (Umeyama gives it only to rounding)
+        return Alignment(kind, np.eye(3), np.zeros(3), 1.0)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -380,6 +385,9 @@ def rpe(est: Trajectory, ref: Trajectory, delta: float = 1, unit: str = "frames"
         E = np.linalg.inv(rel_q) @ rel_p
         te = np.linalg.norm(E[:, :3, 3], axis=1)
         re = _rot_angle(E[:, :3, :3])
+        same = np.all(rel_p == rel_q, axis=(1, 2))  # identical relative motion: exactly zero, not rounding
+        te[same] = 0.0
+        re[same] = 0.0
         return RpeResult(ErrorStats.of(te), ErrorStats.of(re, "rad"), te, re, pairs, float(delta), unit, al,
                          len(assoc), mode, dims, pairs_from)
     dp = P[j, :3, 3] - P[i, :3, 3]

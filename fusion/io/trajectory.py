@@ -937,7 +937,8 @@ def read_nmea_track(path: str | Path) -> GeoTrack:
             tod = _nmea_tod(f[1], path, ln)
             d = f[9]
             try:
-                date = datetime(2000 + int(d[4:6]), int(d[2:4]), int(d[0:2]), tzinfo=timezone.utc)
+                yy = int(d[4:6])
+                date = datetime((1900 if yy >= 80 else 2000) + yy, int(d[2:4]), int(d[0:2]), tzinfo=timezone.utc)
             except (ValueError, IndexError):
                 raise InputError(path, f"expected a date ddmmyy, got {d!r}", line=ln, field="date") from None
             rec = {"tod": tod, "line": ln, "lat": _nmea_coord(f[3], f[4], True, path, ln),
