@@ -130,6 +130,13 @@ class RegistrationConfig(Section):
     max_scale_dev: float = Field(0.15, ge=0)
     max_prior_sigma: float = Field(4.0, gt=0)
     min_sigma_m: float = Field(0.05, gt=0)
+    min_matches: int = Field(8, ge=2)
+    max_iters: int = Field(5000, ge=10)
+    confidence: float = Field(0.999, gt=0, lt=1)
+    # dense matcher gates
+    min_score: float = Field(0.25, ge=-1, le=1)  # peak NCC
+    min_peak_ratio: float = Field(1.05, ge=1)  # best peak / best peak elsewhere
+    max_fix_sigma_m: float = Field(2.0, gt=0)  # a fix less certain than this is not worth emitting
 
 
 class OdometryConfig(Section):

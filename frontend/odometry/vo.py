@@ -1,0 +1,148 @@
+"""Monocular visual odometry: essential matrix + recoverPose, metric scale from the camera height.
+
+For a pair (i, j): features (SIFT/ORB) in the full images, ratio-test matches, pixel coordinates
+undistorted to the ideal pinhole (``Intrinsics.rays``, then K). ``cv2.findEssentialMat`` with
+USAC_MAGSAC (OpenCV 5 may return several stacked 3x3 candidates: each is tried with recoverPose and
+the one with the most points in front wins) gives ``x_j = R x_i + t`` in the camera frames with
+``|t| = 1``; recoverPose also triangulates the inliers in camera i's frame at that unit baseline.
+
+Scale: an inlier whose pixel in frame i sees the ground within ``vo_max_ground_m`` has a metric
+range from the ground plane (``ground_from_pixel`` with the known height, pitch and roll); its
+triangulated range at unit baseline gives a scale sample ``s_k = range_metric / range_unit``.
+The scale is the median of the samples consistent with the median (within 3 robust sigmas or
+5 %); off-ground points (walls, cars) fall out as inconsistent. Fewer than ``min_inliers // 2``
+consistent samples, or a robust spread above 25 %, is ``no-scale``.
+
+Body frame: ``R_body_from_cam(pitch, roll)`` per frame (body origin = optical centre), so the
+motion is ``t_body = R_bc_i @ (-R^T t) * s`` and ``R_bi_bj = R_bc_i @ R^T @ R_bc_j^T``; the planar
+delta is (t_body x, y) and the yaw of R_bi_bj. A pair whose median feature flow is under half a
+pixel is a standstill: a zero delta. Covariance: the scale's standard error times the step length
+per axis, plus the OdometryConfig floor. Statuses: ``no-image``, ``few-matches``, ``few-inliers``,
+``no-scale``, ``implausible-motion``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from frontend.odometry.bev import frame_angles
+from frontend.odometry.common import OdometryFrame, OdometryResult, fail, make_delta
+from frontend.odometry.features import Features, to_gray
+from fusion.core.camera import CameraMount, R_body_from_cam, ground_from_pixel
+from fusion.core.config import OdometryConfig
+
+# frame, t, raw pixels (N, 2), ideal (undistorted) pixels (N, 2), descriptors, pitch, roll
+_Feat = tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None, float, float]
+
+
+class MonoVo:
+    """``push(frame)`` with ``frame.image`` -> the planar delta since the previous frame (see module);
+    ``register_pair(a, b)`` for one pair without touching the stream's state."""
+
+    name = "vo"
+
+    def __init__(self, cfg: OdometryConfig, camera: CameraMount) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.intr = camera.intrinsics
+        self.K = self.intr.K
+        self.feat = Features(cfg)
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: _Feat | None = None
+
+    def features(self, frame: OdometryFrame) -> _Feat | None:
+        if frame.image is None:
+            return None
+        pitch, roll = frame_angles(frame, self.camera)
+        uv, desc = self.feat.detect(to_gray(frame.image))
+        ideal = (self.intr.rays(uv) @ self.K.T)[:, :2] if len(uv) else np.zeros((0, 2))
+        return frame.frame, frame.t, uv, ideal, desc, pitch, roll
+
+    def push(self, frame: OdometryFrame) -> OdometryResult | None:
+        f = self.features(frame)
+        prev = self._prev
+        if f is not None:
+            self._prev = f
+        if prev is None:
+            return None
+        if f is None:
+            return fail(prev[0], frame.frame, "no-image")
+        return self.register(prev, f)
+
+    def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
+        fa, fb = self.features(a), self.features(b)
+        if fa is None or fb is None:
+            return fail(a.frame, b.frame, "no-image")
+        return self.register(fa, fb)
+
+    def _pose(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        cv2.setRNGSeed(0)
+        E, mask = cv2.findEssentialMat(p1, p2, self.K, method=cv2.USAC_MAGSAC, prob=0.999,
+                                       threshold=self.cfg.vo_ransac_px)
+        if E is None or mask is None or E.shape[0] < 3 or E.shape[0] % 3 != 0:
+            return None
+        best = None
+        for k in range(E.shape[0] // 3):
+            n, R, t, m, X = cv2.recoverPose(E[3 * k:3 * k + 3], p1, p2, self.K, distanceThresh=1e4,
+                                            mask=mask.copy())
+            if best is None or n > best[0]:
+                best = (n, R, t, m, X)
+        assert best is not None
+        n, R, t, m, X = best
+        return R, t.ravel(), m.ravel() > 0, X
+
+    def register(self, fi: _Feat, fj: _Feat) -> OdometryResult:
+        i, t_i, raw_i, p_i, d_i, pitch_i, roll_i = fi
+        j, t_j, _, p_j, d_j, pitch_j, roll_j = fj
+        cfg = self.cfg
+        ia, ib = self.feat.match(d_i, d_j)
+        if len(ia) < max(cfg.min_inliers, 8):
+            return fail(i, j, "few-matches", len(ia))
+        p1, p2 = p_i[ia], p_j[ib]
+        Rbc_i, Rbc_j = R_body_from_cam(pitch_i, roll_i), R_body_from_cam(pitch_j, roll_j)
+        flow = float(np.median(np.linalg.norm(p2 - p1, axis=1)))
+        if flow < 0.5:
+            return OdometryResult(i, j, "ok", make_delta(cfg, i, j, 0.0, 0.0, 0.0, None, self.name), len(ia), flow)
+        pose = self._pose(p1, p2)
+        if pose is None:
+            return fail(i, j, "few-inliers")
+        R, t, inl, X = pose
+        n_in = int(inl.sum())
+        if n_in < cfg.min_inliers:
+            return fail(i, j, "few-inliers", n_in)
+        # scale from ground points seen in frame i
+        w = X[3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            P = (X[:3] / w).T
+        g = ground_from_pixel(self.intr, self.camera.height_m, pitch_i, roll_i, raw_i[ia])
+        rg = np.hypot(g[:, 0], g[:, 1])
+        cand = inl & np.isfinite(rg) & (rg > 1.0) & (rg < cfg.vo_max_ground_m) & np.all(np.isfinite(P), axis=1)
+        cand &= P[:, 2] > 0
+        if cand.sum() < max(cfg.min_inliers // 2, 4):
+            return fail(i, j, "no-scale", n_in)
+        r_metric = np.sqrt(rg[cand] ** 2 + self.camera.height_m**2)
+        s_k = r_metric / np.linalg.norm(P[cand], axis=1)
+        s = float(np.median(s_k))
+        for _ in range(2):
+            mad = 1.4826 * float(np.median(np.abs(s_k - s)))
+            keep = np.abs(s_k - s) < max(3.0 * mad, 0.05 * s)
+            if keep.sum() < max(cfg.min_inliers // 2, 4):
+                return fail(i, j, "no-scale", n_in)
+            s = float(np.median(s_k[keep]))
+        spread = 1.4826 * float(np.median(np.abs(s_k[keep] - s)))
+        if not (s > 0 and np.isfinite(s)) or spread > 0.25 * s:
+            return fail(i, j, "no-scale", n_in)
+        c_i = -R.T @ t * s  # camera j's centre in camera i's frame, metres
+        t_body = Rbc_i @ c_i
+        R_bb = Rbc_i @ R.T @ Rbc_j.T
+        dx, dy, dyaw = float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
+        step = float(np.hypot(dx, dy))
+        dt = t_j - t_i
+        if dt > 0 and step / dt > cfg.max_speed_mps:
+            return fail(i, j, "implausible-motion", n_in)
+        se = 1.2533 * spread / np.sqrt(keep.sum()) / s * step  # standard error of the median, m
+        fit = np.diag([se**2, se**2, 0.0])
+        return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, fit, self.name), n_in, spread / s)
