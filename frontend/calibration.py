@@ -1,0 +1,383 @@
+"""Camera roll and pitch per frame, relative to the ground plane.
+
+Angles follow fusion/core/camera.py: ``pitch`` positive when the camera looks down, ``roll`` positive when
+the image content appears rotated clockwise (the right end of the horizon lower than the left).
+
+Stages (one small class each, built from :class:`~fusion.core.config.CalibrationConfig`), all with
+``estimate(image, *, prev=None) -> Attitude``:
+
+- ``fixed``: the configured angles, else sequence.yaml's ``camera.pitch_deg`` / ``roll_deg``.
+- ``horizon``: a geometric estimator with no learned model (the report used GeoCalib; skyfix does not).
+  Line segments (OpenCV's LSD) are explained by a Manhattan world aligned with the ground: segments
+  along the road, across it, and vertical (facade edges, poles). For a hypothesis (pitch, roll, yaw of
+  the road relative to the camera) the three vanishing directions in the camera frame are
+  ``R_cam_from_body @ (cos a, sin a, 0)``, ``R_cam_from_body @ (-sin a, cos a, 0)`` and
+  ``R_cam_from_body @ (0, 0, 1)``; the first two lie on the ground's vanishing line, the horizon, and the
+  third is the ground normal. A segment supports a direction when the line from its midpoint towards
+  that vanishing point is parallel to it (residual: the sine of the angle, in normalised image
+  coordinates, so vanishing points at infinity need no special case). A coarse grid over the three
+  angles picks the hypothesis with the most length-weighted support, a finer grid refines it, and a
+  robust least-squares fit over the inliers gives the angles and their covariance. The road's yaw is
+  searched in [-45, 45) deg only: along- and across-road directions are interchangeable for pitch and
+  roll.
+  Lane lines and road-parallel facade edges pin the forward vanishing point (pitch, strongly: 1 deg of
+  pitch moves it by f * 0.0175 px); verticals pin the normal (roll, and pitch); crossing lines and a
+  visible horizon add roll. With ``prev`` the angles are smoothed by one causal scalar Kalman step
+  each (pitch drifts slowly, roll jitters: separate process noises).
+- ``auto``: ``fixed`` where the config or the sequence states the pitch, else ``horizon``.
+
+Every stage applies the roll gate: a frame with |roll| > ``max_abs_roll_deg`` gets status
+``roll-gate`` (its angles are still reported).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from fusion.core.camera import CameraMount, Intrinsics
+from fusion.core.config import CalibrationConfig
+from fusion.core.errors import ConfigError, InputError
+
+STATUS_OK = "ok"
+STATUS_ROLL_GATE = "roll-gate"
+STATUS_NO_LINES = "no-lines"
+STATUS_NO_VP = "no-vanishing-points"
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """Camera pitch and roll relative to the ground plane, radians, with 1-sigma uncertainties.
+
+    ``status`` is ``"ok"`` or the reason the frame should not be used (``roll-gate``, ``no-lines``,
+    ``no-vanishing-points``); ``method`` names the stage that produced it."""
+
+    pitch_rad: float
+    roll_rad: float
+    sigma_pitch_rad: float
+    sigma_roll_rad: float
+    status: str = STATUS_OK
+    method: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+    @property
+    def pitch_deg(self) -> float:
+        return float(np.rad2deg(self.pitch_rad))
+
+    @property
+    def roll_deg(self) -> float:
+        return float(np.rad2deg(self.roll_rad))
+
+
+def _gate(att: Attitude, max_abs_roll_deg: float) -> Attitude:
+    """Status ``roll-gate`` when |roll| exceeds the limit (an existing non-ok status is kept)."""
+    if att.ok and abs(att.roll_rad) > np.deg2rad(max_abs_roll_deg):
+        return replace(att, status=STATUS_ROLL_GATE)
+    return att
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    """The image as HxW uint8 gray; raises InputError for anything else."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        img = cv2.cvtColor(img, code)
+    if img.ndim != 2 or img.dtype != np.uint8 or min(img.shape) < 8:
+        raise InputError(None, f"expected an HxW or HxWx3 uint8 image, got shape {np.shape(image)} "
+                               f"dtype {np.asarray(image).dtype}", field="image")
+    return img
+
+
+# --- fixed --------------------------------------------------------------------------------------------
+
+
+class FixedCalibrator:
+    """The configured angles (``calibration.pitch_deg``/``roll_deg``), else the sequence's
+    (``camera.pitch_deg``/``roll_deg``); a missing roll is taken as 0. Sigma: ``fixed_sigma_deg``."""
+
+    name = "fixed"
+
+    def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
+        pitch = cfg.pitch_deg if cfg.pitch_deg is not None else camera.pitch_deg
+        roll = cfg.roll_deg if cfg.roll_deg is not None else camera.roll_deg
+        if pitch is None:
+            raise ConfigError("calibration.method 'fixed' needs calibration.pitch_deg or camera.pitch_deg "
+                              "in sequence.yaml; neither is set")
+        self.cfg = cfg
+        s = float(np.deg2rad(cfg.fixed_sigma_deg))
+        self._att = _gate(Attitude(float(np.deg2rad(pitch)), float(np.deg2rad(roll or 0.0)), s, s,
+                                   STATUS_OK, self.name), cfg.max_abs_roll_deg)
+
+    def estimate(self, image: np.ndarray | None = None, *, prev: Attitude | None = None) -> Attitude:
+        return self._att
+
+
+# --- horizon (Manhattan vanishing points) -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Segments:
+    """Line segments in normalised camera coordinates (undistorted): ``mid`` (N, 2) midpoints,
+    ``dir`` (N, 2) unit directions, ``weight`` (N,) lengths in pixels of the analysed image."""
+
+    mid: np.ndarray
+    dir: np.ndarray
+    weight: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+    def take(self, idx: np.ndarray) -> Segments:
+        return Segments(self.mid[idx], self.dir[idx], self.weight[idx])
+
+
+def detect_segments(gray: np.ndarray, intr: Intrinsics, min_length_px: float) -> Segments:
+    """LSD segments of an HxW uint8 image taken with ``intr``, longer than ``min_length_px``, as
+    :class:`Segments` (endpoints undistorted through ``intr``)."""
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    found = lsd.detect(gray)[0]
+    if found is None:
+        return Segments(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    ln = found.reshape(-1, 4).astype(np.float64)  # x1, y1, x2, y2 (OpenCV 5: (N, 4); 4.x: (N, 1, 4))
+    length = np.hypot(ln[:, 2] - ln[:, 0], ln[:, 3] - ln[:, 1])
+    ln, length = ln[length >= min_length_px], length[length >= min_length_px]
+    p1 = intr.rays(ln[:, 0:2])[:, :2]
+    p2 = intr.rays(ln[:, 2:4])[:, :2]
+    d = p2 - p1
+    n = np.linalg.norm(d, axis=1)
+    ok = n > 1e-12
+    return Segments(0.5 * (p1 + p2)[ok], (d[ok] / n[ok, None]), length[ok])
+
+
+def cam_from_level(pitch_rad: np.ndarray, roll_rad: np.ndarray, b: tuple[np.ndarray, np.ndarray, np.ndarray]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``R_body_from_cam(pitch, roll).T @ b`` with broadcasting: level-body vectors (x fwd, y left, z up)
+    -> camera-frame vectors (x right, y down, z forward), as three arrays."""
+    bx, by, bz = b
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    x1 = cp * bx - sp * bz  # Ry(-pitch)
+    z1 = sp * bx + cp * bz
+    cx, cy, cz = -by, -z1, x1  # level body -> level camera
+    return cx * cr - cy * sr, cx * sr + cy * cr, cz + 0.0 * cx  # Rz(roll)
+
+
+def vp_residual(seg_mid: np.ndarray, seg_dir: np.ndarray, v: tuple[np.ndarray, np.ndarray, np.ndarray]
+                ) -> np.ndarray:
+    """Sine of the angle between each segment and the line from its midpoint to the vanishing point of
+    camera-frame direction ``v`` (broadcast over the leading axes of ``v``; segments along the last).
+    Signed; the sign flips with ``v``'s."""
+    vx, vy, vz = (np.asarray(c)[..., None] for c in v)
+    mx, my = seg_mid[:, 0], seg_mid[:, 1]
+    a = my * vz - vy
+    b = vx - mx * vz
+    return (seg_dir[:, 0] * a + seg_dir[:, 1] * b) / np.sqrt(a * a + b * b + 1e-18)
+
+
+def manhattan_directions(pitch_rad: np.ndarray, roll_rad: np.ndarray, yaw_rad: np.ndarray
+                         ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Camera-frame directions along the road, across it, and vertical, for road yaw ``yaw_rad``
+    relative to the camera's heading (broadcast)."""
+    ca, sa = np.cos(yaw_rad), np.sin(yaw_rad)
+    z = np.zeros_like(ca)
+    one = np.ones_like(np.asarray(pitch_rad, dtype=np.float64))
+    return [cam_from_level(pitch_rad, roll_rad, (ca, sa, z)),
+            cam_from_level(pitch_rad, roll_rad, (-sa, ca, z)),
+            cam_from_level(pitch_rad, roll_rad, (0.0 * one, 0.0 * one, one))]
+
+
+def _support(seg: Segments, pitch: np.ndarray, roll: np.ndarray, yaw: np.ndarray, tau: float) -> np.ndarray:
+    """Length-weighted support of each hypothesis on the grid ``pitch`` x ``roll`` x ``yaw`` (1-D
+    arrays, radians): shape (len(pitch), len(roll), len(yaw))."""
+    P, R, A = np.meshgrid(pitch, roll, yaw, indexing="ij")
+    along, across, _ = manhattan_directions(P, R, A)
+    # the vertical direction does not depend on the road's yaw: evaluate it on the (pitch, roll) grid
+    P2, R2 = np.meshgrid(pitch, roll, indexing="ij")
+    one = np.ones_like(P2)
+    up = cam_from_level(P2, R2, (0.0 * one, 0.0 * one, one))
+    mid = seg.mid.astype(np.float32)
+    dirs = seg.dir.astype(np.float32)
+
+    def rho(v: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        r = vp_residual(mid, dirs, tuple(np.asarray(c, dtype=np.float32) for c in v))  # type: ignore[arg-type]
+        return np.maximum(0.0, 1.0 - (r / tau) ** 2)
+
+    best = np.maximum(rho(along), rho(across))
+    best = np.maximum(best, rho(up)[:, :, None, :])
+    return best @ seg.weight.astype(np.float32)
+
+
+class HorizonCalibrator:
+    """Pitch and roll from the vanishing points of line segments (module docstring)."""
+
+    name = "horizon"
+
+    def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        intr = camera.intrinsics
+        self.scale = min(1.0, cfg.max_width_px / intr.width)
+        self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
+        self.min_length_px = cfg.min_segment_frac * float(np.hypot(self.intr.width, self.intr.height))
+        #: the last frame's raw (unsmoothed) fit, for diagnostics: (pitch, roll, yaw) rad and inlier counts
+        self.last_fit: dict[str, object] = {}
+
+    # --- the per-frame measurement -------------------------------------------------------------------
+    def segments(self, image: np.ndarray) -> Segments:
+        gray = _check_image(image)
+        if gray.shape != (self.camera.intrinsics.height, self.camera.intrinsics.width):
+            raise InputError(None, f"image is {gray.shape[1]}x{gray.shape[0]} px, the camera model says "
+                                   f"{self.camera.intrinsics.width}x{self.camera.intrinsics.height}",
+                             field="image")
+        if self.scale < 1.0:
+            gray = cv2.resize(gray, (self.intr.width, self.intr.height), interpolation=cv2.INTER_AREA)
+        return detect_segments(gray, self.intr, self.min_length_px)
+
+    def measure(self, seg: Segments) -> Attitude:
+        """The raw single-frame fit (no smoothing, no gate)."""
+        cfg = self.cfg
+        if len(seg) < cfg.min_segments:
+            return Attitude(np.nan, np.nan, np.inf, np.inf, STATUS_NO_LINES, self.name)
+        deg = np.pi / 180.0
+        # 1. coarse grid on the longest segments
+        top = seg.take(np.argsort(-seg.weight)[:150])
+        p = np.arange(cfg.min_pitch_deg, cfg.max_pitch_deg + 1e-9, 2.0) * deg
+        r = np.arange(-cfg.max_search_roll_deg, cfg.max_search_roll_deg + 1e-9, 2.0) * deg
+        a = np.arange(-45.0, 45.0, 3.0) * deg
+        s = _support(top, p, r, a, np.sin(3.0 * deg))
+        i = np.unravel_index(int(np.argmax(s)), s.shape)
+        x0 = np.array([p[i[0]], r[i[1]], a[i[2]]])
+        # 2. finer grid around it, all segments
+        dp = np.arange(-2.0, 2.0 + 1e-9, 0.5) * deg
+        da = np.arange(-3.0, 3.0 + 1e-9, 0.75) * deg
+        p, r, a = x0[0] + dp, x0[1] + dp, x0[2] + da
+        s = _support(seg, p, r, a, np.sin(1.5 * cfg.inlier_deg * deg))
+        i = np.unravel_index(int(np.argmax(s)), s.shape)
+        x = np.array([p[i[0]], r[i[1]], a[i[2]]])
+        # 3. robust least squares over the inliers, re-assigned twice
+        tau = np.sin(cfg.inlier_deg * deg)
+        fit = None
+        for _ in range(2):
+            res = np.stack([vp_residual(seg.mid, seg.dir, v)
+                            for v in manhattan_directions(x[0], x[1], x[2])])  # (3, N)
+            k = np.argmin(np.abs(res), axis=0)
+            inl = np.abs(res[k, np.arange(len(seg))]) < 2.0 * tau
+            counts = [int(np.sum(inl & (k == j))) for j in range(3)]
+            if sum(counts) < cfg.min_segments:
+                return Attitude(np.nan, np.nan, np.inf, np.inf, STATUS_NO_VP, self.name)
+            fit = _refine(seg.take(np.nonzero(inl)[0]), k[inl], x, tau)
+            x = fit[0]
+        assert fit is not None
+        x, cov = fit
+        self.last_fit = {"pitch_rad": x[0], "roll_rad": x[1], "yaw_rad": x[2], "inliers": counts}
+        floor = cfg.min_sigma_deg * deg
+        sp = float(max(np.sqrt(max(cov[0, 0], 0.0)), floor))
+        sr = float(max(np.sqrt(max(cov[1, 1], 0.0)), floor))
+        return Attitude(float(x[0]), float(x[1]), sp, sr, STATUS_OK, self.name)
+
+    # --- the stage ----------------------------------------------------------------------------------
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+        """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
+        previous frame's result, for causal smoothing."""
+        meas = self.measure(self.segments(image))
+        att = meas
+        if self.cfg.smooth and prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
+            att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
+                               np.deg2rad(self.cfg.roll_process_deg))
+        return _gate(att, self.cfg.max_abs_roll_deg)
+
+
+def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Robust Gauss-Newton (Cauchy weights, scale ``tau``) of (pitch, roll, yaw) on segments assigned to
+    the families 0 along, 1 across, 2 vertical. Returns the angles and their 3x3 covariance."""
+    x = x0.astype(np.float64).copy()
+    w = np.sqrt(seg.weight)
+    eps = 1e-6
+
+    def resid(xx: np.ndarray) -> np.ndarray:
+        dirs = manhattan_directions(xx[0], xx[1], xx[2])
+        out = np.empty(len(seg))
+        for j in range(3):
+            m = family == j
+            if np.any(m):
+                out[m] = vp_residual(seg.mid[m], seg.dir[m], dirs[j])
+        return out
+
+    cov = np.diag([np.inf, np.inf, np.inf])
+    for _ in range(10):
+        r0 = resid(x)
+        # the sign of each residual is arbitrary but fixed near x: numerical derivatives are consistent
+        J = np.stack([(resid(x + eps * e) - r0) / eps for e in np.eye(3)], axis=1)
+        rw = np.sqrt(1.0 / (1.0 + (r0 / tau) ** 2)) * w  # IRLS weights of the Cauchy loss
+        A = J * rw[:, None]
+        b = r0 * rw
+        H = A.T @ A
+        # a weakly observed angle (roll without verticals or crossing lines) is held by a weak prior
+        H_reg = H + np.diag([1e-9, 1e-9, 1e-9]) * max(1.0, np.trace(H))
+        step = np.linalg.solve(H_reg, -A.T @ b)
+        x += step
+        if np.max(np.abs(step)) < 1e-7:
+            break
+    r0 = resid(x)
+    rw = np.sqrt(1.0 / (1.0 + (r0 / tau) ** 2)) * w
+    J = np.stack([(resid(x + eps * e) - r0) / eps for e in np.eye(3)], axis=1)
+    A = J * rw[:, None]
+    H = A.T @ A
+    dof = max(1, len(r0) - 3)
+    s2 = float(np.sum((r0 * rw) ** 2) / dof)
+    try:
+        cov = np.linalg.inv(H) * s2
+    except np.linalg.LinAlgError:
+        pass
+    return x, cov
+
+
+def _kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad: float) -> Attitude:
+    """Fuse this frame's measurement with the previous estimate propagated by a random walk; a failed
+    measurement keeps the prediction (and the measurement's status)."""
+    var_p = prev.sigma_pitch_rad ** 2 + q_pitch_rad ** 2
+    var_r = prev.sigma_roll_rad ** 2 + q_roll_rad ** 2
+    if not (np.isfinite(meas.pitch_rad) and np.isfinite(meas.roll_rad)):
+        return Attitude(prev.pitch_rad, prev.roll_rad, float(np.sqrt(var_p)), float(np.sqrt(var_r)),
+                        meas.status, meas.method)
+
+    def fuse(x0: float, v0: float, x1: float, s1: float) -> tuple[float, float]:
+        v1 = s1 * s1
+        k = v0 / (v0 + v1)
+        return x0 + k * (x1 - x0), float(np.sqrt(v0 * v1 / (v0 + v1)))
+
+    p, sp = fuse(prev.pitch_rad, var_p, meas.pitch_rad, meas.sigma_pitch_rad)
+    r, sr = fuse(prev.roll_rad, var_r, meas.roll_rad, meas.sigma_roll_rad)
+    return Attitude(p, r, sp, sr, meas.status, meas.method)
+
+
+# --- registry ------------------------------------------------------------------------------------------
+
+
+def _auto(cfg: CalibrationConfig, camera: CameraMount) -> FixedCalibrator | HorizonCalibrator:
+    if cfg.pitch_deg is not None or camera.pitch_deg is not None:
+        return FixedCalibrator(cfg, camera)
+    return HorizonCalibrator(cfg, camera)
+
+
+CALIBRATORS: dict[str, Callable[[CalibrationConfig, CameraMount], FixedCalibrator | HorizonCalibrator]] = {
+    "fixed": FixedCalibrator,
+    "horizon": HorizonCalibrator,
+    "auto": _auto,
+}
+
+
+def make_calibrator(cfg: CalibrationConfig, camera: CameraMount) -> FixedCalibrator | HorizonCalibrator:
+    """The calibration stage named by ``cfg.method`` for ``camera``; raises ConfigError listing the
+    supported names for an unknown one."""
+    factory = CALIBRATORS.get(cfg.method)
+    if factory is None:
+        raise ConfigError(f"calibration.method: unknown calibrator {cfg.method!r}; supported: "
+                          f"{', '.join(sorted(CALIBRATORS))}")
+    return factory(cfg, camera)
