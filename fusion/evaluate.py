@@ -35,7 +35,9 @@ _MIN_POSES = {"none": 1, "se2": 2, "se3": 3, "sim3": 3}
 
 
 def _q(value: float, unit: str) -> dict[str, object]:
-    return {"value": float(value), "unit": unit}
+    """A figure with its unit; NaN (undefined, e.g. no poses) becomes null so the JSON stays valid."""
+    v = float(value)
+    return {"value": None if math.isnan(v) else v, "unit": unit}
 
 
 # ---------------------------------------------------------------------------------------------

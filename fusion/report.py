@@ -1,0 +1,386 @@
+"""The report's tables: visual fixes against GPS (the seed report's table 4.1), frame counts (table
+4.2), recall and error statistics of GPS, visual fixes and the fused estimates, fix-status counts.
+
+Input is one :class:`FrameSeries` per sequence: per-frame arrays aligned on the frames of
+frames.csv, positions in metres in the working CRS, NaN rows where a source has no position for a
+frame. Definitions:
+
+- *error* of a source at a frame: the xy distance to the reference (truth) there, metres;
+- *table 4.1*: over the frames that have a visual fix (and truth and GPS), the mean and median
+  error of the fixes and of GPS, and ``improvement = (gps - fix) / gps * 100`` on the mean and on
+  the median. The report's *Total* row is the unweighted mean of the per-set figures, improvement
+  percentages included (its published numbers reproduce so: mean of 68.28, 1.81, 87.61, 70.63 is
+  57.08); :func:`metrics_json` gives that row as ``total_report_style`` and, beside it, the same
+  figures pooled over all frames of all sequences (``total_pooled``);
+- *recall* at 0.5/1/2/5 m: the share of ALL frames with truth where the source is within the
+  threshold; a frame without a fix (or without a fused estimate) counts as not recalled.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fusion.evaluate import ErrorStats, recall
+from fusion.io.csvtable import atomic_write_text
+
+THRESHOLDS_M = (0.5, 1.0, 2.0, 5.0)
+SOURCES = ("gps", "fixes", "fused_offline", "fused_online")
+_LABELS = {"gps": "GPS", "fixes": "visual fixes", "fused_offline": "fused offline", "fused_online": "fused online"}
+
+
+def _q(value: float | int, unit: str) -> dict[str, object]:
+    v = float(value)
+    return {"value": None if math.isnan(v) else v, "unit": unit}
+
+
+@dataclass
+class FrameSeries:
+    """Per-frame arrays of one sequence (N frames). Positions (N, 2) metres in the working CRS, NaN
+    where a source has no position; any source may be None (absent). ``fix_status`` (N,) strings,
+    'ok' for a fix, else the reason there is none; sigmas (N, 2) metres (1-sigma x, y)."""
+
+    name: str
+    frame: np.ndarray
+    t: np.ndarray
+    truth_xy: np.ndarray | None = None
+    gps_xy: np.ndarray | None = None
+    fix_xy: np.ndarray | None = None
+    fix_status: list[str] | None = None
+    fused_offline_xy: np.ndarray | None = None
+    fused_online_xy: np.ndarray | None = None
+    fused_offline_sigma_xy: np.ndarray | None = None
+    fused_online_sigma_xy: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.frame = np.asarray(self.frame, dtype=np.int64).reshape(-1)
+        self.t = np.asarray(self.t, dtype=np.float64).reshape(-1)
+        n = len(self.frame)
+        if len(self.t) != n:
+            raise ValueError(f"{self.name}: t has {len(self.t)} entries for {n} frames")
+        for name in ("truth_xy", "gps_xy", "fix_xy", "fused_offline_xy", "fused_online_xy",
+                     "fused_offline_sigma_xy", "fused_online_sigma_xy"):
+            v = getattr(self, name)
+            if v is not None:
+                a = np.asarray(v, dtype=np.float64)
+                if a.shape != (n, 2):
+                    raise ValueError(f"{self.name}: {name} must be ({n}, 2), got {a.shape}")
+                setattr(self, name, a)
+        if self.fix_status is not None:
+            if len(self.fix_status) != n:
+                raise ValueError(f"{self.name}: fix_status has {len(self.fix_status)} entries for {n} frames")
+            self.fix_status = [str(s) for s in self.fix_status]
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def xy(self, source: str) -> np.ndarray | None:
+        """Positions of ``source`` (one of :data:`SOURCES`) or None; fixes only where status is 'ok'."""
+        if source == "gps":
+            return self.gps_xy
+        if source == "fused_offline":
+            return self.fused_offline_xy
+        if source == "fused_online":
+            return self.fused_online_xy
+        if source != "fixes":
+            raise ValueError(f"unknown source {source!r}; expected one of {', '.join(SOURCES)}")
+        if self.fix_xy is None:
+            return None
+        if self.fix_status is None:
+            return self.fix_xy
+        ok = np.array([s == "ok" for s in self.fix_status])
+        return np.where(ok[:, None], self.fix_xy, np.nan)
+
+    def has_fix(self) -> np.ndarray:
+        """(N,) bool: a visual fix with a finite position."""
+        xy = self.xy("fixes")
+        return np.zeros(len(self), bool) if xy is None else np.all(np.isfinite(xy), axis=1)
+
+    def errors(self, source: str) -> np.ndarray | None:
+        """(N,) xy error of ``source`` against truth, metres; NaN where either is missing."""
+        xy = self.xy(source)
+        if xy is None or self.truth_xy is None:
+            return None
+        return np.hypot(*(xy - self.truth_xy).T)
+
+
+def interpolate_xy(t_src_s: np.ndarray, xy_src_m: np.ndarray, t_query_s: np.ndarray,
+                   max_gap_s: float | None = None) -> np.ndarray:
+    """Linear interpolation of a track (M,) times / (M, 2) metres at (N,) query times -> (N, 2) metres;
+    NaN outside the track's time span and, with ``max_gap_s``, inside gaps longer than that."""
+    ts = np.asarray(t_src_s, dtype=np.float64)
+    xy = np.asarray(xy_src_m, dtype=np.float64)
+    tq = np.asarray(t_query_s, dtype=np.float64)
+    out = np.full((len(tq), 2), np.nan)
+    if len(ts) == 0:
+        return out
+    inside = (tq >= ts[0]) & (tq <= ts[-1])
+    for k in range(2):
+        out[inside, k] = np.interp(tq[inside], ts, xy[:, k])
+    if max_gap_s is not None and len(ts) > 1:
+        j = np.clip(np.searchsorted(ts, tq, side="right"), 1, len(ts) - 1)
+        gap = ts[j] - ts[j - 1]
+        exact = np.isin(tq, ts)
+        out[(gap > max_gap_s) & ~exact] = np.nan
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# per-sequence figures
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FixVsGps:
+    """Table 4.1 for one set: errors (m) over ``n`` frames with a fix, truth and GPS; improvement (%)."""
+
+    n: int
+    fix_mean: float
+    fix_median: float
+    gps_mean: float
+    gps_median: float
+
+    @property
+    def improvement_mean_pct(self) -> float:
+        return _improvement(self.gps_mean, self.fix_mean)
+
+    @property
+    def improvement_median_pct(self) -> float:
+        return _improvement(self.gps_median, self.fix_median)
+
+    def to_json(self) -> dict[str, object]:
+        return {"n_frames": self.n, "fix_mean": _q(self.fix_mean, "m"), "fix_median": _q(self.fix_median, "m"),
+                "gps_mean": _q(self.gps_mean, "m"), "gps_median": _q(self.gps_median, "m"),
+                "improvement_mean": _q(self.improvement_mean_pct, "%"),
+                "improvement_median": _q(self.improvement_median_pct, "%")}
+
+
+def _improvement(gps_err: float, fix_err: float) -> float:
+    """The report's improvement: (gps_err - fix_err) / gps_err * 100 (percent)."""
+    if not (gps_err > 0):
+        return math.nan
+    return (gps_err - fix_err) / gps_err * 100.0
+
+
+def fix_vs_gps(gps_err_m: np.ndarray, fix_err_m: np.ndarray) -> FixVsGps:
+    """Table 4.1 figures from per-frame errors (N,), metres; frames where either is NaN are left out."""
+    g = np.asarray(gps_err_m, dtype=np.float64)
+    f = np.asarray(fix_err_m, dtype=np.float64)
+    m = np.isfinite(g) & np.isfinite(f)
+    if not np.any(m):
+        return FixVsGps(0, math.nan, math.nan, math.nan, math.nan)
+    return FixVsGps(int(m.sum()), float(np.mean(f[m])), float(np.median(f[m])), float(np.mean(g[m])),
+                    float(np.median(g[m])))
+
+
+def combine_report_style(rows: list[FixVsGps]) -> dict[str, float]:
+    """The seed report's Total row: the unweighted mean over sets of each per-set figure, improvement
+    percentages included (not the improvement of the mean errors)."""
+    use = [r for r in rows if r.n > 0]
+    if not use:
+        return {k: math.nan for k in ("fix_mean", "fix_median", "gps_mean", "gps_median", "improvement_mean",
+                                      "improvement_median")}
+    return {"fix_mean": float(np.mean([r.fix_mean for r in use])),
+            "fix_median": float(np.mean([r.fix_median for r in use])),
+            "gps_mean": float(np.mean([r.gps_mean for r in use])),
+            "gps_median": float(np.mean([r.gps_median for r in use])),
+            "improvement_mean": float(np.mean([r.improvement_mean_pct for r in use])),
+            "improvement_median": float(np.mean([r.improvement_median_pct for r in use]))}
+
+
+@dataclass
+class SequenceMetrics:
+    """Every figure of one sequence (or of several pooled)."""
+
+    name: str
+    n_frames: int
+    n_with_truth: int
+    n_with_fix: int
+    n_localised: dict[str, int]
+    table_4_1: FixVsGps
+    recall: dict[str, dict[float, float]]
+    errors: dict[str, ErrorStats]
+    fix_status: dict[str, int]
+    sources: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "name": self.name,
+            "frames": {"total": self.n_frames, "with_truth": self.n_with_truth, "with_visual_fix": self.n_with_fix,
+                       "with_visual_fix_share": _q(100.0 * self.n_with_fix / self.n_frames if self.n_frames
+                                                   else math.nan, "%"),
+                       "localised": dict(self.n_localised),
+                       "localised_share": {k: _q(100.0 * v / self.n_frames if self.n_frames else math.nan, "%")
+                                           for k, v in self.n_localised.items()}},
+            "fixes_vs_gps": self.table_4_1.to_json(),
+            "recall": {s: {f"{th:g}m": _q(100.0 * v, "%") for th, v in r.items()} for s, r in self.recall.items()},
+            "errors": {s: e.to_json() for s, e in self.errors.items()},
+            "fix_status": dict(self.fix_status),
+            "sources": list(self.sources),
+        }
+
+
+def sequence_metrics(s: FrameSeries, thresholds: tuple[float, ...] = THRESHOLDS_M) -> SequenceMetrics:
+    """All figures of one sequence (see the module docstring for the definitions)."""
+    sources = [src for src in SOURCES if s.xy(src) is not None]
+    truth_ok = np.zeros(len(s), bool) if s.truth_xy is None else np.all(np.isfinite(s.truth_xy), axis=1)
+    has_fix = s.has_fix()
+    localised = {}
+    for src in ("fused_offline", "fused_online"):
+        xy = s.xy(src)
+        if xy is not None:
+            localised[src] = int(np.all(np.isfinite(xy), axis=1).sum())
+    rec: dict[str, dict[float, float]] = {}
+    errs: dict[str, ErrorStats] = {}
+    for src in sources:
+        e = s.errors(src)
+        if e is None:
+            continue
+        rec[src] = recall(e[truth_ok], thresholds)
+        errs[src] = ErrorStats.of(e[truth_ok & np.isfinite(e)])
+    g, f = s.errors("gps"), s.errors("fixes")
+    t41 = fix_vs_gps(g, f) if (g is not None and f is not None) else FixVsGps(0, *(math.nan,) * 4)
+    status = dict(Counter(s.fix_status)) if s.fix_status is not None else (
+        {"ok": int(has_fix.sum()), "none": int((~has_fix).sum())} if s.fix_xy is not None else {})
+    return SequenceMetrics(s.name, len(s), int(truth_ok.sum()), int(has_fix.sum()), localised, t41, rec, errs,
+                           dict(sorted(status.items())), sources)
+
+
+def pool(series: list[FrameSeries], name: str = "pooled") -> FrameSeries:
+    """All frames of several sequences as one series (frame ids kept; sources absent anywhere are
+    absent here, a source missing in one sequence becomes NaN rows there)."""
+    def cat(attr: str) -> np.ndarray | None:
+        vals = [getattr(s, attr) for s in series]
+        if all(v is None for v in vals):
+            return None
+        return np.concatenate([v if v is not None else np.full((len(s), 2), np.nan)
+                               for v, s in zip(vals, series, strict=True)])
+
+    status = None
+    if any(s.fix_status is not None for s in series):
+        status = []
+        for s in series:
+            status += s.fix_status if s.fix_status is not None else (
+                ["ok" if h else "none" for h in s.has_fix()])
+    return FrameSeries(name, np.concatenate([s.frame for s in series]), np.concatenate([s.t for s in series]),
+                       cat("truth_xy"), cat("gps_xy"), cat("fix_xy"), status, cat("fused_offline_xy"),
+                       cat("fused_online_xy"))
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON and markdown
+# ---------------------------------------------------------------------------------------------
+def metrics_json(series: list[FrameSeries] | FrameSeries, thresholds: tuple[float, ...] = THRESHOLDS_M,
+                 extra: dict[str, object] | None = None) -> dict[str, object]:
+    """Every figure, each with its unit: per sequence, the report-style total and the pooled total."""
+    lst = [series] if isinstance(series, FrameSeries) else list(series)
+    per = [sequence_metrics(s, thresholds) for s in lst]
+    out: dict[str, object] = {"sequences": [m.to_json() for m in per]}
+    if lst:
+        rs = combine_report_style([m.table_4_1 for m in per])
+        out["total_report_style"] = {
+            "what": "unweighted mean over sequences of the per-sequence figures (the seed report's Total row)",
+            **{k: _q(v, "%" if k.startswith("improvement") else "m") for k, v in rs.items()},
+            "n_sequences": len([m for m in per if m.table_4_1.n > 0])}
+        out["total_pooled"] = sequence_metrics(pool(lst, "total"), thresholds).to_json()
+    if extra:
+        out.update(extra)
+    return out
+
+
+def _f(v: float, nd: int = 2, suffix: str = "") -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}{suffix}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out + [""]
+
+
+def report_markdown(series: list[FrameSeries] | FrameSeries, *, title: str = "skyfix report",
+                    thresholds: tuple[float, ...] = THRESHOLDS_M, notes: list[str] | None = None,
+                    extra_sections: list[str] | None = None) -> str:
+    """The readable report: fixes vs GPS (table 4.1), frame counts (4.2), recall, errors over all
+    frames, fix status. Figures in metres and percent, units in the headers."""
+    lst = [series] if isinstance(series, FrameSeries) else list(series)
+    per = [sequence_metrics(s, thresholds) for s in lst]
+    tot = sequence_metrics(pool(lst, "total"), thresholds) if len(lst) > 1 else None
+    md = [f"# {title}", ""]
+    md += [f"{len(lst)} sequence(s), {sum(m.n_frames for m in per)} frames. Errors are xy distances to the "
+           "reference in metres.", ""]
+
+    md += ["## Visual fixes against GPS (as the seed report's table 4.1)", "",
+           "Over the frames with a visual fix; improvement = (GPS error - fix error) / GPS error.", ""]
+    rows = []
+    for m in per:
+        r = m.table_4_1
+        rows.append([m.name, str(r.n), _f(r.fix_mean), _f(r.fix_median), _f(r.gps_mean), _f(r.gps_median),
+                     _f(r.improvement_mean_pct, 2, " %"), _f(r.improvement_median_pct, 2, " %")])
+    if len(per) > 1:
+        rs = combine_report_style([m.table_4_1 for m in per])
+        rows.append(["Total (mean of sets)", "", _f(rs["fix_mean"]), _f(rs["fix_median"]), _f(rs["gps_mean"]),
+                     _f(rs["gps_median"]), _f(rs["improvement_mean"], 2, " %"),
+                     _f(rs["improvement_median"], 2, " %")])
+        if tot is not None:
+            r = tot.table_4_1
+            rows.append(["Total (pooled frames)", str(r.n), _f(r.fix_mean), _f(r.fix_median), _f(r.gps_mean),
+                         _f(r.gps_median), _f(r.improvement_mean_pct, 2, " %"),
+                         _f(r.improvement_median_pct, 2, " %")])
+    md += _table(["set", "frames with fix", "fix mean [m]", "fix median [m]", "GPS mean [m]", "GPS median [m]",
+                  "improvement mean", "improvement median"], rows)
+
+    md += ["## Frame counts (as table 4.2)", ""]
+    rows = []
+    for m in per + ([tot] if tot is not None else []):
+        share = 100.0 * m.n_with_fix / m.n_frames if m.n_frames else math.nan
+        off = m.n_localised.get("fused_offline")
+        on = m.n_localised.get("fused_online")
+        rows.append([m.name, str(m.n_frames), f"{m.n_with_fix} ({_f(share, 1, ' %')})",
+                     "–" if off is None else str(off), "–" if on is None else str(on)])
+    md += _table(["set", "total frames", "frames with a visual fix", "localised (fused offline)",
+                  "localised (fused online)"], rows)
+
+    md += ["## Recall over all frames", "",
+           "Share of all frames with a reference within each distance; a frame without a fix or estimate "
+           "counts as missed.", ""]
+    rows = []
+    for m in per + ([tot] if tot is not None else []):
+        for src, r in m.recall.items():
+            rows.append([m.name, _LABELS[src], *(_f(100 * r[th], 1, " %") for th in thresholds)])
+    md += _table(["set", "source", *(f"<= {th:g} m" for th in thresholds)], rows)
+
+    md += ["## Errors over all frames with an estimate", ""]
+    rows = []
+    for m in per + ([tot] if tot is not None else []):
+        for src, e in m.errors.items():
+            rows.append([m.name, _LABELS[src], str(e.n), _f(e.mean), _f(e.median), _f(e.rmse), _f(e.p95), _f(e.max)])
+    md += _table(["set", "source", "frames", "mean [m]", "median [m]", "rmse [m]", "p95 [m]", "max [m]"], rows)
+
+    statuses = sorted({k for m in per for k in m.fix_status})
+    if statuses:
+        md += ["## Visual fix status", ""]
+        rows = [[m.name, *(str(m.fix_status.get(k, 0)) for k in statuses)] for m in per]
+        if tot is not None:
+            rows.append([tot.name, *(str(tot.fix_status.get(k, 0)) for k in statuses)])
+        md += _table(["set", *statuses], rows)
+    for sec in extra_sections or []:
+        md += [sec.rstrip(), ""]
+    if notes:
+        md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    return "\n".join(md)
+
+
+def write_report(out_dir: str | Path, series: list[FrameSeries] | FrameSeries, *, title: str = "skyfix report",
+                 extra_json: dict[str, object] | None = None, notes: list[str] | None = None,
+                 extra_sections: list[str] | None = None) -> tuple[Path, Path]:
+    """Write ``metrics.json`` and ``report.md`` into ``out_dir`` (atomically); returns both paths."""
+    out = Path(out_dir)
+    js = metrics_json(series, extra=extra_json)
+    mpath, rpath = out / "metrics.json", out / "report.md"
+    atomic_write_text(mpath, json.dumps(js, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(rpath, report_markdown(series, title=title, notes=notes, extra_sections=extra_sections))
+    return mpath, rpath
