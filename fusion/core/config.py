@@ -34,7 +34,9 @@ class CalibrationConfig(Section):
     """Roll and pitch per frame (frontend/calibration.py). ``method``: ``fixed`` (the values below,
     else sequence.yaml's camera.pitch_deg/roll_deg), ``horizon`` (a Manhattan-world fit of the
     vanishing points of line segments: road-parallel, road-transverse and vertical lines; the ground's
-    vanishing line is the horizon), ``auto`` (fixed where the config or the sequence gives the pitch,
+    vanishing line is the horizon), ``ground-flow`` (the ground plane's normal from its homography
+    between consecutive frames: SIFT matches below the horizon, ``flow_ransac_px`` MAGSAC threshold,
+    at least ``flow_min_inliers``), ``auto`` (fixed where the config or the sequence gives the pitch,
     else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
@@ -44,7 +46,7 @@ class CalibrationConfig(Section):
     against the previous frame's estimate, with the per-frame process noise ``pitch_process_deg`` and
     ``roll_process_deg`` (pitch drifts slowly, roll jitters)."""
 
-    method: Literal["fixed", "horizon", "auto"] = "auto"
+    method: Literal["fixed", "horizon", "ground-flow", "auto"] = "auto"
     pitch_deg: float | None = None
     roll_deg: float | None = None
     fixed_sigma_deg: float = Field(0.5, gt=0)
@@ -60,6 +62,9 @@ class CalibrationConfig(Section):
     smooth: bool = True
     pitch_process_deg: float = Field(0.3, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)
+    flow_features: int = Field(1500, ge=50)
+    flow_ransac_px: float = Field(1.5, gt=0)
+    flow_min_inliers: int = Field(30, ge=8)
 
     @model_validator(mode="after")
     def _pitch_range(self) -> CalibrationConfig:

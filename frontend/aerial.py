@@ -1,0 +1,224 @@
+"""Aerial windows: the part of the orthophoto that a frame's BEV can lie on, in the BEV's own layout.
+
+Frames and conventions: map coordinates are metres in the working CRS (x east, y north); headings
+are radians counter-clockwise from east. A window is a raster of ``gsd_m`` metres per pixel whose
+up (-v) direction points along the prior heading, so the BEV (whose up is the body's forward) and
+the window differ by a small rotation (the heading error) and a translation (the position error).
+``AerialWindow.georef`` maps a window pixel (pixel centres at integers) to map coordinates exactly.
+
+Everything that does not depend on the frame is computed once per orthophoto in
+:class:`AerialBase`: the orthophoto resampled to the working gsd, its grey image, its gradients
+and its validity mask. A window is then one ``warpAffine`` of those rasters.
+
+Policies (``AerialConfig.policy``):
+
+- ``prior``: one window, continuous heading, sized by the BEV's extent swept over
+  +-``sigma_k`` heading sigmas plus a margin of ``sigma_k`` position sigmas.
+- ``report``: the report's preprocessing: the aerial rotated by the multiple of 90 deg nearest
+  the GPS heading, three square windows ahead of the GPS point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from fusion.core.config import AerialConfig
+from fusion.core.raster import Orthophoto, RasterGeoref
+
+
+def _gray_f32(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return image.astype(np.float32)
+
+
+def gradients(gray: np.ndarray, blur_sigma_px: float = 1.0) -> np.ndarray:
+    """HxW float32 grey -> HxWx2 float32 (d/du, d/dv) per pixel (Sobel, after a Gaussian blur)."""
+    g = cv2.GaussianBlur(gray, (0, 0), blur_sigma_px) if blur_sigma_px > 0 else gray
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)
+    return np.dstack([gx, gy])
+
+
+@dataclass
+class AerialBase:
+    """The orthophoto resampled once to the working gsd (north-up), with its frame-independent
+    features. ``image``: HxW[x3] uint8; ``gray``: HxW float32; ``grad``: HxWx2 float32 (d/du, d/dv);
+    ``valid``: HxW bool; ``georef``: pixel <-> map. ``cache`` holds matcher features of the whole
+    orthophoto (e.g. SIFT keypoints), keyed by the matcher."""
+
+    image: np.ndarray
+    gray: np.ndarray
+    grad: np.ndarray
+    valid: np.ndarray
+    georef: RasterGeoref
+    source: str = ""
+    cache: dict[str, object] = field(default_factory=dict)
+
+    @classmethod
+    def from_orthophoto(cls, ortho: Orthophoto, gsd_m: float) -> AerialBase:
+        g = ortho.georef
+        if not g.is_north_up:
+            raise ValueError(f"{ortho.source}: the orthophoto must be north-up")
+        x0, a, _, y0, _, e = g.transform
+        s = a / gsd_m  # resize factor
+        if abs(s - 1.0) < 1e-3 and abs(-e - a) < 1e-9 * a:
+            image, valid = ortho.image, ortho.valid
+            georef = g
+        else:
+            w = max(1, int(round(g.width * s)))
+            h = max(1, int(round(g.height * -e / gsd_m)))
+            interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+            image = cv2.resize(ortho.image, (w, h), interpolation=interp)
+            valid = cv2.resize(ortho.valid.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+            # exact pixel size of the resized grid (the extent is kept)
+            georef = RasterGeoref((x0, g.width * a / w, 0.0, y0, 0.0, g.height * e / h), w, h, g.crs)
+        gray = _gray_f32(image)
+        return cls(image, gray, gradients(gray), valid, georef, ortho.source)
+
+
+@dataclass(frozen=True)
+class AerialWindow:
+    """A window of the orthophoto in the BEV's layout: up (-v) is ``heading_rad``.
+
+    ``image``: HxW[x3] uint8; ``gray``: HxW float32; ``grad``: HxWx2 float32 (d/du, d/dv in window
+    pixels); ``valid``: HxW bool; ``georef``: window pixel -> map (m); ``prior_px``: the prior position
+    (u, v); ``base_from_window``: 2x3, window pixel -> pixel of ``base``; ``heading_sweep_rad``: the
+    half-range of heading error (rad) that a matcher should search."""
+
+    image: np.ndarray
+    gray: np.ndarray
+    grad: np.ndarray
+    valid: np.ndarray
+    georef: RasterGeoref
+    heading_rad: float
+    prior_px: tuple[float, float]
+    base_from_window: np.ndarray
+    base: AerialBase | None = None
+    heading_sweep_rad: float = 0.0
+
+    @property
+    def gsd_m(self) -> float:
+        return self.georef.gsd_m
+
+    @property
+    def valid_fraction(self) -> float:
+        return float(self.valid.mean()) if self.valid.size else 0.0
+
+
+def _bev_corners_ground(size_px: tuple[int, int], origin_px: tuple[float, float], gsd_m: float) -> np.ndarray:
+    """(4, 2) ground (x forward, y left, m) of the BEV's outer corners (layout of frontend.ipm)."""
+    w, h = size_px
+    u0, v0 = origin_px
+    uv = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    return np.stack([(v0 - uv[:, 1]) * gsd_m, (u0 - uv[:, 0]) * gsd_m], axis=1)
+
+
+class AerialWindower:
+    """Cuts aerial windows around a prior. Built once per orthophoto; ``gsd_m`` is the BEV's."""
+
+    def __init__(self, cfg: AerialConfig, ortho: Orthophoto, gsd_m: float) -> None:
+        self.cfg = cfg
+        self.gsd_m = float(gsd_m)
+        self.base = AerialBase.from_orthophoto(ortho, self.gsd_m)
+
+    # --- geometry -------------------------------------------------------------------------------
+    def margin_m(self, prior_cov: np.ndarray) -> float:
+        """Half-size added to each side for the position uncertainty: sigma_k * largest sigma (m)."""
+        sig = float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(prior_cov, dtype=np.float64)).max(), 0.0)))
+        return float(np.clip(self.cfg.sigma_k * sig, self.cfg.min_margin_m, self.cfg.max_margin_m))
+
+    def heading_sweep_rad(self, heading_sigma_rad: float) -> float:
+        """Half-range of the heading search (rad): sigma_k sigmas, at most ``max_heading_search_deg``."""
+        return float(min(self.cfg.sigma_k * abs(heading_sigma_rad), np.deg2rad(self.cfg.max_heading_search_deg)))
+
+    def extent(self, prior_cov: np.ndarray, heading_sigma_rad: float, bev_size_px: tuple[int, int],
+               origin_px: tuple[float, float]) -> tuple[float, float, float, float]:
+        """(fwd_min, fwd_max, left_min, left_max) in metres about the prior, in the heading frame."""
+        corners = _bev_corners_ground(bev_size_px, origin_px, self.gsd_m)
+        sweep = self.heading_sweep_rad(heading_sigma_rad)
+        pts = [corners]
+        for a in np.linspace(-sweep, sweep, 9):
+            c, s = np.cos(a), np.sin(a)
+            pts.append(corners @ np.array([[c, s], [-s, c]]))
+        # the rotation about the camera point sweeps arcs: include the arc's extreme points
+        p = np.concatenate(pts)
+        m = self.margin_m(prior_cov)
+        return (float(p[:, 0].min() - m), float(p[:, 0].max() + m), float(p[:, 1].min() - m),
+                float(p[:, 1].max() + m))
+
+    # --- cutting --------------------------------------------------------------------------------
+    def cut_box(self, prior_xy: np.ndarray, heading_rad: float, box_m: tuple[float, float, float, float],
+                heading_sweep_rad: float = 0.0) -> AerialWindow | None:
+        """The window covering ``box_m`` = (fwd_min, fwd_max, left_min, left_max) metres about
+        ``prior_xy`` (map, m) in the frame of ``heading_rad``; None if the box misses the orthophoto."""
+        f0, f1, l0, l1 = box_m
+        g = self.gsd_m
+        w = int(np.ceil((l1 - l0) / g))
+        h = int(np.ceil((f1 - f0) / g))
+        fc, lc = 0.5 * (f0 + f1), 0.5 * (l0 + l1)
+        fwd = np.array([np.cos(heading_rad), np.sin(heading_rad)])
+        left = np.array([-fwd[1], fwd[0]])
+        centre = np.asarray(prior_xy, dtype=np.float64) + fc * fwd + lc * left
+        georef = RasterGeoref.centred(float(centre[0]), float(centre[1]), g, w, h, yaw_up_rad=float(heading_rad),
+                                      crs=self.base.georef.crs)
+        if not self._overlaps(georef):
+            return None
+        M = np.linalg.inv(self.base.georef.matrix) @ georef.matrix  # window px -> base px
+        A = M[:2].astype(np.float64)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        b = self.base
+        image = cv2.warpAffine(b.image, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        gray = cv2.warpAffine(b.gray, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        gb = cv2.warpAffine(b.grad, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px)
+        L = A[:, :2]
+        grad = np.dstack([L[0, 0] * gb[..., 0] + L[1, 0] * gb[..., 1], L[0, 1] * gb[..., 0] + L[1, 1] * gb[..., 1]])
+        valid = cv2.warpAffine(b.valid.astype(np.uint8), A, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        prior_px = georef.px_from_map(np.asarray(prior_xy, dtype=np.float64)[None])[0]
+        return AerialWindow(image, gray, grad.astype(np.float32), valid, georef, float(heading_rad),
+                            (float(prior_px[0]), float(prior_px[1])), A, b, float(heading_sweep_rad))
+
+    def _overlaps(self, georef: RasterGeoref) -> bool:
+        bx0, by0, bx1, by1 = self.base.georef.bounds
+        x0, y0, x1, y1 = georef.bounds
+        return x0 < bx1 and x1 > bx0 and y0 < by1 and y1 > by0
+
+    def contains(self, xy_m: np.ndarray) -> bool:
+        """Whether the map point lies on valid orthophoto pixels."""
+        uv = self.base.georef.px_from_map(np.asarray(xy_m, dtype=np.float64)[None])[0]
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        return 0 <= u < self.base.georef.width and 0 <= v < self.base.georef.height and bool(self.base.valid[v, u])
+
+    def windows(self, prior_xy: np.ndarray, prior_cov: np.ndarray, heading_rad: float, heading_sigma_rad: float,
+                bev_size_px: tuple[int, int], origin_px: tuple[float, float]) -> list[AerialWindow]:
+        """The windows to search for a BEV of ``bev_size_px`` = (width, height) with its camera point at
+        ``origin_px``, given the prior (map m, 2x2 cov m^2) and the heading (rad, sigma rad).
+        Empty when the prior lies outside the orthophoto or over nodata."""
+        if not self.contains(prior_xy):
+            return []
+        if self.cfg.policy == "report":
+            return self._report_windows(prior_xy, heading_rad, bev_size_px, origin_px, heading_sigma_rad)
+        box = self.extent(prior_cov, heading_sigma_rad, bev_size_px, origin_px)
+        win = self.cut_box(prior_xy, heading_rad, box, self.heading_sweep_rad(heading_sigma_rad))
+        return [] if win is None else [win]
+
+    def _report_windows(self, prior_xy: np.ndarray, heading_rad: float, bev_size_px: tuple[int, int],
+                        origin_px: tuple[float, float], heading_sigma_rad: float) -> list[AerialWindow]:
+        """The report's policy: heading snapped to the nearest multiple of 90 deg; three square windows
+        of the BEV's larger extent, ahead of the GPS point (left, centre, right)."""
+        snapped = float(np.round(heading_rad / (np.pi / 2)) * (np.pi / 2))
+        # the snapped window is off by up to 45 deg plus the heading's own uncertainty
+        sweep = min(abs(heading_rad - snapped) + self.heading_sweep_rad(heading_sigma_rad), np.pi / 2)
+        corners = _bev_corners_ground(bev_size_px, origin_px, self.gsd_m)
+        side = float(max(np.ptp(corners[:, 0]), np.ptp(corners[:, 1])))
+        out = []
+        for lc in (0.5 * side, 0.0, -0.5 * side):
+            win = self.cut_box(prior_xy, snapped, (0.0, side, lc - side / 2, lc + side / 2), sweep)
+            if win is not None:
+                out.append(win)
+        return out

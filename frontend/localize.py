@@ -1,0 +1,186 @@
+"""The per-frame visual localizer: image + prior -> an absolute fix of the camera's ground point.
+
+Stages (each timed, in ms): ``gate`` (roll gate, prior on the orthophoto), ``ipm`` (metric BEV),
+``aerial`` (window(s) around the prior), ``match`` (the configured matcher), ``register`` (robust
+fit, gates, covariance). Positions are map metres (working CRS, x east, y north); headings radians
+CCW from east; covariances m^2 in the world frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from frontend.aerial import AerialWindow, AerialWindower
+from frontend.ipm import Bev, PinholeIpm
+from frontend.matchers import DenseAlignment, Matches, make_matcher
+from frontend.registration import Registrar, Registration
+from fusion.core.camera import CameraMount
+from fusion.core.config import Config
+from fusion.core.errors import SkyfixError
+from fusion.core.raster import Orthophoto
+from fusion.core.types import AbsoluteFix, FixQuality, wrap_angle
+
+
+@dataclass
+class LocalizeResult:
+    """``status``: ``ok`` or the reason there is no fix; ``fix``: the AbsoluteFix or None;
+    ``quality``: the evidence (also inside ``fix``); ``timings_ms``: per stage; ``debug``: name -> BGR
+    uint8 image (``bev``, ``matches``, ``overlay``) when debug images were asked for."""
+
+    frame: int
+    t: float
+    status: str
+    fix: AbsoluteFix | None
+    quality: FixQuality
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    registration: Registration | None = None
+    debug: dict[str, np.ndarray] | None = None
+
+
+class FrameLocalizer:
+    """Built once per sequence: ``FrameLocalizer(cfg, camera, ortho).localize(...)``.
+
+    ``debug_images`` (attribute or the ``debug`` argument of :meth:`localize`) asks for the report's
+    figures: the BEV, the matches (sparse matchers) and the BEV overlaid on the aerial window."""
+
+    def __init__(self, cfg: Config, camera: CameraMount, ortho: Orthophoto, *, debug_images: bool = False) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.ipm = PinholeIpm(cfg.ipm, camera.intrinsics, camera.height_m)
+        self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
+        self.matcher = make_matcher(cfg.matcher)
+        self.registrar = Registrar(cfg.registration)
+        self.debug_images = debug_images
+
+    def _angles(self, attitude: Any) -> tuple[float, float, str]:
+        """(pitch_rad, roll_rad, status) from the calibration's Attitude, else the fixed mount."""
+        if attitude is not None:
+            return float(attitude.pitch_rad), float(attitude.roll_rad), str(getattr(attitude, "status", "ok"))
+        c = self.cfg.calibration
+        pitch = c.pitch_deg if c.pitch_deg is not None else self.camera.pitch_deg
+        roll = c.roll_deg if c.roll_deg is not None else self.camera.roll_deg
+        if pitch is None:
+            raise SkyfixError("localize: no attitude given and no known pitch (calibration.pitch_deg or "
+                              "sequence.yaml camera.pitch_deg)")
+        return float(np.deg2rad(pitch)), float(np.deg2rad(roll or 0.0)), "ok"
+
+    def localize(self, frame: int, t: float, image: np.ndarray, prior_xy: np.ndarray, prior_cov: np.ndarray,
+                 heading_rad: float, heading_sigma_rad: float, attitude: Any = None, *,
+                 debug: bool | None = None) -> LocalizeResult:
+        """One frame. ``image``: HxW[x3] uint8 BGR; ``prior_xy`` (2,) map m with ``prior_cov`` 2x2 m^2;
+        ``heading_rad`` CCW from east with ``heading_sigma_rad``; ``attitude``: the calibration's
+        Attitude (pitch_rad, roll_rad, status) or None for the fixed mount."""
+        want_debug = self.debug_images if debug is None else debug
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        prior_xy = np.asarray(prior_xy, dtype=np.float64).reshape(2)
+        prior_cov = np.asarray(prior_cov, dtype=np.float64).reshape(2, 2)
+
+        def done(status: str, reg: Registration | None = None, fix: AbsoluteFix | None = None,
+                 dbg: dict[str, np.ndarray] | None = None) -> LocalizeResult:
+            tm["total"] = (time.perf_counter() - t0) * 1e3
+            q = fix.quality if fix is not None else _quality(reg)
+            return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg)
+
+        # gate: attitude and the prior on the orthophoto
+        pitch, roll, att_status = self._angles(attitude)
+        max_roll = np.deg2rad(self.cfg.calibration.max_abs_roll_deg)
+        if att_status == "roll-gate" or abs(roll) > max_roll:
+            tm["gate"] = (time.perf_counter() - t0) * 1e3
+            return done("roll-gate")
+        if att_status != "ok" or not (np.isfinite(pitch) and np.isfinite(roll)):
+            tm["gate"] = (time.perf_counter() - t0) * 1e3
+            return done(att_status if att_status != "ok" else "no-attitude")
+        if not self.windower.contains(prior_xy):
+            tm["gate"] = (time.perf_counter() - t0) * 1e3
+            return done("no-aerial")
+        t1 = time.perf_counter()
+        tm["gate"] = (t1 - t0) * 1e3
+
+        # ipm
+        bev = self.ipm.project(image, pitch, roll)
+        t2 = time.perf_counter()
+        tm["ipm"] = (t2 - t1) * 1e3
+
+        # aerial windows
+        h, w = bev.valid.shape
+        wins = self.windower.windows(prior_xy, prior_cov, heading_rad, heading_sigma_rad, (w, h), bev.origin_px)
+        wins = [x for x in wins if x.valid_fraction >= self.cfg.aerial.min_valid_fraction]
+        t3 = time.perf_counter()
+        tm["aerial"] = (t3 - t2) * 1e3
+        if not wins:
+            return done("no-aerial")
+
+        # match + register every window; keep the best registration
+        tm["match"] = tm["register"] = 0.0
+        best: tuple[Registration, AerialWindow, Matches | DenseAlignment | None] | None = None
+        for win in wins:
+            ta = time.perf_counter()
+            res = self.matcher.match(bev, win)
+            tb = time.perf_counter()
+            reg = self.registrar.register(res, bev, win, prior_xy, prior_cov)
+            tc = time.perf_counter()
+            tm["match"] += (tb - ta) * 1e3
+            tm["register"] += (tc - tb) * 1e3
+            if best is None or _rank(reg) > _rank(best[0]):
+                best = (reg, win, res)
+        assert best is not None
+        reg, win, res = best
+        dbg = self._debug(bev, win, res, reg) if want_debug else None
+        if not reg.ok or reg.xy_m is None or reg.cov_m2 is None:
+            return done(reg.status, reg, dbg=dbg)
+        yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
+        q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
+        fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), reg.cov_m2, q)
+        return done("ok", reg, fix, dbg)
+
+    # --- debug figures (the report's 4.1-4.3) -------------------------------------------------------
+    def _debug(self, bev: Bev, win: AerialWindow, res: Matches | DenseAlignment | None,
+               reg: Registration) -> dict[str, np.ndarray]:
+        def bgr(img: np.ndarray) -> np.ndarray:
+            return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
+
+        out = {"bev": bgr(bev.image)}
+        wimg = bgr(win.image)
+        if isinstance(res, Matches) and len(res):
+            h = max(wimg.shape[0], bev.image.shape[0])
+            canvas = np.zeros((h, wimg.shape[1] + bev.image.shape[1], 3), np.uint8)
+            canvas[:wimg.shape[0], :wimg.shape[1]] = wimg
+            canvas[:bev.image.shape[0], wimg.shape[1]:] = bgr(bev.image)
+            inl = reg.inlier_mask if reg.inlier_mask is not None else np.zeros(len(res), bool)
+            for k, (pb, pw) in enumerate(zip(res.xy_bev_px, res.xy_window_px, strict=True)):
+                col = (0, 255, 0) if k < len(inl) and inl[k] else (0, 0, 255)
+                cv2.line(canvas, (int(pw[0]), int(pw[1])), (int(pb[0]) + wimg.shape[1], int(pb[1])), col, 1)
+            out["matches"] = canvas
+        if reg.A_window_from_bev is not None:
+            A = reg.A_window_from_bev
+            warped = cv2.warpPerspective(bgr(bev.image), A, (wimg.shape[1], wimg.shape[0]))
+            m = cv2.warpPerspective(bev.valid.astype(np.uint8), A, (wimg.shape[1], wimg.shape[0])) > 0
+            ov = wimg.copy()
+            ov[m] = (0.5 * ov[m] + 0.5 * warped[m]).astype(np.uint8)
+            cam = A @ np.array([bev.origin_px[0], bev.origin_px[1], 1.0])
+            cv2.circle(ov, (int(cam[0] / cam[2]), int(cam[1] / cam[2])), 5, (0, 0, 255), 2)
+            cv2.circle(ov, (int(win.prior_px[0]), int(win.prior_px[1])), 5, (255, 0, 0), 2)
+            out["overlay"] = ov
+        return out
+
+
+_ORDER = ("no-aerial", "few-matches", "weak-peak", "few-inliers", "low-inlier-ratio", "bad-scale",
+          "far-from-prior", "ok")
+
+
+def _rank(reg: Registration) -> tuple[int, float]:
+    r = _ORDER.index(reg.status) if reg.status in _ORDER else 0
+    s = reg.inliers if reg.inliers else (reg.score if np.isfinite(reg.score) else -1.0)
+    return r, float(s)
+
+
+def _quality(reg: Registration | None) -> FixQuality:
+    if reg is None:
+        return FixQuality()
+    return FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, reg.yaw_rad)

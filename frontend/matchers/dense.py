@@ -1,0 +1,208 @@
+"""Dense cross-view alignment: masked normalised cross-correlation of oriented-gradient images.
+
+Cross-view pairs share little texture; what they share is painted markings and curb edges. Both
+images become a two-channel *doubled-angle* gradient field ``f = (gx^2 - gy^2, 2 gx gy) / (|g|^2 + c^2)``:
+the two flanks of a thin painted line have the same doubled angle, so the field survives
+downsampling and a contrast change; ``c`` (``dense_noise_k`` median gradient magnitudes) softens
+texture noise. The BEV is rotated about its camera point over the heading uncertainty
+(``window.heading_sweep_rad``) and correlated with the window (``cv2.matchTemplate``,
+``TM_CCORR_NORMED`` with the BEV's valid mask) coarse to fine: every angle at ``1/dense_coarse_factor``
+resolution, then a small neighbourhood at full resolution with finer angles, then a parabola fit
+for sub-pixel position and angle.
+
+Evidence and covariance: the peak's NCC (``score``), the ratio of the best peak to the best peak
+more than ``dense_exclusion_m`` away (``peak_ratio``; repeated dashes alias along the road), the
+curvature of the fine surface at the peak and the spread of the coarse surface's secondary peaks
+(weighted by ``exp(-(p1 - p_i) / dense_spread_tau)``), which elongates the covariance along the
+road where dashes alias.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from frontend.aerial import gradients
+from frontend.matchers import DenseAlignment, eroded
+from fusion.core.config import MatcherConfig
+
+
+def doubled_angle(grad: np.ndarray, valid: np.ndarray, noise_k: float) -> np.ndarray:
+    """HxWx2 gradient (d/du, d/dv) -> HxWx2 float32 doubled-angle field, zero outside ``valid``."""
+    gx, gy = grad[..., 0], grad[..., 1]
+    m2 = gx * gx + gy * gy
+    sel = valid & (m2 > 0)
+    med = float(np.median(np.sqrt(m2[sel]))) if np.any(sel) else 1.0
+    c2 = (noise_k * max(med, 1e-3)) ** 2
+    f = np.dstack([gx * gx - gy * gy, 2.0 * gx * gy]) / (m2 + c2)[..., None]
+    f[~valid] = 0.0
+    return f.astype(np.float32)
+
+
+def _pad_to(a: np.ndarray, h: int, w: int) -> np.ndarray:
+    ph, pw = h - a.shape[0], w - a.shape[1]
+    if ph == 0 and pw == 0:
+        return a
+    pad = ((0, ph), (0, pw)) + ((0, 0),) * (a.ndim - 2)
+    return np.pad(a, pad)
+
+
+def _down(a: np.ndarray, f: int) -> np.ndarray:
+    if f == 1:
+        return a
+    h, w = a.shape[:2]
+    return cv2.resize(a, (w // f, h // f), interpolation=cv2.INTER_AREA)
+
+
+def _parabola(ym: float, y0: float, yp: float) -> tuple[float, float]:
+    """Vertex offset in [-0.5, 0.5] and curvature (second difference) of three samples at -1, 0, 1."""
+    d2 = ym - 2.0 * y0 + yp
+    if d2 >= 0:
+        return 0.0, d2
+    return float(np.clip(0.5 * (ym - yp) / d2, -0.5, 0.5)), d2
+
+
+class DenseMatcher:
+    """``match(bev, window) -> DenseAlignment`` (see the module docstring)."""
+
+    name = "dense"
+
+    def __init__(self, cfg: MatcherConfig) -> None:
+        self.cfg = cfg
+
+    # --- BEV rotated about its camera point ------------------------------------------------------
+    @staticmethod
+    def _canvas(bev, max_abs_phi: float, pad_to: int) -> tuple[tuple[int, int], np.ndarray]:  # noqa: ANN001
+        """One canvas (width, height) and camera point o_c for every rotation within +-max_abs_phi, so
+        that all correlation surfaces share one grid (surface cell + o_c = camera point)."""
+        h, w = bev.valid.shape
+        o = np.asarray(bev.origin_px, dtype=np.float64)
+        corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]]) - o
+        pts = []
+        for phi in np.linspace(-max_abs_phi, max_abs_phi, 2 * int(np.ceil(np.rad2deg(max_abs_phi))) + 3):
+            c, s = np.cos(phi), np.sin(phi)
+            pts.append(corners @ np.array([[c, -s], [s, c]]).T)
+        p = np.concatenate(pts)
+        lo = np.floor(p.min(axis=0) + 0.5)
+        hi = np.ceil(p.max(axis=0) - 0.5)
+        size = np.ceil((hi - lo + 1) / pad_to).astype(int) * pad_to
+        return (int(size[0]), int(size[1])), -lo
+
+    @staticmethod
+    def _rotate_field(f: np.ndarray, m: np.ndarray, o: np.ndarray, phi: float, size: tuple[int, int],
+                      o_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Turn a doubled-angle field ``f`` (HxWx2) and its mask ``m`` by ``phi`` about pixel ``o`` into a canvas
+        of ``size`` with ``o`` landing on ``o_c`` (x' = R(phi) (x - o) + o_c). An edge direction turns by
+        ``phi`` with the image, so the doubled angle turns by ``2 phi``."""
+        c, s = np.cos(phi), np.sin(phi)
+        R = np.array([[c, -s], [s, c]])
+        M = np.hstack([R, (o_c - R @ o)[:, None]])
+        fw = cv2.warpAffine(f, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        mw = cv2.warpAffine(m, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        c2, s2 = np.cos(2 * phi), np.sin(2 * phi)
+        out = np.empty_like(fw)
+        out[..., 0] = c2 * fw[..., 0] - s2 * fw[..., 1]
+        out[..., 1] = s2 * fw[..., 0] + c2 * fw[..., 1]
+        keep = mw > 0.5
+        out[~keep] = 0.0
+        return out, keep.astype(np.float32)
+
+    def match(self, bev, window) -> DenseAlignment | None:  # noqa: ANN001
+        """The BEV's pose in the window, or None when the BEV has no support (nothing valid)."""
+        cfg = self.cfg
+        F = int(cfg.dense_coarse_factor)
+        wf = doubled_angle(window.grad, eroded(window.valid, 2) > 0, cfg.dense_noise_k)
+        H, W = wf.shape[:2]
+        Hp, Wp = int(np.ceil(H / F) * F), int(np.ceil(W / F) * F)
+        wf = _pad_to(wf, Hp, Wp)
+        wf_c = _down(wf, F)
+        sweep = float(getattr(window, "heading_sweep_rad", 0.0))
+        step_c = np.deg2rad(cfg.dense_coarse_step_deg)
+        step_f = np.deg2rad(cfg.dense_fine_step_deg)
+        n_half = int(np.ceil(sweep / step_c - 1e-9))
+        angles = np.arange(-n_half, n_half + 1) * step_c
+        size, o_c = self._canvas(bev, float(np.abs(angles).max()) + step_c, F)
+        if size[0] > Wp or size[1] > Hp:
+            return None
+        # the BEV's features, once; rotations act on the field
+        gray = bev.image if bev.image.ndim == 2 else cv2.cvtColor(bev.image, cv2.COLOR_BGR2GRAY)
+        vb = eroded(bev.valid, 3) > 0
+        f0 = doubled_angle(gradients(gray.astype(np.float32)), vb, cfg.dense_noise_k)
+        m0 = vb.astype(np.float32)
+        o = np.asarray(bev.origin_px, dtype=np.float64)
+        h0, w0 = vb.shape
+        hc, wc = int(np.ceil(h0 / F) * F), int(np.ceil(w0 / F) * F)
+        f0c, m0c = _down(_pad_to(f0, hc, wc), F), _down(_pad_to(m0, hc, wc), F)
+        size_c = (size[0] // F, size[1] // F)
+        oc_bev = (o - (F - 1) / 2.0) / F
+        oc_can = (o_c - (F - 1) / 2.0) / F
+
+        # --- coarse: every angle at 1/F resolution ---------------------------------------------------
+        surfaces = []
+        for phi in angles:
+            fc, mc = self._rotate_field(f0c, m0c, oc_bev, float(phi), size_c, oc_can)
+            if mc.sum() < 16:
+                return None
+            r = cv2.matchTemplate(wf_c, fc, cv2.TM_CCORR_NORMED, mask=mc)
+            surfaces.append(np.nan_to_num(r, nan=-1.0, posinf=-1.0, neginf=-1.0))
+        S = np.stack(surfaces)
+        ia, iv, iu = np.unravel_index(int(np.argmax(S)), S.shape)
+        p1 = float(S[ia, iv, iu])
+        smax = S.max(axis=0)
+        vv, uu = np.mgrid[0:smax.shape[0], 0:smax.shape[1]]
+        excl = cfg.dense_exclusion_m / (window.gsd_m * F)
+        far = (vv - iv) ** 2 + (uu - iu) ** 2 > excl**2
+        # secondary peaks: local maxima of the angle-max surface outside the exclusion disc
+        loc = (smax >= cv2.dilate(smax, np.ones((3, 3), np.uint8))) & far
+        p2 = float(smax[loc].max()) if np.any(loc) else -1.0
+        peak_ratio = p1 / p2 if p2 > 1e-6 else np.inf
+        w = np.exp(-(p1 - smax[loc]) / cfg.dense_spread_tau)
+        d = np.stack([uu[loc] - iu, vv[loc] - iv], axis=1) * F
+        cov_spread = (d.T * w) @ d / (1.0 + w.sum()) if len(w) else np.zeros((2, 2))
+        phi_c = float(angles[ia])
+        if 0 < ia < len(angles) - 1:
+            phi_c += _parabola(S[ia - 1, iv, iu], S[ia, iv, iu], S[ia + 1, iv, iu])[0] * step_c
+
+        # --- fine: three angles about the coarse angle, a small neighbourhood at full resolution --------
+        rad = 2 * F
+        tl = np.array([iu * F, iv * F])  # the coarse peak as the template's top-left, full resolution
+        u0, v0 = max(tl[0] - rad, 0), max(tl[1] - rad, 0)
+        u1, v1 = min(tl[0] + rad + size[0], Wp), min(tl[1] + rad + size[1], Hp)
+        crop = wf[v0:v1, u0:u1]
+        energy = np.ascontiguousarray((crop * crop).sum(axis=2))
+        fine_angles = phi_c + np.array([-1.0, 0.0, 1.0]) * step_f
+        best: tuple = (-np.inf, 0, None, 0)
+        per_angle = []
+        for k, phi in enumerate(fine_angles):
+            f, m = self._rotate_field(f0, m0, o, float(phi), size, o_c)
+            num = cv2.matchTemplate(crop, f, cv2.TM_CCORR)
+            den = np.sqrt(np.maximum(cv2.matchTemplate(energy, m, cv2.TM_CCORR), 1e-12)) * float(np.linalg.norm(f))
+            r = num / np.maximum(den, 1e-12)
+            jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
+            per_angle.append(float(r[jv, ju]))
+            if r[jv, ju] > best[0]:
+                best = (float(r[jv, ju]), k, r, int(m.sum()))
+        score, k, r, n_support = best
+        jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
+        du = dv = 0.0
+        huu = hvv = huv = 0.0
+        if 0 < ju < r.shape[1] - 1:
+            du, huu = _parabola(r[jv, ju - 1], r[jv, ju], r[jv, ju + 1])
+        if 0 < jv < r.shape[0] - 1:
+            dv, hvv = _parabola(r[jv - 1, ju], r[jv, ju], r[jv + 1, ju])
+        if 0 < ju < r.shape[1] - 1 and 0 < jv < r.shape[0] - 1:
+            huv = 0.25 * (r[jv + 1, ju + 1] - r[jv + 1, ju - 1] - r[jv - 1, ju + 1] + r[jv - 1, ju - 1])
+        cam = np.array([u0 + ju + du, v0 + jv + dv]) + o_c
+        dphi, hphi = _parabola(per_angle[0], per_angle[1], per_angle[2])
+        phi = float(fine_angles[1] + dphi * step_f) if k == 1 else float(fine_angles[k])
+        # --- covariance: curvature at the peak (information ~ -H * N_eff * snr) + aliasing spread ---
+        Hs = -np.array([[huu, huv], [huv, hvv]])
+        snr = max(score, 1e-3) / max(1.0 - score, 1e-3)
+        n_eff = max(n_support / 9.0, 1.0)  # ~3x3 px correlation cells after the gradient blur
+        ev, evec = np.linalg.eigh(Hs)
+        ev = np.maximum(ev, 1e-4)  # a flat direction -> a large but finite variance
+        cov_curv = (evec / ev) @ evec.T / (n_eff * snr) * cfg.dense_cov_scale
+        cov = cov_curv + cov_spread
+        sig_phi = float(step_f / np.sqrt(max(-hphi, 1e-6) * n_eff * snr)) if hphi < 0 else float(step_c)
+        return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov, sig_phi, score, float(peak_ratio),
+                              (float(bev.origin_px[0]), float(bev.origin_px[1])), n_support, S)
