@@ -123,3 +123,77 @@ def test_shape_errors_are_clear() -> None:
     with pytest.raises(ValueError, match="gps_xy must be"):
         FrameSeries("x", [0, 1], [0.0, 1.0], gps_xy=np.zeros((3, 2)))
     assert math.isnan(FixVsGps(0, 1.0, 1.0, 0.0, 0.0).improvement_mean_pct)
+
+
+# ---------------------------------------------------------------------------------------------
+# plots (fusion.plots): each renders a valid, non-blank PNG
+# ---------------------------------------------------------------------------------------------
+def _png(path: Path) -> np.ndarray:
+    import cv2
+
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape[0] > 100 and img.shape[1] > 100
+    # not blank: many distinct colours and real contrast
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20 and img.std() > 10
+    return img
+
+
+def _quadrant_ortho(cx: float, cy: float):
+    """An orthophoto (0.5 m/px) around (cx, cy): NW red, NE green, SW blue, SE grey (BGR)."""
+    from fusion.core.raster import Orthophoto, RasterGeoref
+
+    w = h = 400
+    img = np.empty((h, w, 3), np.uint8)
+    img[: h // 2, : w // 2] = (0, 0, 255)
+    img[: h // 2, w // 2:] = (0, 255, 0)
+    img[h // 2:, : w // 2] = (255, 0, 0)
+    img[h // 2:, w // 2:] = (128, 128, 128)
+    geo = RasterGeoref.north_up(cx - 100.0, cy + 100.0, 0.5, w, h, "EPSG:32632")
+    return Orthophoto(img, geo, np.ones((h, w), bool), "quadrants")
+
+
+def test_plots_render_valid_pngs(tmp_path: Path) -> None:
+    from fusion.plots import write_plots
+
+    s = _series("set1", 40, 1)
+    s.fused_offline_sigma_xy = np.full((40, 2), 0.3)
+    # write_plots draws each of plot_trajectories, plot_errors, plot_sigma and plot_fix_status once
+    paths = write_plots(tmp_path / "all", s)
+    assert {p.name for p in paths} == {"trajectories.png", "errors.png", "sigma_fused_offline.png", "fix_status.png"}
+    for p in paths:
+        _png(p)
+
+
+def test_trajectory_plot_places_the_orthophoto_by_its_georeference(tmp_path: Path) -> None:
+    from fusion.plots import plot_trajectories
+
+    cx, cy = 690000.0, 5335000.0
+    n = 30
+    # a track crossing the orthophoto's centre from south-west to north-east
+    truth = np.column_stack([cx - 30 + np.arange(n) * 2.0, cy - 30 + np.arange(n) * 2.0])
+    s = FrameSeries("q", np.arange(n), np.arange(n) * 1.0, truth, truth + 1.0)
+    img = _png(plot_trajectories(s, tmp_path / "t.png", _quadrant_ortho(cx, cy), margin_m=10))
+
+    def centroid(bgr: tuple[int, int, int]) -> np.ndarray:
+        m = np.all(np.abs(img.astype(int) - bgr) < 8, axis=2)
+        assert m.sum() > 500, bgr
+        return np.argwhere(m).mean(axis=0)  # (row, col)
+
+    red, green, blue = centroid((0, 0, 255)), centroid((0, 255, 0)), centroid((255, 0, 0))
+    assert red[1] < green[1] - 50  # west is left
+    assert red[0] < blue[0] - 50  # north is up
+    # without the orthophoto none of its colours appear
+    plain = _png(plot_trajectories(s, tmp_path / "p.png"))
+    assert np.count_nonzero(np.all(np.abs(plain.astype(int) - (0, 255, 0)) < 8, axis=2)) == 0
+
+
+def test_plots_refuse_what_they_cannot_draw(tmp_path: Path) -> None:
+    from fusion.plots import plot_errors, plot_sigma
+
+    s = FrameSeries("x", [0, 1], [0.0, 1.0], gps_xy=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="no reference"):
+        plot_errors(s, tmp_path / "e.png")
+    with pytest.raises(ValueError, match="sigmas"):
+        plot_sigma(s, tmp_path / "s.png")
