@@ -1,0 +1,129 @@
+"""Camera odometry (BEV rigid fit, monocular VO) on rendered views of a textured ground plane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from odo_synth import arc_trajectory, default_camera, make_ground, relative, render
+
+from frontend.odometry import ODOMETRY, FallbackOdometry, NoOdometry, make_odometry
+from frontend.odometry.bev import BevOdometry
+from frontend.odometry.common import OdometryFrame, OdometryResult, fail, integrate
+from frontend.odometry.vo import MonoVo
+from fusion.core.config import IpmConfig, OdometryConfig
+
+
+@pytest.fixture(scope="module")
+def ground():
+    return make_ground(np.random.default_rng(7), size_m=100.0, res_m=0.05)
+
+
+def _run(odo, ground, poses, pitch, roll, dt=0.25):
+    cam = default_camera()
+    out = []
+    for k, p in enumerate(poses):
+        img = render(ground, cam, *p, pitch[k], roll[k])
+        r = odo.push(OdometryFrame(k, dt * k, index=k, image=img, pitch_rad=pitch[k], roll_rad=roll[k]))
+        if r is not None:
+            out.append(r)
+    return out
+
+
+def test_bev_odometry_drift_below_half_percent_with_varying_attitude(ground):
+    rng = np.random.default_rng(11)
+    poses = arc_trajectory(12, 2.0, 2.0, wiggle=1.5, rng=rng) + [-20.0, -10.0, 0.3]
+    pitch = np.deg2rad(8.0 + rng.normal(0, 1.0, len(poses)))
+    roll = np.deg2rad(rng.normal(0, 1.0, len(poses)))
+    res = _run(BevOdometry(OdometryConfig(), default_camera(), IpmConfig()), ground, poses, pitch, roll)
+    assert len(res) == len(poses) - 1 and all(r.ok for r in res)
+    errs = []
+    for k, r in enumerate(res, start=1):
+        tx, ty, tyaw = relative(poses[k - 1], poses[k])
+        errs.append((r.delta.dx - tx, r.delta.dy - ty, r.delta.dyaw - tyaw))
+        # the covariance (fit + floor) covers the error
+        sig = np.sqrt(np.diag(r.delta.cov))
+        assert np.all(np.abs(errs[-1]) < 4 * sig)
+        assert (r.frame_i, r.frame_j) == (k - 1, k) and r.delta.source == "bev"
+    errs = np.array(errs)
+    assert np.abs(errs[:, :2]).max() < 0.03  # m per 2 m step
+    assert np.rad2deg(np.abs(errs[:, 2]).max()) < 0.15
+    track = integrate([r.delta for r in res], *poses[0])
+    dist = 2.0 * (len(poses) - 1)
+    assert np.hypot(*(track[-1, :2] - poses[-1, :2])) < 0.005 * dist
+
+
+def test_bev_rotation_in_place_is_about_the_ground_point(ground):
+    """A pure turn on the spot: a wrong rotation centre would show up as a translation."""
+    poses = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.deg2rad(6.0)], [0.0, 0.0, np.deg2rad(-4.0)]])
+    pitch, roll = np.full(3, np.deg2rad(9.0)), np.zeros(3)
+    res = _run(BevOdometry(OdometryConfig(), default_camera(), IpmConfig()), ground, poses, pitch, roll)
+    assert [r.status for r in res] == ["ok", "ok"]
+    assert np.hypot(res[0].delta.dx, res[0].delta.dy) < 0.02
+    assert np.rad2deg(res[0].delta.dyaw) == pytest.approx(6.0, abs=0.1)
+    assert np.rad2deg(res[1].delta.dyaw) == pytest.approx(-10.0, abs=0.1)
+
+
+def test_vo_drift_below_two_percent(ground):
+    rng = np.random.default_rng(5)
+    poses = arc_trajectory(10, 2.0, 1.5, wiggle=1.0, rng=rng) + [-15.0, 5.0, -0.4]
+    pitch = np.deg2rad(8.0 + rng.normal(0, 0.5, len(poses)))
+    roll = np.deg2rad(rng.normal(0, 0.5, len(poses)))
+    res = _run(MonoVo(OdometryConfig(), default_camera()), ground, poses, pitch, roll)
+    assert all(r.ok for r in res) and len(res) == len(poses) - 1
+    for k, r in enumerate(res, start=1):
+        tx, ty, tyaw = relative(poses[k - 1], poses[k])
+        assert np.hypot(r.delta.dx - tx, r.delta.dy - ty) < 0.15  # scale from the height: within 7.5 %
+        assert abs(np.rad2deg(r.delta.dyaw - tyaw)) < 0.5
+    track = integrate([r.delta for r in res], *poses[0])
+    assert np.hypot(*(track[-1, :2] - poses[-1, :2])) < 0.02 * 2.0 * (len(poses) - 1)
+
+
+def test_featureless_and_missing_images_give_reasons():
+    cam = default_camera()
+    flat = np.full((cam.intrinsics.height, cam.intrinsics.width, 3), 128, np.uint8)
+    for odo in (BevOdometry(OdometryConfig(), cam), MonoVo(OdometryConfig(), cam)):
+        assert odo.push(OdometryFrame(0, 0.0, image=flat)) is None
+        r = odo.push(OdometryFrame(1, 0.1, image=flat))
+        assert not r.ok and r.delta is None and r.status in ("few-features", "few-matches")
+        r = odo.push(OdometryFrame(2, 0.2, image=None))
+        assert r.status == "no-image" and (r.frame_i, r.frame_j) == (1, 2)
+
+
+class _Failing:
+    name = "stub"
+
+    def __init__(self) -> None:
+        self.prev = None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def push(self, frame: OdometryFrame) -> OdometryResult | None:
+        prev, self.prev = self.prev, frame.frame
+        return None if prev is None else fail(prev, frame.frame, "few-inliers")
+
+
+def test_fallback_uses_vo_where_the_primary_fails(ground):
+    cam = default_camera()
+    odo = FallbackOdometry(_Failing(), MonoVo(OdometryConfig(), cam))
+    poses = arc_trajectory(3, 2.0, 1.0)
+    res = _run(odo, ground, poses, np.full(3, np.deg2rad(8.0)), np.zeros(3))
+    assert all(r.ok and r.delta.source == "vo" for r in res)
+    tx, _, _ = relative(poses[0], poses[1])
+    assert res[0].delta.dx == pytest.approx(tx, abs=0.15)
+
+
+def test_registry_and_factory():
+    cam = default_camera()
+    assert set(ODOMETRY) == {"bev", "vo", "kiss-icp", "external"}
+    assert isinstance(make_odometry(OdometryConfig(source="bev"), cam), BevOdometry)
+    assert isinstance(make_odometry(OdometryConfig(source="vo"), cam), MonoVo)
+    auto = make_odometry(OdometryConfig(source="auto"), cam, ipm_cfg=IpmConfig(), has_lidar=False)
+    assert isinstance(auto, FallbackOdometry)
+    none = make_odometry(OdometryConfig(source="none"), cam)
+    assert isinstance(none, NoOdometry)
+    assert none.push(OdometryFrame(0, 0.0)) is None and none.push(OdometryFrame(1, 1.0)).status == "disabled"
+    cfg = OdometryConfig()
+    object.__setattr__(cfg, "source", "warp-drive")  # bypass validation to reach the factory's own check
+    with pytest.raises(ValueError, match="bev, external, kiss-icp, vo"):
+        make_odometry(cfg, cam)
