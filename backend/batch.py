@@ -1,0 +1,300 @@
+"""Offline smoothing: the whole trajectory at once, batch Levenberg-Marquardt in gtsam.
+
+Stages (each starts from the previous solution):
+
+1. Huber on the visual fixes (convex: it converges from a GPS-level start even when the fixes are
+   20 sigma away from it) and ``backend.gps_kernel`` on GPS.
+2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling.
+3. With ``refit_inliers``: the fixes whose residual is within ``fix_gate_sigma`` (Mahalanobis, their
+   own covariance) enter Gaussian, the others are dropped; LM once more, and the marginal covariances
+   come from this graph, so they are not inflated by the down-weighting of good fixes.
+
+Initial values: odometry dead reckoning per connected stretch, placed and rotated onto the GPS (interpolated
+to the frame times) and the fixes by a robust weighted 2-D Procrustes fit (closed form, so a wrong first
+heading cannot trap the solver); stretches without absolute data are chained to their neighbour.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from backend import factors as fx
+from backend.graph import FixSpec, GraphBuilder
+from fusion.core.config import BackendConfig
+from fusion.core.errors import InputError
+from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
+
+
+def check_frames(frame_ids: np.ndarray, frame_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (ids int64 (N,), times float64 (N,)): same length, finite, times strictly increasing."""
+    ids = np.asarray(frame_ids)
+    t = np.asarray(frame_t, dtype=np.float64)
+    if ids.ndim != 1 or t.ndim != 1 or ids.shape != t.shape:
+        raise InputError(None, f"frame_ids {ids.shape} and frame_t {t.shape} must be 1-D of one length",
+                         field="frame_t")
+    if ids.size == 0:
+        raise InputError(None, "no frames", field="frame_ids")
+    if not np.all(np.isfinite(t)):
+        raise InputError(None, f"frame_t has non-finite entries at {np.flatnonzero(~np.isfinite(t))[:5]}",
+                         field="frame_t")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        raise InputError(None, f"frame_t must increase strictly; frame {ids[bad[0] + 1]} at {t[bad[0] + 1]!r} s "
+                         f"follows {t[bad[0]]!r} s", field="frame_t")
+    if np.unique(ids).size != ids.size:
+        raise InputError(None, "frame_ids are not unique", field="frame_ids")
+    return ids.astype(np.int64), t
+
+
+def split_odometry(ids: np.ndarray, odometry: list[OdometryDelta]
+                   ) -> tuple[list[OdometryDelta | None], list[OdometryDelta]]:
+    """(per frame index i: the odometry from frame i-1 to i or None, the records between other pairs)."""
+    index = {int(f): i for i, f in enumerate(ids)}
+    chain: list[OdometryDelta | None] = [None] * len(ids)
+    extra: list[OdometryDelta] = []
+    for o in odometry:
+        for name, fid in (("frame_i", o.frame_i), ("frame_j", o.frame_j)):
+            if fid not in index:
+                raise InputError(None, f"odometry {o.frame_i}->{o.frame_j}: frame {fid} is not among the frames",
+                                 field=name)
+        i, j = index[o.frame_i], index[o.frame_j]
+        if j == i + 1 and chain[j] is None:
+            chain[j] = o
+        else:
+            extra.append(o)
+    return chain, extra
+
+
+def _procrustes(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
+    """Rotation angle and translation minimising sum w |R p + t - q|^2 (2-D, no scale)."""
+    wn = w / w.sum()
+    pc, qc = wn @ p, wn @ q
+    a, b = p - pc, q - qc
+    h00 = np.sum(wn * a[:, 0] * b[:, 0]) + np.sum(wn * a[:, 1] * b[:, 1])
+    h01 = np.sum(wn * a[:, 0] * b[:, 1]) - np.sum(wn * a[:, 1] * b[:, 0])
+    th = math.atan2(h01, h00)
+    R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    return th, qc - R @ pc
+
+
+def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None], gps: list[GpsFix],
+                  fixes: list[AbsoluteFix], origin: np.ndarray, no_odo_sigma_m: float) -> list[gtsam.Pose2]:
+    """Initial Pose2 per frame (local frame = world - origin): dead reckoning per connected stretch, fitted
+    onto the absolute data (module docstring)."""
+    n = len(ids)
+    # absolute anchors per frame: GPS interpolated in time (only across gaps <= 3 s) and visual fixes
+    anchor_xy: list[list[np.ndarray]] = [[] for _ in range(n)]
+    anchor_s: list[list[float]] = [[] for _ in range(n)]
+    if gps:
+        gt = np.array([g.t for g in gps])
+        order = np.argsort(gt, kind="stable")
+        gt = gt[order]
+        gz = np.array([[gps[i].x - origin[0], gps[i].y - origin[1]] for i in order])
+        gs = np.array([gps[i].sigma_m for i in order])
+        k = np.searchsorted(gt, t)
+        for i in range(n):
+            lo, hi = k[i] - 1, k[i]
+            if 0 <= lo and hi < gt.size and gt[hi] - gt[lo] <= 3.0:
+                a = (t[i] - gt[lo]) / max(gt[hi] - gt[lo], 1e-9)
+                anchor_xy[i].append((1 - a) * gz[lo] + a * gz[hi])
+                anchor_s[i].append(float(max(gs[lo], gs[hi])))
+            else:
+                for j in (lo, hi):
+                    if 0 <= j < gt.size and abs(gt[j] - t[i]) <= 0.5:
+                        anchor_xy[i].append(gz[j])
+                        anchor_s[i].append(float(gs[j]))
+    index = {int(f): i for i, f in enumerate(ids)}
+    for f in fixes:
+        i = index.get(int(f.frame))
+        if i is not None:
+            anchor_xy[i].append(np.array([f.x - origin[0], f.y - origin[1]]))
+            anchor_s[i].append(float(np.sqrt(max(np.linalg.eigvalsh(f.cov).max(), 1e-6))))
+    # dead reckoning per stretch
+    stretches: list[list[int]] = []
+    dr: list[gtsam.Pose2] = []
+    for i in range(n):
+        o = chain[i]
+        if i == 0 or o is None:
+            stretches.append([i])
+            dr.append(gtsam.Pose2())
+        else:
+            stretches[-1].append(i)
+            dr.append(dr[-1].compose(fx.odometry_pose(o)))
+    out: list[gtsam.Pose2 | None] = [None] * n
+    placed: list[tuple[float, np.ndarray] | None] = []
+    for idx in stretches:
+        p, q, s = [], [], []
+        for i in idx:
+            for a, sg in zip(anchor_xy[i], anchor_s[i], strict=True):
+                p.append([dr[i].x(), dr[i].y()])
+                q.append(a)
+                s.append(sg)
+        if not p:
+            placed.append(None)
+            continue
+        P, Q, S = np.array(p), np.array(q), np.array(s)
+        extent = float(np.ptp(P, axis=0).max()) if len(P) > 1 else 0.0
+        w0 = 1.0 / S**2
+        w = w0.copy()
+        if extent > max(3.0, 0.5 * float(np.median(S))):
+            for _ in range(8):  # IRLS with Huber weights (k = 2 sigma) against wrong fixes and bursts
+                th, tr = _procrustes(P, Q, w)
+                R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+                r = np.linalg.norm(P @ R.T + tr - Q, axis=1) / S
+                w = w0 * np.minimum(1.0, 2.0 / np.maximum(r, 1e-9))
+        else:  # too short to see a heading: keep 0, place by a robust centre
+            th = 0.0
+            tr = np.median(Q - P, axis=0) if len(Q) > 2 else (w0 @ (Q - P)) / w0.sum()
+        placed.append((th, tr))
+    # stretches without anchors follow their previous (or next) neighbour through the zero-motion prior
+    for si, idx in enumerate(stretches):
+        if placed[si] is None:
+            continue
+        th, tr = placed[si]
+        c, s_ = math.cos(th), math.sin(th)
+        for i in idx:
+            x, y = dr[i].x(), dr[i].y()
+            out[i] = gtsam.Pose2(c * x - s_ * y + tr[0], s_ * x + c * y + tr[1], float(wrap_angle(dr[i].theta() + th)))
+    for _ in range(2):  # forward then backward fill
+        rng_ = range(len(stretches)) if _ == 0 else range(len(stretches) - 1, -1, -1)
+        for si in rng_:
+            idx = stretches[si]
+            if out[idx[0]] is not None:
+                continue
+            ref = None
+            if _ == 0 and idx[0] > 0 and out[idx[0] - 1] is not None:
+                ref, at = out[idx[0] - 1], idx[0]
+            elif _ == 1 and idx[-1] + 1 < n and out[idx[-1] + 1] is not None:
+                ref, at = out[idx[-1] + 1], idx[-1]
+            if ref is None:
+                continue
+            base = dr[at]  # align dr[at] onto ref
+            T = ref.compose(base.inverse())
+            for i in idx:
+                out[i] = T.compose(dr[i])
+    return [o if o is not None else dr[i] for i, o in enumerate(out)]
+
+
+@dataclass
+class SolveReport:
+    """What the last solve did: iterations per stage, fixes kept, time (s)."""
+
+    iterations: list[int] = field(default_factory=list)
+    errors: list[float] = field(default_factory=list)
+    n_fixes: int = 0
+    n_fix_inliers: int = 0
+    n_gps_used: int = 0
+    n_gps_skipped: int = 0
+    time_s: dict[str, float] = field(default_factory=dict)
+
+
+class BatchSmoother:
+    """Offline smoother: ``build(...)`` the graph, then ``optimize()`` -> one Estimate per frame."""
+
+    def __init__(self, cfg: BackendConfig | None = None) -> None:
+        self.cfg = cfg or BackendConfig()
+        self.builder: GraphBuilder | None = None
+        self.report = SolveReport()
+        self.graph: gtsam.NonlinearFactorGraph | None = None
+        self.result: gtsam.Values | None = None
+        self.fix_outlier_slots: set[int] = set()
+
+    def build(self, frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
+              odometry: list[OdometryDelta], origin_xy: np.ndarray | None = None) -> GraphBuilder:
+        """Validate the inputs, compute initial values and record every factor. Returns the builder.
+        ``origin_xy``: the local frame's origin (default: the first GPS fix or visual fix, rounded)."""
+        t0 = time.perf_counter()
+        ids, t = check_frames(frame_ids, frame_t)
+        chain, extra = split_odometry(ids, odometry)
+        gps_sorted = sorted(gps, key=lambda g: g.t)
+        first = gps_sorted[0].xy if gps_sorted else (fixes[0].xy if fixes else np.zeros(2))
+        origin = np.round(np.asarray(first if origin_xy is None else origin_xy, dtype=np.float64))
+        poses = initial_poses(ids, t, chain, gps_sorted, fixes, origin, self.cfg.no_odometry_sigma_m)
+        b = GraphBuilder(self.cfg, origin)
+        for i in range(len(ids)):
+            b.add_frame(int(ids[i]), float(t[i]), chain[i], poses[i])
+        for o in extra:
+            b.add_extra_odometry(o)
+        for g in gps_sorted:
+            b.add_gps(g)
+        for f in fixes:
+            b.add_fix(f)
+        self.builder = b
+        self.report = SolveReport(n_fixes=len(fixes), n_gps_used=len(b.gps_slots), n_gps_skipped=b.n_gps_skipped)
+        self.report.time_s["build"] = time.perf_counter() - t0
+        return b
+
+    def initial_values(self) -> gtsam.Values:
+        """The initial guess (local frame; keys from backend.factors)."""
+        if self.builder is None:
+            raise RuntimeError("call build() first")
+        return self.builder.initial_values()
+
+    def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values) -> gtsam.Values:
+        p = gtsam.LevenbergMarquardtParams()
+        p.setMaxIterations(self.cfg.max_iterations)
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, init, p)
+        res = opt.optimize()
+        self.report.iterations.append(int(opt.iterations()))
+        self.report.errors.append(float(graph.error(res)))
+        return res
+
+    def optimize(self, initial: gtsam.Values | None = None, covariances: bool = True) -> list[Estimate]:
+        """Run the stages (module docstring) from ``initial`` (default: the built initial values).
+        Returns one Estimate per frame in frame order, covariance rotated into the world frame
+        (identity-scaled placeholder where ``covariances`` is False)."""
+        b = self.builder
+        if b is None:
+            raise RuntimeError("call build() first")
+        cfg = self.cfg
+        values = initial if initial is not None else b.initial_values()
+        tt = time.perf_counter()
+        g = b.graph("huber", cfg.gps_kernel)
+        values = self._lm(g, values)
+        if cfg.fix_kernel != "huber" and b.fix_slots:
+            g = b.graph(cfg.fix_kernel, cfg.gps_kernel)
+            values = self._lm(g, values)
+        n_in = len(b.fix_slots)
+        out: set[int] = set()
+        if cfg.refit_inliers and b.fix_slots:
+            for slot in b.fix_slots:
+                spec = b.specs[slot]
+                assert isinstance(spec, FixSpec)
+                if spec.mahalanobis(values.atPose2(spec.key)) > cfg.fix_gate_sigma:
+                    out.add(slot)
+            n_in = len(b.fix_slots) - len(out)
+            g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
+            values = self._lm(g, values)
+        self.report.n_fix_inliers = n_in
+        self.fix_outlier_slots = out if cfg.refit_inliers and b.fix_slots else set()
+        self.report.time_s["optimize"] = time.perf_counter() - tt
+        self.graph, self.result = g, values
+        tc = time.perf_counter()
+        marg = gtsam.Marginals(g, values) if covariances else None
+        est = []
+        for i, (fid, t) in enumerate(zip(b.frame_ids, b.frame_t, strict=True)):
+            key = fx.frame_key(i)
+            pose = values.atPose2(key)
+            cov = fx.world_covariance(pose, marg.marginalCovariance(key)) if marg is not None else np.eye(3)
+            est.append(Estimate(frame=int(fid), t=float(t), x=pose.x() + b.origin[0], y=pose.y() + b.origin[1],
+                                yaw=float(wrap_angle(pose.theta())), cov=cov))
+        self.report.time_s["covariance"] = time.perf_counter() - tc
+        return est
+
+
+def smooth(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
+           odometry: list[OdometryDelta], cfg: BackendConfig | None = None) -> list[Estimate]:
+    """Offline smoothing of a whole trajectory (batch LM; see the module docstring).
+
+    ``frame_ids`` (N,) int, ``frame_t`` (N,) s, strictly increasing; GPS and visual fixes in the working CRS
+    (m); odometry in the body frame of its first frame. Returns one :class:`Estimate` per frame, in frame
+    order, position in the working CRS (m), yaw (rad, CCW from east), covariance 3x3 (x, y, yaw) in the
+    world frame. Raises InputError naming the field for inconsistent input."""
+    s = BatchSmoother(cfg)
+    s.build(frame_ids, frame_t, gps, fixes, odometry)
+    return s.optimize()

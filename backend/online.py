@@ -1,0 +1,299 @@
+"""Causal estimation, frame by frame: iSAM2 (or gtsam's IncrementalFixedLagSmoother) over the same graph
+as the batch smoother (backend.graph), and the driver :func:`filter_online` for both online estimators.
+
+Per frame (:meth:`OnlineSmoother.add_frame`): the frame's node and its odometry (or the weak motion prior)
+and every buffered GPS fix up to the frame's time enter in one update; then the buffered visual fixes of
+frames already in the graph are gated against the current estimate (Mahalanobis innovation with the
+current marginal covariance plus the fix's own, ``online.fix_gate_sigma``) and the accepted ones enter
+with a Huber kernel in a second update. A redescending kernel is not used online: from a GPS-level
+linearisation point a correct fix can sit 20 sigma away and a Cauchy kernel would ignore it.
+
+Heading bootstrap: the first frame's heading is unknown (a weak prior around 0). Until the dead-reckoned
+path is longer than ``BOOTSTRAP_PATH_M``, each update re-initialises the whole (short) history with the
+batch initialiser (closed-form Procrustes fit of the dead reckoning onto the absolute data seen so far)
+and restarts the incremental solver from it, so a wrong start heading cannot trap iSAM2. Causal: only
+measurements already received are used.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import gtsam
+import numpy as np
+
+from backend import factors as fx
+from backend.batch import BatchSmoother, check_frames, split_odometry
+from backend.graph import GraphBuilder
+from fusion.core.config import BackendConfig, OnlineConfig
+from fusion.core.errors import SkyfixError
+from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
+
+#: dead-reckoned path length (m) after which the start heading is trusted to the incremental solver
+BOOTSTRAP_PATH_M = 30.0
+#: ... or after this many frames (a stationary vehicle), so the bootstrap's cost stays bounded
+BOOTSTRAP_MAX_FRAMES = 60
+
+
+class OnlineSmoother:
+    """Incremental smoother for a live system: feed ``add_gps``/``add_fix`` as measurements arrive and
+    ``add_frame`` per camera frame; each ``add_frame`` returns the causal estimate of that frame.
+
+    Positions in the working CRS (m); ``origin_xy`` (any point near the trajectory) keeps gtsam's numbers
+    small; None takes the first GPS or visual fix seen."""
+
+    def __init__(self, cfg: BackendConfig | None = None, online: OnlineConfig | None = None,
+                 origin_xy: np.ndarray | tuple[float, float] | None = None) -> None:
+        self.cfg = cfg or BackendConfig()
+        self.online = online or OnlineConfig()
+        self._origin = None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
+        self.builder: GraphBuilder | None = None
+        self._pending_gps: list[GpsFix] = []
+        self._pending_fixes: list[AbsoluteFix] = []
+        self._all_gps: list[GpsFix] = []
+        self._all_fixes: list[AbsoluteFix] = []  # accepted fixes (for the bootstrap)
+        self._odometry: list[OdometryDelta | None] = []
+        self._slot_index: dict[int, int] = {}
+        self._path_m = 0.0
+        self._bootstrapping = True
+        self.n_fixes_rejected = 0
+        self._solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother | None = None
+        self._new_solver()
+
+    # -- inputs --------------------------------------------------------------------------------------
+
+    def add_gps(self, fix: GpsFix) -> None:
+        """Buffer a GPS fix; it enters with the first frame at or after its time."""
+        if self._origin is None:
+            self._origin = np.round(fix.xy)
+        self._pending_gps.append(fix)
+
+    def add_fix(self, fix: AbsoluteFix) -> None:
+        """Buffer a visual fix; it is gated and enters once its frame is in the graph (at the next frame
+        update, or at once when :meth:`flush_fixes` is called)."""
+        if self._origin is None:
+            self._origin = np.round(fix.xy)
+        self._pending_fixes.append(fix)
+
+    def add_frame(self, frame: int, t: float, odometry: OdometryDelta | None) -> Estimate:
+        """Add a frame at time ``t`` (s) with the odometry from the previous frame (None: no odometry);
+        returns its estimate given everything received so far (world frame, covariance 3x3 x, y, yaw)."""
+        if self.builder is None:
+            self.builder = GraphBuilder(self.cfg, self._origin if self._origin is not None else np.zeros(2))
+        b = self.builder
+        guess = None
+        if b.n_frames == 0:
+            xy = self._first_position(t, frame)
+            guess = gtsam.Pose2(float(xy[0]), float(xy[1]), 0.0)
+        b.add_frame(frame, t, odometry, guess)
+        self._odometry.append(odometry)
+        if odometry is not None:
+            self._path_m += math.hypot(odometry.dx, odometry.dy)
+        keep = []
+        for g in sorted(self._pending_gps, key=lambda g: g.t):
+            if g.t <= t + self.cfg.gps_time_tol_s:
+                if b.add_gps(g):
+                    self._all_gps.append(g)
+            else:
+                keep.append(g)
+        self._pending_gps = keep
+        if self._bootstrapping:
+            keep_f = []
+            for f in self._pending_fixes:
+                (self._all_fixes if int(f.frame) in b.index_of else keep_f).append(f)
+            self._pending_fixes = keep_f
+            self._rebootstrap()
+            if self._path_m > BOOTSTRAP_PATH_M or b.n_frames >= BOOTSTRAP_MAX_FRAMES:
+                self._bootstrapping = False
+        else:
+            self._update()
+            self.flush_fixes()
+        return self.estimate_index(b.n_frames - 1)
+
+    def flush_fixes(self) -> int:
+        """Gate and add the buffered visual fixes whose frames are in the graph; returns how many entered."""
+        b = self.builder
+        if b is None or not self._pending_fixes:
+            return 0
+        keep, n_in = [], 0
+        for f in self._pending_fixes:
+            i = b.index_of.get(int(f.frame))
+            if i is None:
+                keep.append(f)
+                continue
+            if self._is_lag_expired(i):
+                self.n_fixes_rejected += 1
+                continue
+            est = self.estimate_index(i)
+            r = f.xy - est.xy
+            S = est.cov[:2, :2] + f.cov
+            if float(np.sqrt(r @ np.linalg.solve(S, r))) > self.online.fix_gate_sigma:
+                self.n_fixes_rejected += 1
+                continue
+            b.add_fix(f, kernel="huber")
+            self._all_fixes.append(f)
+            n_in += 1
+        self._pending_fixes = keep
+        if n_in:
+            self._update()
+        return n_in
+
+    # -- estimates -----------------------------------------------------------------------------------
+
+    def estimate_index(self, i: int) -> Estimate:
+        """Current estimate of the i-th frame (time order)."""
+        b = self.builder
+        assert b is not None and self._solver is not None
+        key = fx.frame_key(i)
+        pose = self._solver.calculateEstimatePose2(key)
+        cov = fx.world_covariance(pose, self._solver.marginalCovariance(key))
+        return Estimate(frame=b.frame_ids[i], t=b.frame_t[i], x=pose.x() + b.origin[0], y=pose.y() + b.origin[1],
+                        yaw=float(wrap_angle(pose.theta())), cov=cov)
+
+    def estimate(self, frame: int) -> Estimate:
+        """Current (smoothed, given all received) estimate of a frame still in the solver."""
+        if self.builder is None or int(frame) not in self.builder.index_of:
+            raise SkyfixError(f"frame {frame} has not been added")
+        return self.estimate_index(self.builder.index_of[int(frame)])
+
+    # -- internals -----------------------------------------------------------------------------------
+
+    def _first_position(self, t: float, frame: int) -> np.ndarray:
+        assert self.builder is not None
+        cands = [f.xy for f in self._pending_fixes if f.frame == frame]
+        if not cands and self._pending_gps:
+            g = min(self._pending_gps, key=lambda g: abs(g.t - t))
+            cands = [g.xy]
+        return (cands[0] - self.builder.origin) if cands else np.zeros(2)
+
+    def _new_solver(self) -> None:
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self.online.relinearize_threshold)
+        p.relinearizeSkip = 1
+        if self.online.lag_s is None:
+            self._solver = gtsam.ISAM2(p)
+        else:
+            self._solver = gtsam.IncrementalFixedLagSmoother(self.online.lag_s, p)
+        self._slot_index = {}
+        self._stamps: dict[int, float] = {}
+
+    def _is_lag_expired(self, i: int) -> bool:
+        if self.online.lag_s is None or self.builder is None:
+            return False
+        return self.builder.frame_t[i] < self.builder.frame_t[-1] - self.online.lag_s
+
+    def _key_time(self, key: int) -> float:
+        b = self.builder
+        assert b is not None
+        sym = gtsam.Symbol(key)
+        if chr(sym.chr()) == "x":
+            return b.frame_t[sym.index()]
+        return b.frame_t[-1]
+
+    def _update(self, slots: list[int] | None = None, replaced: list[int] | None = None,
+                keys: list[int] | None = None) -> None:
+        b = self.builder
+        assert b is not None and self._solver is not None
+        if slots is None:
+            slots, replaced, keys = b.pop_changes()
+        assert replaced is not None and keys is not None
+        pairs = [(s, self._slot_index.pop(s)) for s in replaced if s in self._slot_index]
+        if self.online.lag_s is not None and pairs:  # a factor on a marginalised node is gone already
+            alive = self._solver.getLinearizationPoint()
+            dead = {s for s, _ in pairs if not alive.exists(b.specs[s].key)}  # type: ignore[union-attr]
+            pairs = [(s, i) for s, i in pairs if s not in dead]
+            replaced = [s for s in replaced if s not in dead]
+        remove = [i for _, i in pairs]
+        todo = sorted(set(slots) | set(replaced))
+        graph = gtsam.NonlinearFactorGraph()
+        for s in todo:
+            graph.add(b.make_factor(s, "huber", self.cfg.gps_kernel))
+        values = gtsam.Values()
+        for k in keys:
+            values.insert(k, b.values[k])
+        if self.online.lag_s is None:
+            res = self._solver.update(graph, values, remove)
+        else:
+            stamps = {k: self._key_time(k) for k in keys}
+            for fi in range(graph.size()):  # nodes touched by a new factor stay in the window (bias and GPS nodes)
+                for k in graph.at(fi).keys():
+                    if chr(gtsam.Symbol(k).chr()) != "x":
+                        stamps[k] = b.frame_t[-1]
+            self._solver.update(graph, values, stamps, remove)
+            res = self._solver.getISAM2Result()
+        for s, idx in zip(todo, res.getNewFactorsIndices(), strict=True):
+            self._slot_index[s] = int(idx)
+
+    def _rebootstrap(self) -> None:
+        """Solve the short history so far with the batch smoother (causal: only what was received) and
+        restart the incremental solver from its solution, with the fixes it kept as inliers."""
+        b = self.builder
+        assert b is not None
+        b.pop_changes()
+        gps = sorted(self._all_gps, key=lambda g: g.t)
+        chain = [o for o in self._odometry if o is not None]
+        bs = BatchSmoother(self.cfg)
+        bs.build(np.array(b.frame_ids), np.array(b.frame_t), gps, self._all_fixes, chain, origin_xy=b.origin)
+        bs.optimize(covariances=False)
+        assert bs.builder is not None and bs.result is not None
+        outliers = {id(bs.builder.specs[s].fix) for s in bs.fix_outlier_slots}  # type: ignore[union-attr]
+        self._all_fixes = [f for f in self._all_fixes if id(f) not in outliers]
+        self.n_fixes_rejected = len(outliers)
+        nb = GraphBuilder(self.cfg, b.origin)
+        for i in range(b.n_frames):
+            nb.add_frame(b.frame_ids[i], b.frame_t[i], self._odometry[i], bs.result.atPose2(fx.frame_key(i)))
+        for g in gps:
+            nb.add_gps(g)
+        for f in self._all_fixes:
+            nb.add_fix(f, kernel="huber")
+        for k in nb.values:
+            nb.values[k] = bs.result.atPose2(k)
+        self.builder = nb
+        self._new_solver()
+        self._update()
+
+
+def _events(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix]
+            ) -> tuple[list[GpsFix], dict[int, list[AbsoluteFix]]]:
+    by_frame: dict[int, list[AbsoluteFix]] = {}
+    for f in fixes:
+        by_frame.setdefault(int(f.frame), []).append(f)
+    return sorted(gps, key=lambda g: g.t), by_frame
+
+
+def filter_online(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
+                  odometry: list[OdometryDelta], cfg: BackendConfig | None = None, estimator: str = "isam2",
+                  online: OnlineConfig | None = None) -> tuple[list[Estimate], np.ndarray]:
+    """Causal estimation: frames in time order; each frame's estimate uses only the GPS fixes with
+    time <= the frame's time, the visual fixes of that frame and earlier ones, and the odometry up to it.
+
+    ``estimator``: ``isam2`` (:class:`OnlineSmoother`) or ``ekf`` (:class:`backend.ekf.EkfFilter`).
+    Returns (one Estimate per frame in frame order, world frame; latency_s (N,) of each frame's update:
+    the wall time of feeding its measurements and reading its estimate)."""
+    from backend.ekf import EkfFilter  # local: the EKF module imports this one's helpers
+
+    ids, t = check_frames(frame_ids, frame_t)
+    chain, _extra = split_odometry(ids, odometry)  # odometry between non-consecutive frames is not used online
+    factories: dict[str, Callable[[], OnlineSmoother | EkfFilter]] = {
+        "isam2": lambda: OnlineSmoother(cfg, online),
+        "ekf": lambda: EkfFilter(cfg, online),
+    }
+    if estimator not in factories:
+        raise SkyfixError(f"unknown online estimator {estimator!r}; supported: {', '.join(factories)}")
+    est_obj = factories[estimator]()
+    gps_sorted, fixes_by_frame = _events(ids, t, gps, fixes)
+    out: list[Estimate] = []
+    lat = np.zeros(len(ids))
+    gi = 0
+    for i in range(len(ids)):
+        t_start = time.perf_counter()
+        while gi < len(gps_sorted) and gps_sorted[gi].t <= t[i]:
+            est_obj.add_gps(gps_sorted[gi])
+            gi += 1
+        for f in fixes_by_frame.get(int(ids[i]), []):
+            est_obj.add_fix(f)
+        out.append(est_obj.add_frame(int(ids[i]), float(t[i]), chain[i]))
+        lat[i] = time.perf_counter() - t_start
+    return out, lat
