@@ -133,3 +133,67 @@ def make_matcher(cfg: MatcherConfig) -> Matcher:
     if factory is None:
         raise ConfigError(f"matcher.name: unknown matcher {cfg.name!r}; supported: {', '.join(MATCHERS)}")
     return factory(cfg)
+
+
+def open_onnx_session(path: object, threads: int, inputs: dict[str, str], outputs: dict[str, str],
+                      what: str) -> object:
+    """An onnxruntime CPU session for ``path`` whose graph has the named ``inputs``/``outputs`` with the given
+    element types (e.g. ``{"images": "tensor(float)"}``). Raises InputError naming the model file when it is
+    absent, not loadable, or lacks a name. onnxruntime is imported here, not at module import."""
+    from pathlib import Path
+
+    from fusion.core.errors import InputError
+
+    if path is None:
+        raise ConfigError(f"matcher.model_path: the {what} matcher needs an ONNX model file")
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, f"{what} model file not found")
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads)
+    so.inter_op_num_threads = 1
+    so.log_severity_level = 3
+    try:
+        sess = ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own pybind exception types
+        raise InputError(p, f"not a loadable ONNX model for the {what} matcher ({type(e).__name__}: "
+                            f"{str(e).splitlines()[0][:200]})") from None
+    have_in = {i.name: i.type for i in sess.get_inputs()}
+    have_out = {o.name: o.type for o in sess.get_outputs()}
+    for kind, need, have in (("input", inputs, have_in), ("output", outputs, have_out)):
+        for name, typ in need.items():
+            if name not in have:
+                raise InputError(p, f"the {what} model has no {kind} named {name!r} (it has {sorted(have)}); "
+                                    f"expected {kind}s {sorted(need)}", field=name)
+            if have[name] != typ:
+                raise InputError(p, f"{kind} {name!r} is {have[name]}, expected {typ}", field=name)
+    return sess
+
+
+def fit_into(shape_hw: tuple[int, int], sizes_hw: list[tuple[int, int]]) -> float:
+    """The common scale (<= 1) at which every image of ``sizes_hw`` fits into ``shape_hw``."""
+    H, W = shape_hw
+    return float(min([1.0] + [min(H / h, W / w) for h, w in sizes_hw]))
+
+
+def place(image: np.ndarray, scale: float, shape_hw: tuple[int, int]) -> np.ndarray:
+    """``image`` resized by ``scale`` into the top-left of a zero canvas of ``shape_hw`` (same channels)."""
+    if scale != 1.0:
+        image = cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), max(1, int(round(image.shape[0] * scale)))),
+                           interpolation=cv2.INTER_AREA)
+    out = np.zeros(shape_hw + image.shape[2:], image.dtype)
+    h, w = min(image.shape[0], shape_hw[0]), min(image.shape[1], shape_hw[1])
+    out[:h, :w] = image[:h, :w]
+    return out
+
+
+def on_valid(xy_px: np.ndarray, valid_mask_u8: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether each (u, v) lands on a non-zero pixel of the mask."""
+    h, w = valid_mask_u8.shape
+    u = np.round(xy_px[:, 0]).astype(int)
+    v = np.round(xy_px[:, 1]).astype(int)
+    ok = (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    ok[ok] = valid_mask_u8[v[ok], u[ok]] > 0
+    return ok

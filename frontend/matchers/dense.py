@@ -204,5 +204,6 @@ class DenseMatcher:
         cov_curv = (evec / ev) @ evec.T / (n_eff * snr) * cfg.dense_cov_scale
         cov = cov_curv + cov_spread
         sig_phi = float(step_f / np.sqrt(max(-hphi, 1e-6) * n_eff * snr)) if hphi < 0 else float(step_c)
+        self.last_ratio = float(peak_ratio)
         return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov, sig_phi, score, float(peak_ratio),
                               (float(bev.origin_px[0]), float(bev.origin_px[1])), n_support, S)
