@@ -1,0 +1,109 @@
+"""Named simulator presets. ``simulate(out, preset, seed, **overrides)`` replaces any field by name."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class SimPreset:
+    """Everything that shapes a simulated sequence.
+
+    Frames: ``n_frames`` (a (lo, hi) range drawn per seed), ``frame_rate_hz``, ``frame_jitter_s``
+    (timestamp jitter), ``drop_prob`` (dropped frames leave gaps in the ids), ``t0_s`` (the epoch of
+    the first frame, Unix seconds). Camera: ``width``/``height`` px, ``hfov_deg``, ``distortion``
+    (OpenCV k1 k2 p1 p2 k3), ``platform`` ('helmet': 2.0 m, pitch 8-15 deg drifting, roll jitter with
+    frames beyond 4 deg, head yaw jitter; 'car': 1.65 m, steady pitch near 6 deg, roll within 1 deg),
+    ``known_mount`` (write pitch_deg/roll_deg to sequence.yaml). Motion: ``speed_mps`` cruise,
+    ``stop_prob`` at stop lines. GPS: ``gps_rate_hz``, ``gps_bias_rms_m`` (lo, hi) drawn per seed,
+    ``gps_bias_tau_s``, ``gps_white_m``, ``multipath_per_min``, ``multipath_m`` (lo, hi) burst size.
+    World: ``route_style`` ('random' or 'serpentine'), ``road_width_m`` (lo, hi), ``urban_share``,
+    ``featureless_prob``, ``lane_frac`` (drive offset from the centre line, as a fraction of the
+    half width). Output: ``aerial_gsd_m``, ``ground_gsd_m`` (finest ground texture), ``aerial_jpeg``
+    (quality of the JPEG-like compression of the aerial), ``image_format`` ('jpg' or 'png'),
+    ``write_images`` (False: frames.csv names images that are not written: for back-end scaling
+    only), ``lidar`` (write lidar/*.bin), ``lidar_beams``, ``lidar_azimuth_steps``.
+    """
+
+    name: str
+    n_frames: tuple[int, int] = (60, 60)
+    frame_rate_hz: float = 2.0
+    frame_jitter_s: float = 0.002
+    drop_prob: float = 0.0
+    t0_s: float = 1_717_400_000.0
+    width: int = 640
+    height: int = 360
+    hfov_deg: float = 90.0
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    platform: str = "helmet"
+    known_mount: bool = False
+    speed_mps: float = 4.5
+    stop_prob: float = 0.5
+    gps_rate_hz: float = 1.0
+    gps_bias_rms_m: tuple[float, float] = (3.0, 4.5)
+    gps_bias_tau_s: float = 90.0
+    gps_white_m: float = 0.8
+    multipath_per_min: float = 1.0
+    multipath_m: tuple[float, float] = (5.0, 9.0)
+    route_style: str = "random"
+    road_width_m: tuple[float, float] = (7.5, 10.0)
+    urban_share: float = 0.65
+    featureless_prob: float = 0.5
+    lane_frac: float = 0.55
+    aerial_gsd_m: float = 0.05
+    ground_gsd_m: float = 0.025
+    aerial_jpeg: int = 70
+    image_format: str = "jpg"
+    write_images: bool = True
+    lidar: bool = False
+    lidar_beams: int = 32
+    lidar_azimuth_steps: int = 1800
+    crs: str = "EPSG:32632"
+
+    @property
+    def route_length_m(self) -> float:
+        """Enough road for the longest draw of ``n_frames`` at the cruise speed, with margin."""
+        duration = self.n_frames[1] / self.frame_rate_hz
+        return max(150.0, duration * self.speed_mps * 1.15 + 40.0)
+
+    def with_overrides(self, **overrides: object) -> SimPreset:
+        names = {f.name for f in fields(self)}
+        bad = sorted(set(overrides) - names)
+        if bad:
+            from fusion.core.errors import ConfigError
+
+            raise ConfigError(f"simulate: unknown preset field(s) {', '.join(bad)}; known: {', '.join(sorted(names))}")
+        ov = dict(overrides)
+        if "n_frames" in ov and isinstance(ov["n_frames"], int):
+            ov["n_frames"] = (ov["n_frames"], ov["n_frames"])
+        return replace(self, **ov)  # type: ignore[arg-type]
+
+
+PRESETS: dict[str, SimPreset] = {
+    # small and quick: a helmet camera on a bike, ~60 frames at 2 Hz, 640x360
+    "demo": SimPreset("demo", n_frames=(60, 60), frame_rate_hz=2.0, width=640, height=360, speed_mps=4.5,
+                      gps_bias_rms_m=(3.0, 4.0)),
+    # like the report's sets: 1.6 Hz, 50-220 frames, 960x540 at 90 deg hfov, helmet at 2 m
+    "set-like": SimPreset("set-like", n_frames=(50, 220), frame_rate_hz=1.6, width=960, height=540,
+                          hfov_deg=90.0, distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), speed_mps=4.5,
+                          drop_prob=0.02, gps_bias_rms_m=(2.6, 4.6)),
+    # a car camera at 10 Hz
+    "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
+                       platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,
+                       gps_bias_rms_m=(2.5, 4.0)),
+    # scaling: thousands of frames on a serpentine route, small images, coarser aerial
+    "long": SimPreset("long", n_frames=(3000, 3000), frame_rate_hz=2.0, width=320, height=180, hfov_deg=90.0,
+                      speed_mps=5.0, route_style="serpentine", aerial_gsd_m=0.2, ground_gsd_m=0.05,
+                      gps_bias_rms_m=(2.5, 4.5)),
+    # a car with a 32-beam LiDAR at 10 Hz (scans in lidar/, KITTI .bin)
+    "lidar": SimPreset("lidar", n_frames=(100, 100), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
+                       platform="car", speed_mps=7.0, lidar=True, lane_frac=0.5, gps_bias_rms_m=(2.5, 4.0)),
+}
+
+
+def get_preset(name: str) -> SimPreset:
+    if name not in PRESETS:
+        from fusion.core.errors import ConfigError
+
+        raise ConfigError(f"unknown simulator preset {name!r}; available: {', '.join(PRESETS)}")
+    return PRESETS[name]

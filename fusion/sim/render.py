@@ -1,0 +1,331 @@
+"""Rendering: the ground camera's frames and the aerial orthophoto, from one :class:`World`.
+
+Ground frames are ray-cast through the pinhole model of :mod:`fusion.core.camera` (distortion
+included): for a pose (camera ground point (x, y) in the working CRS, heading ``yaw``, ``pitch``,
+``roll``, ``height_m``), pixel (u, v) looks along ``R_world_from_cam @ rays(u, v)`` with
+``R_world_from_cam = Rz(yaw) @ R_body_from_cam(pitch, roll)``. A ray that meets the ground before any
+raised object samples the ground rendition at the hit point (the same point ``ground_from_pixel``
+gives), through three texture levels (1x, 4x, 16x the finest GSD) blended by the pixel's ground
+footprint so far ground does not alias. Buildings (facades with windows), parked cars and tree trunks
+are boxes, tree crowns spheres; they occlude the ground as real ones do, violating the flat-ground
+assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, motion blur and
+sensor noise.
+
+The aerial (:func:`render_aerial`) paints the aerial rendition (other noise seed, palette, sun,
+parked cars; canopies and roofs over the ground) north-up at its GSD, then blurs it and passes it
+through JPEG compression.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fusion.core.camera import Intrinsics, R_body_from_cam, rot_z
+from fusion.core.raster import Orthophoto, RasterGeoref
+from fusion.sim.paint import GroundPainter, Style, aerial_style, ground_style
+from fusion.sim.world import Box, World
+
+HAZE_BGR = np.array([222.0, 212.0, 200.0], np.float32)
+MAX_GROUND_RANGE_M = 260.0
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Per-frame camera effects: ``gain`` (exposure multiplier), ``vignette`` (relative fall-off at
+    the corners), ``blur_px`` / ``blur_angle_rad`` (linear motion blur), ``noise_sigma`` (DN, plus
+    shot noise of the same order at full scale)."""
+
+    gain: float = 1.0
+    vignette: float = 0.25
+    blur_px: float = 0.0
+    blur_angle_rad: float = 0.0
+    noise_sigma: float = 2.5
+
+    @classmethod
+    def none(cls) -> Effects:
+        return cls(1.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class FrameRenderer:
+    """Renders ground-camera frames of one world for one camera; reuses its texture tiles and rays.
+
+    ``render(x, y, yaw, pitch_rad, roll_rad, height_m, effects, rng) -> HxWx3 uint8 BGR`` with (x, y)
+    the camera's ground point in the working CRS (metres), angles in radians.
+    """
+
+    def __init__(self, world: World, intrinsics: Intrinsics, *, gsd_m: float = 0.025, style: Style | None = None,
+                 cars: list[Box] | None = None) -> None:
+        self.world = world
+        self.intr = intrinsics
+        self.style = style or ground_style(world)
+        self.painters = [GroundPainter(world, self.style, gsd_m * 4 ** k, 512, cache_tiles=24) for k in range(3)]
+        self.gsd0 = float(gsd_m)
+        uu, vv = np.meshgrid(np.arange(intrinsics.width, dtype=np.float64),
+                             np.arange(intrinsics.height, dtype=np.float64))
+        self.rays_cam = intrinsics.rays(np.stack([uu.ravel(), vv.ravel()], 1))
+        self.rays_cam /= np.linalg.norm(self.rays_cam, axis=1, keepdims=True)
+        self.rays_cam = self.rays_cam.astype(np.float32)
+        self.f_px = float(0.5 * (intrinsics.fx + intrinsics.fy))
+        boxes = list(world.buildings) + list(world.cars if cars is None else cars)
+        boxes += [Box(t.cx, t.cy, 0.0, 2 * t.trunk_r, 2 * t.trunk_r, 0.0, t.crown_z - t.crown_r * 0.5, "trunk",
+                      (40.0, 60.0, 80.0)) for t in world.trees]
+        self.boxes = boxes
+        self._box_c = np.array([[b.cx, b.cy] for b in boxes]) if boxes else np.zeros((0, 2))
+        self._box_r = np.array([np.hypot(b.length, b.width) / 2 for b in boxes]) if boxes else np.zeros(0)
+        rng = np.random.default_rng([world.seed, 3])
+        cl = rng.standard_normal((256, 256)).astype(np.float32)
+        cl = cv2.GaussianBlur(np.pad(cl, 24, mode="wrap"), (0, 0), 6.0)[24:-24, 24:-24]
+        self._clouds = (cl - cl.min()) / max(float(np.ptp(cl)), 1e-6)
+        self.sun = np.array([np.cos(self.style.sun_az_rad) * np.cos(self.style.sun_elev_rad),
+                             np.sin(self.style.sun_az_rad) * np.cos(self.style.sun_elev_rad),
+                             np.sin(self.style.sun_elev_rad)])
+
+    # ------------------------------------------------------------------------------------------
+    def R_world_from_cam(self, yaw_rad: float, pitch_rad: float, roll_rad: float) -> np.ndarray:
+        return rot_z(yaw_rad) @ R_body_from_cam(pitch_rad, roll_rad)
+
+    def render(self, x: float, y: float, yaw_rad: float, pitch_rad: float, roll_rad: float, height_m: float,
+               effects: Effects | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
+        W, H = self.intr.width, self.intr.height
+        o_loc = self.world.to_local(np.array([x]), np.array([y]))[0]
+        R = self.R_world_from_cam(yaw_rad, pitch_rad, roll_rad).astype(np.float32)
+        d = self.rays_cam @ R.T  # (N, 3) unit rays, world-local axes
+        N = d.shape[0]
+        dz = d[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_ground = np.where(dz < -1e-6, height_m / -dz, np.inf).astype(np.float32)
+        t_ground[t_ground > MAX_GROUND_RANGE_M * 1.5] = np.inf
+        depth = t_ground.copy()
+        color = np.zeros((N, 3), np.float32)
+        obj = np.full(N, -1, np.int32)
+        o3 = np.array([o_loc[0], o_loc[1], height_m])
+        self._cast_boxes(o3, d, R, depth, color, obj)
+        self._cast_crowns(o3, d, depth, color, obj)
+        # the ground where it is the nearest hit
+        g = (obj < 0) & np.isfinite(t_ground)
+        if g.any():
+            color[g] = self._ground_colour(o3, d[g], t_ground[g], height_m)
+        # sky
+        sky = (obj < 0) & ~np.isfinite(t_ground)
+        if sky.any():
+            color[sky] = self._sky(o3, d[sky])
+        # haze with distance
+        hit = np.isfinite(depth)
+        fog = np.exp(-depth[hit] / 900.0)[:, None]
+        color[hit] = color[hit] * fog + HAZE_BGR[None] * (1 - fog)
+        img = color.reshape(H, W, 3)
+        return _apply_effects(img, effects if effects is not None else Effects.none(), rng)
+
+    # --- ground -----------------------------------------------------------------------------
+    def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, h: float) -> np.ndarray:
+        p = o3[None, :2] + d[:, :2].astype(np.float64) * t[:, None].astype(np.float64)
+        r = t.astype(np.float64)
+        fp = r / self.f_px * np.sqrt(np.maximum(r / h, 1.0))
+        lev = np.clip(np.log(np.maximum(fp, 1e-6) / self.gsd0) / np.log(4.0), 0.0, 2.0)
+        out = np.zeros((len(t), 3), np.float32)
+        for k, painter in enumerate(self.painters):
+            w = np.clip(1.0 - np.abs(lev - k), 0.0, 1.0)
+            m = w > 1e-3
+            if not m.any():
+                continue
+            s = painter.sample(p[m], (int(m.sum()), 1)).reshape(-1, 3).astype(np.float32)
+            out[m] += s * w[m, None].astype(np.float32)
+        return out
+
+    # --- raised objects -----------------------------------------------------------------------
+    def _cast_boxes(self, o3: np.ndarray, d: np.ndarray, R: np.ndarray, depth: np.ndarray, color: np.ndarray,
+                    obj: np.ndarray) -> None:
+        if not len(self.boxes):
+            return
+        dist = np.hypot(self._box_c[:, 0] - o3[0], self._box_c[:, 1] - o3[1]) - self._box_r
+        W, H = self.intr.width, self.intr.height
+        for bi in np.nonzero(dist < 220.0)[0]:
+            b = self.boxes[bi]
+            corners = np.concatenate([np.c_[b.corners(), np.full(4, b.z0)], np.c_[b.corners(), np.full(4, b.z1)]])
+            pc = (corners - o3) @ R.astype(np.float64)  # camera frame
+            if (pc[:, 2] < 0.05).all():
+                continue
+            if (pc[:, 2] < 0.05).any():
+                idx = None
+            else:
+                uv = self.intr.project(pc)
+                m = 12
+                c0, c1 = int(max(np.floor(uv[:, 0].min()) - m, 0)), int(min(np.ceil(uv[:, 0].max()) + m, W - 1))
+                r0, r1 = int(max(np.floor(uv[:, 1].min()) - m, 0)), int(min(np.ceil(uv[:, 1].max()) + m, H - 1))
+                if c0 > c1 or r0 > r1:
+                    continue
+                rr, cc = np.meshgrid(np.arange(r0, r1 + 1), np.arange(c0, c1 + 1), indexing="ij")
+                idx = (rr * W + cc).ravel()
+            dd = d if idx is None else d[idx]
+            c, s = np.cos(b.yaw), np.sin(b.yaw)
+            # into the box frame (x along length)
+            ol = np.array([c * (o3[0] - b.cx) + s * (o3[1] - b.cy), -s * (o3[0] - b.cx) + c * (o3[1] - b.cy), o3[2]])
+            dl = np.stack([c * dd[:, 0] + s * dd[:, 1], -s * dd[:, 0] + c * dd[:, 1], dd[:, 2]], 1)
+            lo = np.array([-b.length / 2, -b.width / 2, b.z0])
+            hi = np.array([b.length / 2, b.width / 2, b.z1])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / dl
+                t1 = (lo - ol) * inv
+                t2 = (hi - ol) * inv
+            tmin = np.minimum(t1, t2)
+            tmax = np.maximum(t1, t2)
+            tmin = np.where(np.isnan(tmin), -np.inf, tmin)
+            tmax = np.where(np.isnan(tmax), np.inf, tmax)
+            tn = tmin.max(1)
+            tf = tmax.min(1)
+            cur = depth if idx is None else depth[idx]
+            hit = (tn <= tf) & (tn > 0.05) & (tn < cur)
+            if not hit.any():
+                continue
+            hi_idx = np.nonzero(hit)[0] if idx is None else idx[hit]
+            tn_h = tn[hit]
+            axis = tmin[hit].argmax(1)
+            sign = -np.sign(dl[hit][np.arange(len(axis)), axis])
+            pl = ol[None] + dl[hit] * tn_h[:, None]
+            depth[hi_idx] = tn_h
+            obj[hi_idx] = bi
+            color[hi_idx] = self._box_shade(b, pl, axis, sign)
+
+    def _box_shade(self, b: Box, pl: np.ndarray, axis: np.ndarray, sign: np.ndarray) -> np.ndarray:
+        c, s = np.cos(b.yaw), np.sin(b.yaw)
+        nl = np.zeros((len(axis), 3))
+        nl[np.arange(len(axis)), axis] = sign
+        nw = np.stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1], nl[:, 2]], 1)
+        lam = 0.55 + 0.45 * np.clip(nw @ self.sun, 0, 1)
+        base = np.array(b.color, np.float64)[None].repeat(len(axis), 0)
+        if b.kind == "building":
+            along = np.where(axis == 0, pl[:, 1], pl[:, 0])
+            z = pl[:, 2]
+            floor_z = np.mod(z, 3.1)
+            col_p = np.mod(along + 0.3 * b.length, 2.6)
+            win = (axis != 2) & (z > 1.0) & (floor_z > 0.9) & (floor_z < 2.3) & (col_p > 0.6) & (col_p < 1.9)
+            shop = (axis != 2) & (z < 2.6) & (z > 0.3) & (np.mod(along, 7.0) > 1.0) & (b.length > 14)
+            base[win] = (75, 65, 60)
+            base[shop & ~win] = (95, 85, 70)
+            base[axis == 2] *= 0.7
+        elif b.kind == "car":
+            z = pl[:, 2]
+            span = (z - b.z0) / (b.z1 - b.z0)
+            glass = (span > 0.58) & (span < 0.93)
+            base[glass] = (55, 45, 40)
+            base[span < 0.22] *= 0.35  # wheels and the dark underbody
+        return (base * lam[:, None]).astype(np.float32)
+
+    def _cast_crowns(self, o3: np.ndarray, d: np.ndarray, depth: np.ndarray, color: np.ndarray,
+                     obj: np.ndarray) -> None:
+        for ti, t in enumerate(self.world.trees):
+            c = np.array([t.cx, t.cy, t.crown_z])
+            oc = o3 - c
+            dist = np.linalg.norm(oc[:2])
+            if dist > 150:
+                continue
+            # quick reject by angle: the crown's angular radius around its direction
+            dirc = -oc / max(np.linalg.norm(oc), 1e-9)
+            cosr = np.cos(np.arcsin(min(t.crown_r / max(np.linalg.norm(oc), 1e-9), 1.0)))
+            cand = np.nonzero(d @ dirc.astype(np.float32) > cosr - 1e-3)[0]
+            if not len(cand):
+                continue
+            dd = d[cand].astype(np.float64)
+            bq = dd @ oc
+            cq = oc @ oc - t.crown_r ** 2
+            disc = bq * bq - cq
+            ok = disc > 0
+            tt = -bq - np.sqrt(np.where(ok, disc, 0))
+            hit = ok & (tt > 0.05) & (tt < depth[cand])
+            if not hit.any():
+                continue
+            ii = cand[hit]
+            p = o3 + dd[hit] * tt[hit, None]
+            n = (p - c) / t.crown_r
+            lam = 0.5 + 0.5 * np.clip(n @ self.sun, 0, 1)
+            leaf = 0.75 + 0.5 * np.abs(np.sin(p[:, 0] * 7.1 + p[:, 2] * 5.3) * np.cos(p[:, 1] * 6.7 - p[:, 2] * 3.1))
+            depth[ii] = tt[hit]
+            obj[ii] = len(self.boxes) + ti
+            color[ii] = (np.array([45, 100, 60])[None] * (lam * leaf)[:, None]).astype(np.float32)
+
+    # --- sky -----------------------------------------------------------------------------------
+    def _sky(self, o3: np.ndarray, d: np.ndarray) -> np.ndarray:
+        el = np.clip(d[:, 2], -1, 1)
+        zen = np.array([205.0, 150.0, 95.0], np.float32)
+        a = np.clip(el / 0.6, 0, 1)[:, None] ** 0.7
+        col = HAZE_BGR[None] * (1 - a) + zen[None] * a
+        up = el > 0.02
+        if up.any():
+            s = 1200.0 / np.maximum(d[up, 2], 0.02)
+            cx = ((o3[0] + d[up, 0] * s) / 60.0).astype(np.float32)
+            cy = ((o3[1] + d[up, 1] * s) / 60.0).astype(np.float32)
+            cl = self._clouds[np.floor(cy).astype(np.int64) % 256, np.floor(cx).astype(np.int64) % 256]
+            cov = np.clip((cl - 0.45) * 2.5, 0, 1)[:, None]
+            col[up] = col[up] * (1 - cov) + np.array([245.0, 245.0, 245.0], np.float32)[None] * cov
+        return col
+
+
+def _apply_effects(img: np.ndarray, fx: Effects, rng: np.random.Generator | None) -> np.ndarray:
+    H, W = img.shape[:2]
+    out = img * float(fx.gain)
+    if fx.vignette > 0:
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
+        out *= (1.0 - fx.vignette * r2 / 2.0)[:, :, None]
+    if fx.blur_px >= 1.0:
+        n = int(np.ceil(fx.blur_px)) | 1
+        k = np.zeros((n, n), np.float32)
+        c = n // 2
+        dx, dy = np.cos(fx.blur_angle_rad), np.sin(fx.blur_angle_rad)
+        for s in np.linspace(-fx.blur_px / 2, fx.blur_px / 2, 4 * n):
+            k[int(round(c + s * dy)), int(round(c + s * dx))] += 1
+        out = cv2.filter2D(out, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT)
+    if fx.noise_sigma > 0:
+        rng = rng or np.random.default_rng()
+        sig = np.sqrt(fx.noise_sigma ** 2 + np.clip(out, 0, 255) * (fx.noise_sigma ** 2 / 255.0))
+        out = out + rng.standard_normal(out.shape).astype(np.float32) * sig
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def render_ground_frame(world: World, intrinsics: Intrinsics, x: float, y: float, yaw_rad: float, pitch_rad: float,
+                        roll_rad: float, height_m: float, *, effects: Effects | None = None,
+                        rng: np.random.Generator | None = None, gsd_m: float = 0.025) -> np.ndarray:
+    """One ground-camera frame (HxWx3 uint8 BGR) at the camera ground point (x, y) (working CRS, m),
+    heading ``yaw_rad`` (CCW from east), pitch (positive down), roll, height (m). No effects unless
+    given. For many frames build one :class:`FrameRenderer` and call its ``render``."""
+    return FrameRenderer(world, intrinsics, gsd_m=gsd_m).render(x, y, yaw_rad, pitch_rad, roll_rad, height_m,
+                                                               effects, rng)
+
+
+def aerial_georef(world: World, gsd_m: float, margin_m: float = 40.0) -> RasterGeoref:
+    """The aerial's north-up grid: the world's bounds plus margin, snapped to the painter's tile grid."""
+    x0, y0, x1, y1 = world.bounds_local(margin_m)
+    T = 512 * gsd_m
+    i0, j0 = int(np.floor(x0 / T)), int(np.floor(y0 / T))
+    i1, j1 = int(np.floor(x1 / T)), int(np.floor(y1 / T))
+    w = (i1 - i0 + 1) * 512
+    h = (j1 - j0 + 1) * 512
+    return RasterGeoref.north_up(world.origin_xy[0] + i0 * T, world.origin_xy[1] + (j1 + 1) * T, gsd_m, w, h, world.crs)
+
+
+def render_aerial(world: World, gsd_m: float = 0.05, *, blur_px: float = 0.8, jpeg_quality: int = 70,
+                  style: Style | None = None, margin_m: float = 40.0) -> Orthophoto:
+    """The orthophoto of ``world``: the aerial rendition at ``gsd_m`` m/px, north-up, in ``world.crs``,
+    blurred (Gaussian sigma ``blur_px``) and JPEG-compressed at ``jpeg_quality`` (0: no compression)."""
+    st = style or aerial_style(world)
+    geo = aerial_georef(world, gsd_m, margin_m)
+    painter = GroundPainter(world, st, gsd_m, 512, cache_tiles=4)
+    T = painter.tile_m
+    xl = geo.transform[0] - world.origin_xy[0]
+    yt = geo.transform[3] - world.origin_xy[1]
+    i0 = int(round(xl / T))
+    j1 = int(round(yt / T)) - 1
+    nx, ny = geo.width // 512, geo.height // 512
+    img = np.empty((geo.height, geo.width, 3), np.uint8)
+    for jj in range(ny):
+        for ii in range(nx):
+            img[jj * 512:(jj + 1) * 512, ii * 512:(ii + 1) * 512] = painter.tile(i0 + ii, j1 - jj)
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    if jpeg_quality > 0:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return Orthophoto(img, geo, np.ones(img.shape[:2], bool), "sim")
