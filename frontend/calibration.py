@@ -357,23 +357,251 @@ def _kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad:
     return Attitude(p, r, sp, sr, meas.status, meas.method)
 
 
+# --- ground-flow (the ground plane's homography between consecutive frames) -------------------------
+
+
+def attitude_from_normal(n_cam: np.ndarray) -> tuple[float, float]:
+    """(pitch, roll) radians of a camera whose ground-plane normal, pointing from the camera towards
+    the ground, is ``n_cam`` (3,) in the camera frame (any length)."""
+    n = np.asarray(n_cam, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    # the camera-frame up vector is (cos p sin r, -cos p cos r, -sin p); n = -up
+    return float(np.arcsin(np.clip(n[2], -1.0, 1.0))), float(np.arctan2(-n[0], n[1]))
+
+
+def _plane_from_homography(Hp: np.ndarray, Kf: np.ndarray, xy0: np.ndarray, n_prior: np.ndarray,
+                           max_angle_deg: float = 25.0) -> tuple[float, float, float] | None:
+    """(pitch, roll, |t|/d) of the second camera from a ground homography ``Hp`` between two frames
+    (pixel units of ``Kf``), choosing among cv2's decompositions the one whose normal in the first
+    camera (towards the ground) is nearest ``n_prior`` and has the points ``xy0`` (N, 2, normalised)
+    in front; None when none is within ``max_angle_deg`` of the prior."""
+    _n, Rs, ts, ns = cv2.decomposeHomographyMat(Hp, Kf)
+    pts = np.concatenate([xy0, np.ones((len(xy0), 1))], axis=1)
+    best, best_cos = None, np.cos(np.deg2rad(max_angle_deg))
+    for R_, t_, n_ in zip(Rs, ts, ns, strict=True):
+        n_ = n_.ravel()
+        if np.median(pts @ n_) <= 0:  # the plane n . X = d > 0 must be in front of the camera
+            continue
+        c = float(n_prior @ n_ / (np.linalg.norm(n_) * np.linalg.norm(n_prior)))
+        if c > best_cos:
+            best, best_cos = (R_, t_.ravel(), n_), c
+    if best is None:
+        return None
+    R_, t_, n_ = best
+    pitch, roll = attitude_from_normal(R_ @ n_)
+    return pitch, roll, float(np.linalg.norm(t_))
+
+
+class GroundFlowCalibrator:
+    """Pitch and roll from the ground's homography between the previous frame and this one.
+
+    Ground points seen in frames k and k+1 satisfy x_{k+1} ~ K (R + t n^T / d) K^-1 x_k, with n the
+    plane normal in camera k and d the camera height (it scales t only: the normal, hence pitch and
+    roll, needs no height). SIFT features below the predicted horizon are matched, the homography is
+    fitted with MAGSAC (buildings, cars and the sky are outliers), decomposed (cv2's four solutions,
+    the one whose normal is nearest the prior ground normal and whose scene is in front of the camera
+    is kept), and this frame's normal is ``R n``. The first frame, or one that shares too few ground
+    features with the previous, gets status ``no-previous-frame`` / ``few-ground-matches``. The
+    calibrator remembers the previous frame's features: feed frames in order."""
+
+    name = "ground-flow"
+
+    def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        intr = camera.intrinsics
+        self.scale = min(1.0, cfg.max_width_px / intr.width)
+        self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
+        self.sift = cv2.SIFT_create(nfeatures=cfg.flow_features, contrastThreshold=0.01)
+        self._prev_feats: tuple[np.ndarray, np.ndarray] | None = None
+        self._prior = (float(np.deg2rad(0.5 * (cfg.min_pitch_deg + cfg.max_pitch_deg))), 0.0)
+        self._rng = np.random.default_rng(0)
+        self.last_fit: dict[str, object] = {}
+
+    def reset(self) -> None:
+        """Forget the previous frame (e.g. after a gap in the sequence)."""
+        self._prev_feats = None
+
+    def _features(self, gray: np.ndarray, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted pixel positions (N, 2) and SIFT descriptors of features safely below the horizon."""
+        intr = self.intr
+        mask = np.zeros(gray.shape, np.uint8)
+        # the horizon row at the image centre for the prior pitch, with a margin of search-range degrees
+        margin = np.deg2rad(3.0) + abs(roll_rad) * intr.width / 2 / intr.fy
+        v_h = intr.cy - intr.fy * np.tan(pitch_rad - margin)
+        v0 = int(np.clip(v_h + 0.05 * intr.height + abs(np.tan(roll_rad)) * intr.width / 2, 0, intr.height - 8))
+        mask[v0:, :] = 255
+        kp, des = self.sift.detectAndCompute(gray, mask)
+        if des is None or len(kp) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+        uv = np.array([k.pt for k in kp], dtype=np.float64)
+        xy = intr.rays(uv)[:, :2]  # undistorted normalised
+        return xy, des
+
+    def measure(self, image: np.ndarray, prior: tuple[float, float] | None = None) -> Attitude:
+        """The raw fit for this frame against the remembered previous one (no smoothing, no gate)."""
+        gray = _check_image(image)
+        if self.scale < 1.0:
+            gray = cv2.resize(gray, (self.intr.width, self.intr.height), interpolation=cv2.INTER_AREA)
+        p_prior, r_prior = prior if prior is not None else self._prior
+        xy, des = self._features(gray, p_prior, r_prior)
+        prev, self._prev_feats = self._prev_feats, (xy, des)
+        fail = Attitude(np.nan, np.nan, np.inf, np.inf, "no-previous-frame", self.name)
+        if prev is None:
+            return fail
+        xy0, des0 = prev
+        if len(xy0) < self.cfg.flow_min_inliers or len(xy) < self.cfg.flow_min_inliers:
+            return replace(fail, status="few-ground-matches")
+        knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(des0, des, k=2)
+        good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+        if len(good) < self.cfg.flow_min_inliers:
+            return replace(fail, status="few-ground-matches")
+        a = xy0[[m.queryIdx for m in good]]
+        b = xy[[m.trainIdx for m in good]]
+        # homography of undistorted points in pixel units (K = diag(f, f, 1)): the threshold is in pixels
+        f = self.intr.fy
+        Kf = np.diag([f, f, 1.0])
+        Hp, inl = cv2.findHomography(a * f, b * f, cv2.USAC_MAGSAC, self.cfg.flow_ransac_px, maxIters=5000,
+                                     confidence=0.999)
+        if Hp is None or inl is None or int(inl.sum()) < self.cfg.flow_min_inliers:
+            return replace(fail, status="few-ground-matches")
+        inl = inl.ravel().astype(bool)
+        # prior normal (towards the ground) in the previous camera
+        up0 = np.array(cam_from_level(np.float64(p_prior), np.float64(r_prior), (0.0, 0.0, 1.0)), dtype=np.float64)
+        a_in, b_in = a[inl], b[inl]
+        sol = _plane_from_homography(Hp, Kf, a_in, -up0)
+        if sol is None:
+            return replace(fail, status="no-ground-plane")
+        pitch, roll, t_over_d = sol
+        if t_over_d < self.cfg.flow_min_baseline:  # (nearly) standing still: the normal is not observable
+            return replace(fail, status="no-motion")
+        # uncertainty: the spread of the same fit on bootstrap resamples of the inliers (seeded)
+        draws = []
+        for _ in range(self.cfg.flow_bootstrap):
+            idx = self._rng.integers(0, len(a_in), len(a_in))
+            Hb, _m = cv2.findHomography(a_in[idx] * f, b_in[idx] * f, 0)
+            sb = None if Hb is None else _plane_from_homography(Hb, Kf, a_in[idx], -up0)
+            if sb is not None:
+                draws.append(sb[:2])
+        floor = np.deg2rad(self.cfg.min_sigma_deg)
+        if len(draws) >= 3:
+            sd = np.std(np.array(draws), axis=0, ddof=1)
+            sp, sr = float(max(sd[0], floor)), float(max(sd[1], floor))
+        else:
+            sp = sr = float(np.deg2rad(1.0))
+        self.last_fit = {"inliers": int(inl.sum()), "matches": len(good), "t_over_d": t_over_d,
+                         "pitch_rad": pitch, "roll_rad": roll}
+        return Attitude(pitch, roll, sp, sr, STATUS_OK, self.name)
+
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+        """Attitude of the camera that took ``image`` (HxW[x3] uint8), from its ground homography with
+        the previous frame given to this calibrator; ``prev``: that frame's result (prior, smoothing)."""
+        prior = None
+        if prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
+            prior = (prev.pitch_rad, prev.roll_rad)
+        meas = self.measure(image, prior)
+        att = meas
+        if self.cfg.smooth and prior is not None:
+            assert prev is not None
+            att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
+                               np.deg2rad(self.cfg.roll_process_deg))
+        return _gate(att, self.cfg.max_abs_roll_deg)
+
+
+# --- fused: horizon and ground-flow together ---------------------------------------------------------
+
+
+def _consistent(a: Attitude, b: Attitude, slack_rad: float) -> bool:
+    """Whether two measurements agree within 3 sigma (plus ``slack_rad``) in both angles."""
+    dp = abs(a.pitch_rad - b.pitch_rad)
+    dr = abs(a.roll_rad - b.roll_rad)
+    return (dp < 3.0 * np.hypot(a.sigma_pitch_rad, b.sigma_pitch_rad) + slack_rad
+            and dr < 3.0 * np.hypot(a.sigma_roll_rad, b.sigma_roll_rad) + slack_rad)
+
+
+def _fuse(a: Attitude, b: Attitude, method: str) -> Attitude:
+    """Inverse-variance mean of two measurements, per angle."""
+    def one(x0: float, s0: float, x1: float, s1: float) -> tuple[float, float]:
+        w0, w1 = 1.0 / s0 ** 2, 1.0 / s1 ** 2
+        return (w0 * x0 + w1 * x1) / (w0 + w1), float(np.sqrt(1.0 / (w0 + w1)))
+
+    p, sp = one(a.pitch_rad, a.sigma_pitch_rad, b.pitch_rad, b.sigma_pitch_rad)
+    r, sr = one(a.roll_rad, a.sigma_roll_rad, b.roll_rad, b.sigma_roll_rad)
+    return Attitude(p, r, sp, sr, STATUS_OK, method)
+
+
+class FusedCalibrator:
+    """``horizon`` and ``ground-flow`` on every frame, fused by inverse variance where they agree
+    (within 3 sigma + ``fuse_slack_deg``). Where they disagree, the one nearer the previous estimate
+    wins, or, on a first frame, the horizon fit if it saw enough verticals (``min_vertical_segments``),
+    else ground-flow. Then the causal smoothing and the roll gate, as the single stages do. Feed frames
+    in order (ground-flow remembers the previous one)."""
+
+    name = "fused"
+
+    def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
+        self.cfg = cfg
+        self.horizon = HorizonCalibrator(cfg, camera)
+        self.flow = GroundFlowCalibrator(cfg, camera)
+        self.last_parts: tuple[Attitude, Attitude] | None = None
+
+    def measure(self, image: np.ndarray, prev: Attitude | None = None) -> Attitude:
+        """This frame's fused measurement (no smoothing, no gate)."""
+        have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
+        h = self.horizon.measure(self.horizon.segments(image))
+        prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
+        if prior is None and np.isfinite(h.pitch_rad):
+            prior = (h.pitch_rad, h.roll_rad)
+        g = self.flow.measure(image, prior)
+        self.last_parts = (h, g)
+        h_ok, g_ok = np.isfinite(h.pitch_rad), np.isfinite(g.pitch_rad)
+        if not h_ok and not g_ok:
+            return replace(h, method=self.name)
+        if h_ok != g_ok:
+            return replace(h if h_ok else g, method=self.name)
+        if _consistent(h, g, np.deg2rad(self.cfg.fuse_slack_deg)):
+            return _fuse(h, g, self.name)
+        if have_prev and prev is not None:
+            def dist(a: Attitude) -> float:
+                return float(np.hypot(a.pitch_rad - prev.pitch_rad, a.roll_rad - prev.roll_rad))
+            pick = h if dist(h) <= dist(g) else g
+        else:
+            counts = self.horizon.last_fit.get("inliers", [0, 0, 0])
+            pick = h if counts[2] >= self.cfg.min_vertical_segments else g  # type: ignore[index]
+        return replace(pick, method=self.name)
+
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+        """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
+        previous frame's result."""
+        meas = self.measure(image, prev)
+        att = meas
+        if self.cfg.smooth and prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
+            att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
+                               np.deg2rad(self.cfg.roll_process_deg))
+        return _gate(att, self.cfg.max_abs_roll_deg)
+
+
 # --- registry ------------------------------------------------------------------------------------------
 
+Calibrator = FixedCalibrator | HorizonCalibrator | GroundFlowCalibrator | FusedCalibrator
 
-def _auto(cfg: CalibrationConfig, camera: CameraMount) -> FixedCalibrator | HorizonCalibrator:
+
+def _auto(cfg: CalibrationConfig, camera: CameraMount) -> Calibrator:
     if cfg.pitch_deg is not None or camera.pitch_deg is not None:
         return FixedCalibrator(cfg, camera)
-    return HorizonCalibrator(cfg, camera)
+    return FusedCalibrator(cfg, camera)
 
 
-CALIBRATORS: dict[str, Callable[[CalibrationConfig, CameraMount], FixedCalibrator | HorizonCalibrator]] = {
+CALIBRATORS: dict[str, Callable[[CalibrationConfig, CameraMount], Calibrator]] = {
     "fixed": FixedCalibrator,
     "horizon": HorizonCalibrator,
+    "ground-flow": GroundFlowCalibrator,
+    "fused": FusedCalibrator,
     "auto": _auto,
 }
 
 
-def make_calibrator(cfg: CalibrationConfig, camera: CameraMount) -> FixedCalibrator | HorizonCalibrator:
+def make_calibrator(cfg: CalibrationConfig, camera: CameraMount) -> Calibrator:
     """The calibration stage named by ``cfg.method`` for ``camera``; raises ConfigError listing the
     supported names for an unknown one."""
     factory = CALIBRATORS.get(cfg.method)

@@ -36,8 +36,10 @@ class CalibrationConfig(Section):
     vanishing points of line segments: road-parallel, road-transverse and vertical lines; the ground's
     vanishing line is the horizon), ``ground-flow`` (the ground plane's normal from its homography
     between consecutive frames: SIFT matches below the horizon, ``flow_ransac_px`` MAGSAC threshold,
-    at least ``flow_min_inliers``), ``auto`` (fixed where the config or the sequence gives the pitch,
-    else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
+    at least ``flow_min_inliers``, a baseline of at least ``flow_min_baseline`` camera heights,
+    ``flow_bootstrap`` resamples for the uncertainty), ``fused`` (both on every frame, averaged where they
+    agree within 3 sigma + ``fuse_slack_deg``), ``auto`` (fixed where the config or the sequence gives
+    the pitch, else fused). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
     segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than
@@ -46,7 +48,7 @@ class CalibrationConfig(Section):
     against the previous frame's estimate, with the per-frame process noise ``pitch_process_deg`` and
     ``roll_process_deg`` (pitch drifts slowly, roll jitters)."""
 
-    method: Literal["fixed", "horizon", "ground-flow", "auto"] = "auto"
+    method: Literal["fixed", "horizon", "ground-flow", "fused", "auto"] = "auto"
     pitch_deg: float | None = None
     roll_deg: float | None = None
     fixed_sigma_deg: float = Field(0.5, gt=0)
@@ -60,11 +62,15 @@ class CalibrationConfig(Section):
     min_segments: int = Field(8, ge=3)
     min_sigma_deg: float = Field(0.05, gt=0)
     smooth: bool = True
-    pitch_process_deg: float = Field(0.3, gt=0)
+    pitch_process_deg: float = Field(0.5, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)
     flow_features: int = Field(1500, ge=50)
     flow_ransac_px: float = Field(1.5, gt=0)
     flow_min_inliers: int = Field(30, ge=8)
+    flow_bootstrap: int = Field(16, ge=0)
+    flow_min_baseline: float = Field(0.3, gt=0)
+    fuse_slack_deg: float = Field(0.3, ge=0)
+    min_vertical_segments: int = Field(10, ge=0)
 
     @model_validator(mode="after")
     def _pitch_range(self) -> CalibrationConfig:

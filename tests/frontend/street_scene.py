@@ -63,7 +63,8 @@ class StreetRenderer:
     def ground_gray(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Gray level (0..255, float) of the ground at road-frame points (X, Y) metres."""
         s = self.s
-        g = 70.0 + 40.0 * self.n1(X / 0.6, Y / 0.6) + 30.0 * self.n2(X / 2.5 + 50.0, Y / 2.5)
+        g = (60.0 + 35.0 * self.n1(X / 0.6, Y / 0.6) + 30.0 * self.n2(X / 2.5 + 50.0, Y / 2.5)
+             + 30.0 * self.n3(X / 0.15 + 90.0, Y / 0.15))
         ay = np.abs(Y)
         hw = s.line_width_m / 2
         edge = np.abs(ay - s.lane_half_width_m) < hw
