@@ -109,7 +109,7 @@ class Registrar:
 
     # --- common tail: map coordinates, yaw, gates ---------------------------------------------------
     def _finish(self, cam_w_px: np.ndarray, cov_w_px: np.ndarray, fwd_w: np.ndarray, window, prior_xy: np.ndarray,  # noqa: ANN001
-                prior_cov: np.ndarray, **evidence) -> Registration:  # noqa: ANN003
+                prior_cov: np.ndarray, uncertain_reason: str, **evidence) -> Registration:  # noqa: ANN003
         g = window.georef
         L = g.matrix[:2, :2]
         xy = g.map_from_px(np.asarray(cam_w_px, dtype=np.float64)[None])[0]
@@ -118,8 +118,7 @@ class Registrar:
         yaw = float(np.arctan2(d[1], d[0]))
         sig_max = float(np.sqrt(np.linalg.eigvalsh(cov).max()))
         if sig_max > self.cfg.max_fix_sigma_m:
-            return Registration("weak-peak" if "score" in evidence and evidence.get("inliers", 0) == 0 else "few-inliers",
-                                xy, cov, yaw, detail=f"fix sigma {sig_max:.2f} m > {self.cfg.max_fix_sigma_m} m",
+            return Registration(uncertain_reason, xy, cov, yaw, detail=f"fix sigma {sig_max:.2f} m > {self.cfg.max_fix_sigma_m} m",
                                 **evidence)
         dxy = xy - np.asarray(prior_xy, dtype=np.float64)
         S = np.asarray(prior_cov, dtype=np.float64) + cov
@@ -150,7 +149,7 @@ class Registrar:
                                 f"{a.peak_ratio:.3f} (min {cfg.min_peak_ratio})", **ev)
         fwd_w = A[:2, :2] @ np.array([0.0, -1.0])
         return self._finish(np.asarray(a.camera_window_px), np.asarray(a.cov_camera_px), fwd_w, window,
-                            prior_xy, prior_cov, **ev)
+                            prior_xy, prior_cov, "weak-peak", **ev)
 
     # --- sparse --------------------------------------------------------------------------------------
     def _sparse(self, m: Matches, bev, window, prior_xy: np.ndarray, prior_cov: np.ndarray) -> Registration:  # noqa: ANN001
@@ -193,7 +192,8 @@ class Registrar:
             cov_px = Jo @ cov_p @ Jo.T
             scale = float(np.hypot(a, b))
         else:
-            A = M / M[2, 2]
+            H_ls, _ = cv2.findHomography(src[inl], dst[inl], 0)  # least squares on the inliers
+            A = (H_ls if H_ls is not None else M) / (H_ls if H_ls is not None else M)[2, 2]
             h8 = A.reshape(-1)[:8]
             r = (_h_apply(h8, src[inl]) - dst[inl]).reshape(-1)
             s2 = float(r @ r) / max(2 * k - 8, 1)
@@ -213,4 +213,4 @@ class Registrar:
         if not np.isfinite(scale) or abs(scale - 1.0) > cfg.max_scale_dev:
             return Registration("bad-scale", detail=f"scale {scale:.3f} outside 1 +- {cfg.max_scale_dev}", **ev)
         fwd_w = A[:2, :2] @ np.array([0.0, -1.0])
-        return self._finish(cam, cov_px, fwd_w, window, prior_xy, prior_cov, **ev)
+        return self._finish(cam, cov_px, fwd_w, window, prior_xy, prior_cov, "few-inliers", **ev)
