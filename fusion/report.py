@@ -384,3 +384,191 @@ def write_report(out_dir: str | Path, series: list[FrameSeries] | FrameSeries, *
     atomic_write_text(mpath, json.dumps(js, indent=2, allow_nan=False) + "\n")
     atomic_write_text(rpath, report_markdown(series, title=title, notes=notes, extra_sections=extra_sections))
     return mpath, rpath
+
+
+# ---------------------------------------------------------------------------------------------
+# from a run (the pipeline calls these)
+# ---------------------------------------------------------------------------------------------
+def _estimates_xy(frames: np.ndarray, estimates: list | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(N, 2) positions and (N, 2) sigmas of ``estimates`` (Estimate records) on ``frames``; NaN rows
+    for frames without one; (None, None) when there are no estimates at all."""
+    if not estimates:
+        return None, None
+    pos = {int(e.frame): k for k, e in enumerate(estimates)}
+    xy = np.full((len(frames), 2), np.nan)
+    sig = np.full((len(frames), 2), np.nan)
+    for i, f in enumerate(frames):
+        k = pos.get(int(f))
+        if k is not None:
+            e = estimates[k]
+            xy[i] = (e.x, e.y)
+            sig[i] = (math.sqrt(e.cov[0, 0]), math.sqrt(e.cov[1, 1]))
+    return xy, sig
+
+
+def series_from_run(seq: object, *, statuses: list | None = None, offline: list | None = None,
+                    online: list | None = None, name: str | None = None,
+                    ref_max_gap_s: float | None = None) -> FrameSeries:
+    """A :class:`FrameSeries` from a loaded sequence (``fusion.io.sequence.Sequence``) and a run's
+    records: ``statuses`` (``fusion.io.run.FrameStatus`` per frame), ``offline`` / ``online``
+    (``Estimate`` lists). The reference and the GPS track are interpolated linearly at frame times
+    (exact where times coincide); the reference is NaN in gaps longer than ``ref_max_gap_s``
+    (default: 5 x its median step, at least 1 s) and outside its span."""
+    frames = np.asarray(seq.frames.frame)  # type: ignore[attr-defined]
+    t = np.asarray(seq.frames.t, dtype=np.float64)  # type: ignore[attr-defined]
+    truth = None
+    ref = seq.reference  # type: ignore[attr-defined]
+    if ref is not None and len(ref.t):
+        gap = ref_max_gap_s
+        if gap is None:
+            gap = max(1.0, 5.0 * float(np.median(np.diff(ref.t)))) if len(ref.t) > 1 else 1.0
+        truth = interpolate_xy(ref.t, np.column_stack([ref.x, ref.y]), t, max_gap_s=gap)
+    gps = None
+    g = seq.gps  # type: ignore[attr-defined]
+    if g is not None and len(g.t):
+        gps = interpolate_xy(g.t, np.column_stack([g.x, g.y]), t)
+    fix_xy = None
+    status = None
+    if statuses:
+        by_frame = {int(s.frame): s for s in statuses}
+        fix_xy = np.full((len(frames), 2), np.nan)
+        status = []
+        for i, f in enumerate(frames):
+            s = by_frame.get(int(f))
+            status.append("not-run" if s is None else s.status)
+            if s is not None and s.fix is not None and s.status == "ok":
+                fix_xy[i] = (s.fix.x, s.fix.y)
+    off_xy, off_sig = _estimates_xy(frames, offline)
+    on_xy, on_sig = _estimates_xy(frames, online)
+    return FrameSeries(name or getattr(seq.meta, "name", "") or Path(seq.root).name,  # type: ignore[attr-defined]
+                       frames, t, truth, gps, fix_xy, status, off_xy, on_xy, off_sig, on_sig)
+
+
+def _headline(m: SequenceMetrics, ate_json: dict[str, object] | None) -> dict[str, object]:
+    """The few figures a run summary prints (each {'value', 'unit'})."""
+    out: dict[str, object] = {}
+    if ate_json is not None:
+        for k in ("rmse", "median", "p95"):
+            out[f"ate_{k}"] = ate_json[k]
+    fused = "fused_offline" if "fused_offline" in m.errors else ("fused_online" if "fused_online" in m.errors else None)
+    if fused is not None:
+        for th in (1.0, 2.0):
+            out[f"recall_{th:g}m"] = _q(100.0 * m.recall[fused][th], "%")
+    if "gps" in m.errors:
+        out["gps_error_median"] = _q(m.errors["gps"].median, "m")
+    if m.n_frames:
+        out["frames_with_fix"] = _q(100.0 * m.n_with_fix / m.n_frames, "%")
+    return out
+
+
+def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> dict[str, object]:
+    """Evaluate one run (``skyfix smooth`` / ``filter``) against the sequence's reference: write
+    ``metrics.json``, ``report.md`` and the plots into ``out``; return the headline figures (each
+    {'value', 'unit'}) for the run summary. ``summary`` is the pipeline's RunSummary (statuses,
+    estimates, mode); ``cfg`` the run's Config (``cfg.evaluate.align``, ``max_dt_s``)."""
+    from fusion.evaluate import evaluate
+    from fusion.io.trajectory import Trajectory, trajectory_from_estimates
+
+    out = Path(out)
+    mode = str(getattr(summary, "mode", ""))
+    online = mode.startswith("filter") or "online" in mode
+    ests = list(getattr(summary, "estimates", []) or [])
+    s = series_from_run(seq, statuses=list(getattr(summary, "statuses", []) or []),
+                        offline=None if online else ests, online=ests if online else None)
+    notes = []
+    ate_json = None
+    evaluation: dict[str, object] | None = None
+    if ests and s.truth_xy is not None:
+        ok = np.all(np.isfinite(s.truth_xy), axis=1)
+        ref_tr = Trajectory(s.t[ok], s.truth_xy[ok], crs=seq.working.name, source="reference.csv")  # type: ignore[attr-defined]
+        est_tr = trajectory_from_estimates(ests, seq.working.name)  # type: ignore[attr-defined]
+        ev_cfg = getattr(cfg, "evaluate", None)
+        align = getattr(ev_cfg, "align", "none")
+        max_dt = float(getattr(ev_cfg, "max_dt_s", 0.05))
+        try:
+            res = evaluate(est_tr, ref_tr, align=align, max_dt_s=max_dt, dims=2, est_path=str(out / "trajectory.csv"),
+                           ref_path="reference.csv (interpolated at frame times)")
+            evaluation = res.to_json()
+            ate_json = res.ate.to_json()
+        except Exception as e:  # noqa: BLE001 - a degenerate evaluation must not lose the run's other outputs
+            notes.append(f"trajectory evaluation failed: {e}")
+        notes.append("the reference is interpolated linearly at frame times")
+    m = sequence_metrics(s)
+    extra: dict[str, object] = {"run": {"mode": mode, "folder": str(out)}}
+    if evaluation is not None:
+        extra["evaluation"] = evaluation
+    head = _headline(m, ate_json)
+    extra["headline"] = head
+    sections = []
+    if evaluation is not None:
+        sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
+    _plots_for(out, s, seq, notes)
+    write_report(out, s, title=f"skyfix {mode}: {s.name}", extra_json=extra, notes=notes, extra_sections=sections)
+    return head
+
+
+def _plots_for(out: Path, s: FrameSeries, seq: object, notes: list[str]) -> list[Path]:
+    from fusion.plots import write_plots
+
+    ortho = None
+    try:
+        if getattr(seq, "aerial_path", None) is not None:
+            ortho = seq.read_aerial()  # type: ignore[attr-defined]
+    except Exception as e:  # noqa: BLE001 - plots without the orthophoto are still worth having
+        notes.append(f"orthophoto not drawn: {e}")
+    return write_plots(out, s, ortho)
+
+
+@dataclass
+class DemoReport:
+    """What :func:`write_demo_report` wrote: ``path`` (report.md), the printed ``table_text``, ``metrics``."""
+
+    path: Path
+    table_text: str
+    metrics: dict[str, object]
+
+
+def demo_table_text(s: FrameSeries, thresholds: tuple[float, ...] = THRESHOLDS_M) -> str:
+    """A plain-text table for a terminal: per source, frames with a position, error mean / median /
+    p95 (m) and recall; then the report's comparison of fixes and GPS."""
+    m = sequence_metrics(s, thresholds)
+    head = (f"{'source':<15}{'frames':>9}{'mean m':>9}{'median m':>10}{'p95 m':>8}"
+            + "".join(f"{'<=' + format(th, 'g') + ' m':>9}" for th in thresholds))
+    lines = [head, "-" * len(head)]
+    for src in SOURCES:
+        if src not in m.errors:
+            continue
+        e = m.errors[src]
+        r = m.recall[src]
+        lines.append(f"{_LABELS[src]:<15}{f'{e.n}/{m.n_with_truth}':>9}{_f(e.mean):>9}{_f(e.median):>10}"
+                     f"{_f(e.p95):>8}" + "".join(f"{_f(100 * r[th], 1, '%'):>9}" for th in thresholds))
+    t = m.table_4_1
+    if t.n:
+        lines.append("")
+        lines.append(f"on the {t.n} frames with a visual fix: fixes mean {_f(t.fix_mean)} m / median "
+                     f"{_f(t.fix_median)} m, GPS {_f(t.gps_mean)} m / {_f(t.gps_median)} m; improvement "
+                     f"{_f(t.improvement_mean_pct, 1)} % (mean), {_f(t.improvement_median_pct, 1)} % (median)")
+    loc = max(m.n_localised.values()) if m.n_localised else 0
+    lines.append(f"frames with a visual fix: {m.n_with_fix}/{m.n_frames} "
+                 f"({_f(100.0 * m.n_with_fix / max(m.n_frames, 1), 1)} %); localised by fusion: {loc}/{m.n_frames} "
+                 f"({_f(100.0 * loc / max(m.n_frames, 1), 1)} %)")
+    return "\n".join(lines)
+
+
+def write_demo_report(out: str | Path, seq_dir: str | Path, offline: object, online: object) -> DemoReport:
+    """The demo's report folder: metrics.json, report.md and plots in ``out`` comparing GPS, the
+    visual fixes (from the offline run), the offline smoother and the online filter on the sequence
+    ``seq_dir``. ``offline`` / ``online``: the pipeline's RunSummary objects (either may be None)."""
+    from fusion.io.sequence import load_sequence
+
+    out = Path(out)
+    seq = load_sequence(seq_dir)
+    statuses = list(getattr(offline, "statuses", []) or []) or list(getattr(online, "statuses", []) or [])
+    s = series_from_run(seq, statuses=statuses, offline=list(getattr(offline, "estimates", []) or []) or None,
+                        online=list(getattr(online, "estimates", []) or []) or None)
+    notes = ["the reference is interpolated linearly at frame times"] if s.truth_xy is not None else []
+    text = demo_table_text(s)
+    _plots_for(out, s, seq, notes)
+    mpath, rpath = write_report(out, s, title=f"skyfix demo: {s.name}", notes=notes,
+                                extra_sections=["## Summary\n\n```\n" + text + "\n```"])
+    return DemoReport(rpath, text, json.loads(mpath.read_text()))

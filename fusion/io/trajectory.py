@@ -25,6 +25,7 @@ import numpy as np
 
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
+from fusion.core.types import Estimate
 from fusion.io.csvtable import atomic_write_text, format_csv, read_csv
 
 FORMATS = ("skyfix", "tum", "kitti", "euroc", "reference", "geojson", "gpx", "nmea")
@@ -981,3 +982,33 @@ def read_nmea_track(path: str | Path) -> GeoTrack:
     hdop = np.array([float(e.get("hdop", np.nan)) for e in epochs])  # type: ignore[arg-type]
     return GeoTrack(t, lat, lon, None if np.all(np.isnan(alt)) else alt,
                     None if np.all(np.isnan(hdop)) else hdop * NMEA_UERE_M, str(path), skipped, warnings)
+
+
+# ---------------------------------------------------------------------------------------------
+# a run's trajectory files
+# ---------------------------------------------------------------------------------------------
+def trajectory_from_estimates(estimates: list[Estimate], crs: str | None = None) -> Trajectory:
+    """The back end's :class:`~fusion.core.types.Estimate` records (sorted by frame) as a planar
+    Trajectory: xy metres, yaw rad, sigma_x/sigma_y the square roots of the covariance diagonal."""
+    es = sorted(estimates, key=lambda e: e.frame)
+    n = len(es)
+    t = np.array([e.t for e in es], dtype=np.float64)
+    x = np.array([e.x for e in es], dtype=np.float64)
+    y = np.array([e.y for e in es], dtype=np.float64)
+    yaw = np.array([e.yaw for e in es], dtype=np.float64)
+    sx = np.array([math.sqrt(e.cov[0, 0]) for e in es]) if n else np.zeros(0)
+    sy = np.array([math.sqrt(e.cov[1, 1]) for e in es]) if n else np.zeros(0)
+    return Trajectory.from_xy_yaw(t, x, y, yaw, frame=np.array([e.frame for e in es], dtype=np.int64),
+                                  sigma_x=sx, sigma_y=sy, crs=crs, source="estimates")
+
+
+def write_run_trajectory(out: str | Path, estimates: list[Estimate], working: WorkingFrame) -> Trajectory:
+    """Write a run's trajectory.csv, trajectory.tum (z = 0) and trajectory.geojson (WGS84) into ``out``
+    from the back end's estimates (list of :class:`~fusion.core.types.Estimate`); returns the Trajectory."""
+    out = Path(out)
+    tr = trajectory_from_estimates(estimates, working.name)
+    write_skyfix_csv(out / "trajectory.csv", tr, working)
+    write_tum(out / "trajectory.tum", tr)
+    if len(tr):
+        write_geojson(out / "trajectory.geojson", tr, working, name=out.name)
+    return tr
