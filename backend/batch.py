@@ -4,9 +4,14 @@ Stages (each starts from the previous solution):
 
 1. Huber on the visual fixes (convex: it converges from a GPS-level start even when the fixes are
    20 sigma away from it) and ``backend.gps_kernel`` on GPS.
-2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling.
+2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling. It is non-convex,
+   so it starts twice, from stage 1 and from the solution without any fix (GPS + odometry), and keeps
+   the lower robust cost: when most fixes are wrong, stage 1 has been dragged by them.
 3. With ``refit_inliers``: the fixes whose residual is within ``fix_gate_sigma`` (Mahalanobis, their
-   own covariance) enter Gaussian, the others are dropped; LM once more, and the marginal covariances
+   own covariance) and have another such fix within ``fix_support_s`` enter Gaussian, the others
+   are dropped (a lone fitted fix is more likely a wrong one the non-convex stage settled on); only
+   where there are fewer than 3 fixes in all, a lone one is kept if it lies within 2 sigma (its own and
+   the GPS's) of the solution without fixes; LM once more, and the marginal covariances
    come from this graph, so they are not inflated by the down-weighting of good fixes.
 
 Initial values: odometry dead reckoning per connected stretch, placed and rotated onto the GPS (interpolated
@@ -203,6 +208,7 @@ class BatchSmoother:
         self.graph: gtsam.NonlinearFactorGraph | None = None
         self.result: gtsam.Values | None = None
         self.fix_outlier_slots: set[int] = set()
+        self._gps_sigma = 0.0
 
     def build(self, frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
               odometry: list[OdometryDelta], origin_xy: np.ndarray | None = None) -> GraphBuilder:
@@ -225,6 +231,7 @@ class BatchSmoother:
         for f in fixes:
             b.add_fix(f)
         self.builder = b
+        self._gps_sigma = float(np.median([g.sigma_m for g in gps])) if gps else 0.0
         self.report = SolveReport(n_fixes=len(fixes), n_gps_used=len(b.gps_slots), n_gps_skipped=b.n_gps_skipped)
         self.report.time_s["build"] = time.perf_counter() - t0
         return b
@@ -244,6 +251,14 @@ class BatchSmoother:
         self.report.errors.append(float(graph.error(res)))
         return res
 
+    def _near_without(self, spec: FixSpec, without: gtsam.Values | None) -> bool:
+        """Is a fix within 2 sigma (its own and the GPS's) of the solution without any fix?"""
+        if without is None or not self._gps_sigma:
+            return True
+        p = without.atPose2(spec.key)
+        r = np.array([p.x() + spec.origin[0] - spec.fix.x, p.y() + spec.origin[1] - spec.fix.y])
+        return float(np.linalg.norm(r)) <= 2.0 * math.sqrt(self._gps_sigma**2 + np.linalg.eigvalsh(spec.fix.cov).max())
+
     def optimize(self, initial: gtsam.Values | None = None, covariances: bool = True) -> list[Estimate]:
         """Run the stages (module docstring) from ``initial`` (default: the built initial values).
         Returns one Estimate per frame in frame order, covariance rotated into the world frame
@@ -257,16 +272,35 @@ class BatchSmoother:
         g = b.graph("huber", cfg.gps_kernel)
         values = self._lm(g, values)
         if cfg.fix_kernel != "huber" and b.fix_slots:
+            # two starts for the redescending kernel: the Huber solution (right when the fixes agree with
+            # each other) and the solution without fixes (right when most of them are wrong); keep the
+            # one with the lower robust cost
             g = b.graph(cfg.fix_kernel, cfg.gps_kernel)
-            values = self._lm(g, values)
+            from_huber = self._lm(g, values)
+            without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
+            from_without = self._lm(g, without)
+            values = from_huber if g.error(from_huber) <= g.error(from_without) else from_without
         n_in = len(b.fix_slots)
         out: set[int] = set()
+        if not (cfg.fix_kernel != "huber" and b.fix_slots):
+            without = None
         if cfg.refit_inliers and b.fix_slots:
             for slot in b.fix_slots:
                 spec = b.specs[slot]
                 assert isinstance(spec, FixSpec)
                 if spec.mahalanobis(values.atPose2(spec.key)) > cfg.fix_gate_sigma:
                     out.add(slot)
+            if cfg.fix_support_s > 0:  # an inlier with no other inlier near it in time is not trusted
+                t_in = np.sort([b.specs[s].fix.t for s in b.fix_slots if s not in out])  # type: ignore[union-attr]
+                for slot in b.fix_slots:
+                    if slot in out:
+                        continue
+                    tf = b.specs[slot].fix.t  # type: ignore[union-attr]
+                    lo, hi = np.searchsorted(t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left")
+                    hi = np.searchsorted(t_in, tf + cfg.fix_support_s, side="right")
+                    lone_ok = len(b.fix_slots) < 3 and self._near_without(b.specs[slot], without)  # type: ignore[arg-type]
+                    if hi - lo < 2 and not lone_ok:
+                        out.add(slot)
             n_in = len(b.fix_slots) - len(out)
             g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
             values = self._lm(g, values)

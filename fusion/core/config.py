@@ -212,7 +212,9 @@ class BackendConfig(Section):
     from the fix's own ``sigma_m``. A fix within ``gps_time_tol_s`` of a frame is applied to that frame;
     any other fix to a node at its own time, tied to the nearer neighbouring frame by the odometry.
     Visual fixes: the batch solve runs Huber first (convex), then ``fix_kernel``, then refits with the
-    fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``.
+    fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``; an
+    inlier needs another inlier within ``fix_support_s`` (0: no such rule), since wrong fixes disagree
+    with each other while good ones agree along the odometry.
     Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
     ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
     """
@@ -228,6 +230,7 @@ class BackendConfig(Section):
     kernel_k: float = Field(1.345, gt=0)
     refit_inliers: bool = True
     fix_gate_sigma: float = Field(3.5, gt=0)
+    fix_support_s: float = Field(15.0, ge=0)
     no_odometry_sigma_m: float = Field(5.0, gt=0)
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)
     heading_prior_sigma_deg: float = Field(180.0, gt=0)

@@ -1,0 +1,186 @@
+"""Offline smoothing on synthetic set-like data (1.6 Hz frames, GPS 1 Hz with a Gauss-Markov bias)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from backend_synth import errors_m, mahalanobis_2d
+
+from backend import BatchSmoother, smooth
+from backend import factors as fx
+from backend.synthetic import make_sequence, replace_fixes_with_wrong
+from fusion.core.config import BackendConfig
+from fusion.core.errors import InputError
+from fusion.core.types import AbsoluteFix, GpsFix
+
+SEEDS = [0, 1, 2]
+
+
+def _run(seq, gps=True, fixes=True, odometry=True, cfg=None):
+    return smooth(seq.frame_ids, seq.frame_t, seq.gps if gps else [], seq.fixes if fixes else [],
+                  seq.odometry if odometry else [], cfg or BackendConfig())
+
+
+@pytest.fixture(scope="module", params=[(0, 150), (1, 220), (2, 60), (3, 150)], ids=lambda p: f"seed{p[0]}-n{p[1]}")
+def seq(request):
+    seed, n = request.param
+    for k in range(20):  # the first draw of this seed whose GPS is in the set-like range (mean error 3-7 m)
+        s = make_sequence(np.random.default_rng([seed, k]), n_frames=n)
+        if 3.0 <= s.gps_error_m().mean() <= 7.0:
+            return s
+    raise AssertionError("generator: no draw with a GPS mean error of 3-7 m")
+
+
+def test_accuracy_every_frame(seq):
+    err = errors_m(seq, _run(seq))
+    assert np.all(np.isfinite(err))
+    assert np.median(err) <= 0.3
+    assert np.percentile(err, 95) <= 1.0
+
+
+def test_each_source_lowers_the_error(seq):
+    gps_only = np.median(errors_m(seq, _run(seq, fixes=False, odometry=False)))
+    gps_odo = np.median(errors_m(seq, _run(seq, fixes=False)))
+    full = np.median(errors_m(seq, _run(seq)))
+    assert full < gps_odo < gps_only
+
+
+def test_twenty_percent_wrong_fixes_cost_at_most_twenty_percent(seq):
+    clean = np.median(errors_m(seq, _run(seq)))
+    bad = replace_fixes_with_wrong(seq, np.random.default_rng(99), 0.2)
+    assert np.median(errors_m(bad, _run(bad))) <= 1.2 * clean
+
+
+def test_sigmas_are_honest():
+    inside = []
+    for seed in range(6):
+        s = make_sequence(np.random.default_rng(100 + seed), n_frames=150)
+        inside.append(mahalanobis_2d(s, _run(s)) <= 1.5)
+    frac = float(np.mean(np.concatenate(inside)))
+    assert 0.55 <= frac <= 0.85, f"{frac:.2f} of frames within 1.5 sigma (2-D Gaussian: 0.675)"
+
+
+def test_gps_bias_states_let_a_few_fixes_correct_the_gps_around_them():
+    # no odometry, a burst of good fixes in the middle: only the bias model carries them to other frames
+    errs = {True: [], False: []}
+    for seed in range(3):
+        s = make_sequence(np.random.default_rng(200 + seed), n_frames=120, fix_fraction=0.0, with_odometry=False,
+                          gps_burst_prob=0.0)
+        mid = slice(55, 65)
+        fixes = []
+        for i in range(mid.start, mid.stop, 2):
+            fixes.append(AbsoluteFix(frame=int(s.frame_ids[i]), t=float(s.frame_t[i]), x=float(s.truth_xy[i, 0]),
+                                     y=float(s.truth_xy[i, 1]), cov=np.eye(2) * 0.2**2))
+        near = np.r_[35:55, 65:85]  # frames without fixes, up to ~20 s from them
+        for bias in (True, False):
+            est = smooth(s.frame_ids, s.frame_t, s.gps, fixes, [], BackendConfig(gps_bias=bias))
+            errs[bias].append(np.median(errors_m(s, est)[near]))
+    assert np.mean(errs[True]) < 0.7 * np.mean(errs[False]), errs
+
+
+def test_converges_from_a_wrong_initial_heading(seq):
+    bs = BatchSmoother(BackendConfig())
+    bs.build(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry)
+    ref = errors_m(seq, bs.optimize(covariances=False))
+    init = bs.initial_values()
+    wrong = gtsam.Values()
+    for k in init.keys():
+        p = init.atPose2(k)
+        is_bias = chr(gtsam.Symbol(k).chr()) == "c"
+        wrong.insert(k, p if is_bias else gtsam.Pose2(p.x(), p.y(), p.theta() + np.radians(100)))
+    err = errors_m(seq, bs.optimize(wrong, covariances=False))
+    assert np.median(err) <= np.median(ref) + 0.02
+    assert np.percentile(err, 95) <= 1.0
+
+
+# -- degenerate cases ---------------------------------------------------------------------------------
+
+def test_single_frame():
+    s = make_sequence(np.random.default_rng(5), n_frames=1, fix_fraction=1.0, wrong_fraction=0.0)
+    gps = [GpsFix(t=float(s.frame_t[0]), x=s.truth_xy[0, 0] + 2.0, y=s.truth_xy[0, 1], sigma_m=3.0)]
+    est = smooth(s.frame_ids, s.frame_t, gps, s.fixes, [], BackendConfig())
+    assert len(est) == 1
+    assert errors_m(s, est)[0] < 0.6
+    assert np.sqrt(est[0].cov[2, 2]) > 1.0  # heading: unknown, and it says so
+    est = smooth(s.frame_ids, s.frame_t, gps, [], [], BackendConfig())
+    assert errors_m(s, est)[0] < 2.5  # GPS only: the fix is 2 m off, the bias prior shrinks it a little
+
+
+def test_no_gps_but_fixes():
+    s = make_sequence(np.random.default_rng(6), n_frames=150)
+    err = errors_m(s, _run(s, gps=False))
+    assert np.median(err) <= 0.3 and np.percentile(err, 95) <= 1.0
+
+
+def test_no_fixes_is_gps_plus_odometry():
+    s = make_sequence(np.random.default_rng(7), n_frames=150)
+    err = errors_m(s, _run(s, fixes=False))
+    assert np.median(err) < np.median(s.gps_error_m())
+
+
+def test_no_odometry_still_uses_fixes_and_gps():
+    s = make_sequence(np.random.default_rng(8), n_frames=150)
+    est = _run(s, odometry=False)
+    err = errors_m(s, est)
+    fix_frames = {f.frame for f in s.fixes} - s.wrong_fix_frames
+    on_fix = np.array([int(f) in fix_frames for f in s.frame_ids])
+    assert np.median(err[on_fix]) <= 0.35  # the fix itself
+    assert np.median(err[~on_fix]) < np.median(s.gps_error_m())  # the rest: GPS with its bias learnt
+    assert np.all([np.linalg.eigvalsh(e.cov).min() > 0 for e in est])
+
+
+def test_sixty_second_gps_gap_without_fixes_in_it():
+    s = make_sequence(np.random.default_rng(9), n_frames=200, gps_gap_s=(40.0, 60.0))
+    in_gap = (s.frame_t - s.frame_t[0] >= 40.0) & (s.frame_t - s.frame_t[0] < 100.0)
+    fixes = [f for f in s.fixes if not (40.0 <= f.t - s.frame_t[0] < 100.0)]
+    est = smooth(s.frame_ids, s.frame_t, s.gps, fixes, s.odometry, BackendConfig())
+    err = errors_m(s, est)
+    sig = np.array([np.sqrt(np.trace(e.cov[:2, :2])) for e in est])
+    assert np.median(err[~in_gap]) <= 0.3
+    assert np.percentile(err[in_gap], 95) < 3.0  # 60 s of odometry bridged from both ends
+    assert sig[in_gap].max() > 2 * np.median(sig[~in_gap])  # and the sigmas grow in the gap
+
+
+def test_stationary_vehicle():
+    s = make_sequence(np.random.default_rng(10), n_frames=80, kind="stationary")
+    est = _run(s)
+    err = errors_m(s, est)
+    assert np.median(err) <= 0.3
+    assert np.all(np.isfinite([e.yaw for e in est]))
+
+
+def test_u_turn():
+    s = make_sequence(np.random.default_rng(11), n_frames=120, kind="uturn")
+    err = errors_m(s, _run(s))
+    assert np.median(err) <= 0.3 and np.percentile(err, 95) <= 1.0
+    yaw_err = np.abs((np.array([e.yaw for e in _run(s)]) - s.truth_yaw + np.pi) % (2 * np.pi) - np.pi)
+    assert np.median(yaw_err) < np.radians(3)
+
+
+def test_all_fixes_wrong_stays_near_gps_plus_odometry():
+    s = make_sequence(np.random.default_rng(12), n_frames=150)
+    bad = replace_fixes_with_wrong(s, np.random.default_rng(1), 1.0)
+    ref = np.median(errors_m(s, _run(s, fixes=False)))
+    got = np.median(errors_m(bad, _run(bad)))
+    assert got <= 1.25 * ref + 0.2, (got, ref)
+
+
+# -- bad input ----------------------------------------------------------------------------------------
+
+def test_bad_input_names_the_field():
+    s = make_sequence(np.random.default_rng(13), n_frames=10)
+    t = s.frame_t.copy()
+    t[4] = t[3]
+    with pytest.raises(InputError, match="frame_t"):
+        smooth(s.frame_ids, t, s.gps, s.fixes, s.odometry)
+    with pytest.raises(InputError, match="frame_i"):
+        o = s.odometry[0]
+        smooth(s.frame_ids[1:], s.frame_t[1:], s.gps, [], [o])
+    with pytest.raises(InputError, match="'frame'"):
+        f = AbsoluteFix(frame=999999, t=float(s.frame_t[0]), x=0.0, y=0.0, cov=np.eye(2))
+        smooth(s.frame_ids, s.frame_t, s.gps, [f], s.odometry)
+
+
+def test_keys_do_not_collide():
+    assert len({fx.frame_key(0), fx.gps_key(0), fx.bias_key(0)}) == 3
