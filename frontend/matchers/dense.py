@@ -62,6 +62,21 @@ def _parabola(ym: float, y0: float, yp: float) -> tuple[float, float]:
     return float(np.clip(0.5 * (ym - yp) / d2, -0.5, 0.5)), d2
 
 
+def _subpixel_max(r: np.ndarray) -> float:
+    """The surface's maximum, refined by a parabola through the peak along u and along v."""
+    jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
+    y0 = float(r[jv, ju])
+    best = y0
+    for ym, yp in ((r[jv, ju - 1], r[jv, ju + 1]) if 0 < ju < r.shape[1] - 1 else (None, None),
+                   (r[jv - 1, ju], r[jv + 1, ju]) if 0 < jv < r.shape[0] - 1 else (None, None)):
+        if ym is None:
+            continue
+        d2 = float(ym) - 2.0 * y0 + float(yp)
+        if d2 < 0:
+            best -= (float(ym) - float(yp)) ** 2 / (8.0 * d2)
+    return best
+
+
 class DenseMatcher:
     """``match(bev, window) -> DenseAlignment`` (see the module docstring)."""
 
@@ -163,26 +178,49 @@ class DenseMatcher:
         if 0 < ia < len(angles) - 1:
             phi_c += _parabola(S[ia - 1, iv, iu], S[ia, iv, iu], S[ia + 1, iv, iu])[0] * step_c
 
-        # --- fine: three angles about the coarse angle, a small neighbourhood at full resolution --------
-        rad = 2 * F
-        tl = np.array([iu * F, iv * F])  # the coarse peak as the template's top-left, full resolution
-        u0, v0 = max(tl[0] - rad, 0), max(tl[1] - rad, 0)
-        u1, v1 = min(tl[0] + rad + size[0], Wp), min(tl[1] + rad + size[1], Hp)
-        crop = wf[v0:v1, u0:u1]
-        energy = np.ascontiguousarray((crop * crop).sum(axis=2))
-        fine_angles = phi_c + np.array([-1.0, 0.0, 1.0]) * step_f
-        best: tuple = (-np.inf, 0, None, 0)
-        per_angle = []
-        for k, phi in enumerate(fine_angles):
-            f, m = self._rotate_field(f0, m0, o, float(phi), size, o_c)
-            num = cv2.matchTemplate(crop, f, cv2.TM_CCORR)
-            den = np.sqrt(np.maximum(cv2.matchTemplate(energy, m, cv2.TM_CCORR), 1e-12)) * float(np.linalg.norm(f))
-            r = num / np.maximum(den, 1e-12)
-            jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
-            per_angle.append(float(r[jv, ju]))
-            if r[jv, ju] > best[0]:
-                best = (float(r[jv, ju]), k, r, int(m.sum()))
-        score, k, r, n_support = best
+        # --- refinement: the angle at half resolution (if coarse is 4x or more), the position at full ---------
+        def level(L: int, tl_full: np.ndarray, rad_full: int):  # noqa: ANN202
+            """A correlator at resolution 1/L around the template top-left ``tl_full`` (full-res px)."""
+            fL, mL = (f0, m0) if L == 1 else (_down(_pad_to(f0, hc, wc), L), _down(_pad_to(m0, hc, wc), L))
+            wL = wf if L == 1 else _down(wf, L)
+            oL, ocL = (o - (L - 1) / 2.0) / L, (o_c - (L - 1) / 2.0) / L
+            sizeL = (size[0] // L, size[1] // L)
+            tl = np.round(np.asarray(tl_full) / L).astype(int)
+            rad = max(1, int(np.ceil(rad_full / L)))
+            u0, v0 = max(tl[0] - rad, 0), max(tl[1] - rad, 0)
+            u1, v1 = min(tl[0] + rad + sizeL[0], wL.shape[1]), min(tl[1] + rad + sizeL[1], wL.shape[0])
+            crop = np.ascontiguousarray(wL[v0:v1, u0:u1])
+            energy = np.ascontiguousarray((crop * crop).sum(axis=2))
+
+            def ncc(phi: float) -> tuple[np.ndarray, int, tuple[int, int]]:
+                f, m = self._rotate_field(fL, mL, oL, phi, sizeL, ocL)
+                num = cv2.matchTemplate(crop, f, cv2.TM_CCORR)
+                den = np.sqrt(np.maximum(cv2.matchTemplate(energy, m, cv2.TM_CCORR), 1e-12)) * float(np.linalg.norm(f))
+                return num / np.maximum(den, 1e-12), int(m.sum()), (u0, v0)
+            return ncc
+
+        L_mid = 1  # half resolution (2) was measured less accurate in angle (0.4 deg) on the test pairs
+        tl0 = np.array([iu * F, iv * F])  # the coarse peak as the template's top-left, full resolution
+        ncc_mid = level(L_mid, tl0, 2 * F)
+        # angle: five samples over +-1 coarse step, a parabola; then three at +-fine step, a parabola
+        phi, hphi = phi_c, 0.0
+        for span, n in ((step_c, 2), (step_f, 1)):
+            grid = phi + np.arange(-n, n + 1) * (span / n)
+            vals = [_subpixel_max(ncc_mid(float(a))[0]) for a in grid]
+            k = int(np.argmax(vals))
+            if 0 < k < len(grid) - 1:
+                dphi, hphi = _parabola(vals[k - 1], vals[k], vals[k + 1])
+                hphi /= (span / n / step_f) ** 2  # curvature per fine step^2
+                phi = float(grid[k] + dphi * span / n)
+            else:
+                phi, hphi = float(grid[k]), 0.0
+        # the position at the refined angle, full resolution (an angle error turns the far BEV content about the
+        # camera point, so the angle is settled first)
+        r, _, (a0, b0) = ncc_mid(phi)
+        jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
+        ncc_full = level(1, np.array([(a0 + ju) * L_mid, (b0 + jv) * L_mid]), 2 * L_mid)
+        r, n_support, (u0, v0) = ncc_full(phi)
+        score = float(r.max())
         jv, ju = np.unravel_index(int(np.argmax(r)), r.shape)
         du = dv = 0.0
         huu = hvv = huv = 0.0
@@ -193,8 +231,7 @@ class DenseMatcher:
         if 0 < ju < r.shape[1] - 1 and 0 < jv < r.shape[0] - 1:
             huv = 0.25 * (r[jv + 1, ju + 1] - r[jv + 1, ju - 1] - r[jv - 1, ju + 1] + r[jv - 1, ju - 1])
         cam = np.array([u0 + ju + du, v0 + jv + dv]) + o_c
-        dphi, hphi = _parabola(per_angle[0], per_angle[1], per_angle[2])
-        phi = float(fine_angles[1] + dphi * step_f) if k == 1 else float(fine_angles[k])
+
         # --- covariance: curvature at the peak (information ~ -H * N_eff * snr) + aliasing spread ---
         Hs = -np.array([[huu, huv], [huv, hvv]])
         snr = max(score, 1e-3) / max(1.0 - score, 1e-3)
