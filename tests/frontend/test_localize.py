@@ -1,0 +1,53 @@
+"""The per-frame localizer end to end on the synthetic street world: a fix where the view is distinctive, the
+gate reasons (roll-gate, no-aerial), stage timings and debug images."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from frontend.localize import FrameLocalizer
+from fusion.core.config import load_config
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic_scene import default_camera, make_world, render_camera  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def setup():  # noqa: ANN201
+    w = make_world(0)
+    cam = default_camera()
+    loc = FrameLocalizer(load_config(overrides={"matcher": {"name": "dense"}}), cam, w.ortho)
+    return w, cam, loc
+
+
+def test_fix_on_a_distinctive_frame(setup) -> None:  # noqa: ANN001
+    w, cam, loc = setup
+    i = 515  # a zebra crossing and a stop line in view
+    xy, yaw = w.path_xy[i], float(w.path_yaw[i])
+    img = render_camera(w, cam, *xy, yaw, np.deg2rad(12.0), 0.0)
+    prior = xy + np.array([1.5, -2.0])
+    r = loc.localize(7, 3.5, img, prior, np.eye(2) * 9.0, yaw + np.deg2rad(4.0), np.deg2rad(8.0), debug=True)
+    assert r.status == "ok", r.registration.detail
+    assert r.fix.frame == 7 and r.fix.t == 3.5
+    assert np.linalg.norm(r.fix.xy - xy) < 0.3
+    assert abs(np.rad2deg(r.fix.quality.yaw_rad - yaw)) < 1.0
+    assert set(r.timings_ms) >= {"ipm", "aerial", "match", "register", "total"}
+    assert {"bev", "overlay"} <= set(r.debug)
+
+
+def test_roll_gate_and_no_aerial(setup) -> None:  # noqa: ANN001
+    w, cam, loc = setup
+    xy, yaw = w.path_xy[300], float(w.path_yaw[300])
+    img = render_camera(w, cam, *xy, yaw, np.deg2rad(12.0), 0.0)
+
+    class Att:
+        pitch_rad, roll_rad, status = np.deg2rad(12.0), np.deg2rad(6.0), "ok"
+
+    r = loc.localize(1, 0.0, img, xy, np.eye(2) * 9.0, yaw, 0.1, attitude=Att())
+    assert r.status == "roll-gate" and r.fix is None
+    r = loc.localize(1, 0.0, img, xy + [1000.0, 0.0], np.eye(2) * 9.0, yaw, 0.1)
+    assert r.status == "no-aerial" and r.fix is None
