@@ -35,6 +35,8 @@ from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap
 BOOTSTRAP_PATH_M = 30.0
 #: ... or after this many frames (a stationary vehicle), so the bootstrap's cost stays bounded
 BOOTSTRAP_MAX_FRAMES = 60
+#: extra iSAM2 updates after a fix that enters far (beyond the Huber threshold) from the estimate
+EXTRA_ITERATIONS = 3
 
 
 class OnlineSmoother:
@@ -117,7 +119,7 @@ class OnlineSmoother:
         b = self.builder
         if b is None or not self._pending_fixes:
             return 0
-        keep, n_in = [], 0
+        keep, n_in, d_max = [], 0, 0.0
         for f in self._pending_fixes:
             i = b.index_of.get(int(f.frame))
             if i is None:
@@ -135,9 +137,14 @@ class OnlineSmoother:
             b.add_fix(f, kernel="huber")
             self._all_fixes.append(f)
             n_in += 1
+            d_max = max(d_max, float(np.sqrt(r @ np.linalg.solve(f.cov, r))))
         self._pending_fixes = keep
         if n_in:
             self._update()
+            # iSAM2 takes one Gauss-Newton step per update; a Huber-weighted fix far from the estimate
+            # needs a few reweighting steps to be followed fully
+            for _ in range(EXTRA_ITERATIONS if d_max > self.cfg.kernel_k else 0):
+                self._solver.update()  # type: ignore[union-attr]
         return n_in
 
     # -- estimates -----------------------------------------------------------------------------------

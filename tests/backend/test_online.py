@@ -1,0 +1,127 @@
+"""Causal estimation (iSAM2, fixed-lag, EKF) on synthetic set-like data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from backend_synth import errors_m, mahalanobis_2d
+
+from backend import EkfFilter, OnlineSmoother, filter_online
+from backend.synthetic import make_sequence
+from fusion.core.config import BackendConfig, OnlineConfig
+from fusion.core.errors import SkyfixError
+
+ESTIMATORS = ["isam2", "ekf"]
+
+
+def _setlike(seed: int, n: int = 150):
+    for k in range(20):
+        s = make_sequence(np.random.default_rng([seed, k]), n_frames=n)
+        if 3.0 <= s.gps_error_m().mean() <= 7.0:
+            return s
+    raise AssertionError("no set-like draw")
+
+
+def _run(s, estimator, online=None, **kw):
+    args = dict(gps=s.gps, fixes=s.fixes, odometry=s.odometry)
+    args.update(kw)
+    return filter_online(s.frame_ids, s.frame_t, args["gps"], args["fixes"], args["odometry"], BackendConfig(),
+                         estimator, online)
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_online_accuracy_and_latency_record(estimator, seed):
+    s = _setlike(seed)
+    est, lat = _run(s, estimator)
+    err = errors_m(s, est)
+    assert np.median(err) <= 0.6
+    assert lat.shape == (len(s.frame_ids),) and np.all(lat > 0)
+
+
+def test_fixed_lag_matches_isam2_accuracy():
+    s = _setlike(3, 150)
+    full = np.median(errors_m(s, _run(s, "isam2")[0]))
+    lag = np.median(errors_m(s, _run(s, "isam2", OnlineConfig(lag_s=15.0))[0]))
+    assert lag <= 0.6 and lag <= full + 0.1
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_causal_future_measurements_do_not_change_the_past(estimator):
+    s = _setlike(4, 80)
+    est_a, _ = _run(s, estimator)
+    k = 40
+    t_k = s.frame_t[k]
+    later_gps = [g if g.t <= t_k else type(g)(t=g.t, x=g.x + 50.0, y=g.y, sigma_m=g.sigma_m) for g in s.gps]
+    later_fixes = [f for f in s.fixes if f.t <= t_k]
+    est_b, _ = _run(s, estimator, gps=later_gps, fixes=later_fixes)
+    np.testing.assert_allclose([e.x for e in est_a[: k + 1]], [e.x for e in est_b[: k + 1]], atol=1e-9)
+    assert np.linalg.norm(est_a[-1].xy - est_b[-1].xy) > 0.1  # and the future ones did change
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_online_sigmas_are_roughly_honest(estimator):
+    inside = np.concatenate([mahalanobis_2d(s, _run(s, estimator)[0]) <= 1.5
+                             for s in (_setlike(10 + i) for i in range(4))])
+    assert 0.5 <= inside.mean() <= 0.9
+
+
+@pytest.mark.parametrize("cls", [OnlineSmoother, EkfFilter])
+def test_no_jump_when_a_fix_enters_after_a_gap(cls):
+    # fixes only before frame 60 and from frame 100: the estimate at 100 with and without its fix
+    moves = []
+    for seed in range(3):
+        s = _setlike(20 + seed, 130)
+        keep = [f for f in s.fixes if not (60 <= (f.frame - 100) // 2 < 100) and f.frame not in s.wrong_fix_frames]
+        gap_end = next(f for f in keep if (f.frame - 100) // 2 >= 100)
+        i_end = int(np.flatnonzero(s.frame_ids == gap_end.frame)[0])
+        chain = {o.frame_j: o for o in s.odometry}
+        pair = []
+        for with_fix in (False, True):
+            m = cls(BackendConfig())
+            gi = 0
+            for i in range(i_end + 1):
+                while gi < len(s.gps) and s.gps[gi].t <= s.frame_t[i]:
+                    m.add_gps(s.gps[gi])
+                    gi += 1
+                for f in keep:
+                    if f.frame == s.frame_ids[i] and (with_fix or i != i_end):
+                        m.add_fix(f)
+                e = m.add_frame(int(s.frame_ids[i]), float(s.frame_t[i]), chain.get(int(s.frame_ids[i])))
+            pair.append(e)
+        before, after = pair
+        r = after.xy - before.xy
+        moves.append(float(np.sqrt(r @ np.linalg.solve(before.cov[:2, :2], r))))
+        assert np.linalg.norm(after.xy - s.truth_xy[i_end]) < 0.6  # the fix was used
+    assert max(moves) <= 3.0, moves
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+@pytest.mark.parametrize("case", ["one-frame", "no-gps", "no-fixes", "no-odometry", "gps-gap", "stationary", "uturn"])
+def test_online_degenerate_cases(estimator, case):
+    kw = {"one-frame": dict(n_frames=1, fix_fraction=1.0, wrong_fraction=0.0), "no-gps": dict(with_gps=False),
+          "no-fixes": dict(fix_fraction=0.0), "no-odometry": dict(with_odometry=False),
+          "gps-gap": dict(gps_gap_s=(30.0, 60.0), n_frames=160), "stationary": dict(kind="stationary", n_frames=80),
+          "uturn": dict(kind="uturn", n_frames=120)}[case]
+    s = make_sequence(np.random.default_rng(30), **kw)
+    est, lat = _run(s, estimator)
+    err = errors_m(s, est)
+    assert len(est) == len(s.frame_ids) and np.all(np.isfinite(err))
+    if case == "no-odometry":  # fix frames: the fix; the others: GPS with its bias learnt
+        on_fix = np.isin(s.frame_ids, [f.frame for f in s.fixes if f.frame not in s.wrong_fix_frames])
+        assert np.median(err[on_fix]) <= 0.35
+        # the others lag: a zero-motion prior cannot predict a moving vehicle (iSAM2 measured 5.8 m against
+        # a 4.8 m GPS median here); bounded, not better than GPS
+        assert np.median(err[~on_fix]) < 2.0 * np.median(s.gps_error_m())
+    elif case == "no-fixes":
+        assert np.median(err) < np.median(s.gps_error_m())
+    else:
+        assert np.median(err) <= 0.6
+    for e in est:
+        assert np.linalg.eigvalsh(e.cov).min() > 0
+
+
+def test_unknown_estimator_lists_the_supported():
+    s = make_sequence(np.random.default_rng(0), n_frames=3)
+    with pytest.raises(SkyfixError, match="isam2"):
+        filter_online(s.frame_ids, s.frame_t, s.gps, s.fixes, s.odometry, None, "ukf")
