@@ -46,12 +46,19 @@ def _q(value: float, unit: str) -> dict[str, object]:
 @dataclass(frozen=True)
 class Association:
     """Index pairs: ``est_idx[k]`` of the estimate goes with ``ref_idx[k]`` of the reference; ``dt_s``
-    = t_est - t_ref (zeros when by index). ``by_index`` when paired by position in the file."""
+    = t_est - t_ref (zeros when by index). ``by_index`` when paired by position in the file;
+    ``interpolated`` when the reference was interpolated at the estimate's times (then ``ref_idx``
+    is the reference sample just before, and ``dt_s`` the time since it)."""
 
     est_idx: np.ndarray
     ref_idx: np.ndarray
     dt_s: np.ndarray
     by_index: bool = False
+    interpolated: bool = False
+
+    @property
+    def method(self) -> str:
+        return "index" if self.by_index else ("interpolated" if self.interpolated else "time")
 
     def __len__(self) -> int:
         return len(self.est_idx)
@@ -96,6 +103,61 @@ def associate(est: Trajectory, ref: Trajectory, max_dt_s: float = 0.01) -> Assoc
             f"no poses associate within {max_dt_s} s: the estimate spans [{est.t[0]:.3f}, {est.t[-1]:.3f}] s and "
             f"the reference [{ref.t[0]:.3f}, {ref.t[-1]:.3f}] s; same clock? (raise --max-dt if the rates differ)")
     return Association(ei, ri, est.t[ei] - ref.t[ri], False)
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Spherical interpolation of (N, 4) unit quaternions (w, x, y, z) at fractions w (N,) in [0, 1]."""
+    d = np.sum(q0 * q1, axis=1)
+    q1 = np.where(d[:, None] < 0, -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    small = theta < 1e-6
+    st = np.where(small, 1.0, np.sin(theta))
+    a = np.where(small, 1.0 - w, np.sin((1.0 - w) * theta) / st)
+    b = np.where(small, w, np.sin(w * theta) / st)
+    q = a[:, None] * q0 + b[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def associate_interpolated(est: Trajectory, ref: Trajectory,
+                           max_gap_s: float = 1.0) -> tuple[Association, Trajectory]:
+    """Pair every estimate pose inside the reference's time span with the reference interpolated at its
+    time: positions linearly, orientations by slerp, where the two reference samples around it are at
+    most ``max_gap_s`` apart (a reference at exactly that time is used as is). Returns the association
+    and the interpolated reference (one pose per associated estimate pose)."""
+    if len(est) == 0 or len(ref) < 2:
+        raise SkyfixError("interpolating the reference needs an estimate and at least 2 reference poses")
+    if est.t_is_index or ref.t_is_index:
+        raise SkyfixError("a trajectory without timestamps (KITTI) cannot be interpolated; pair by index instead")
+    tr = ref.t
+    j = np.searchsorted(tr, est.t, side="right")  # tr[j-1] <= t < tr[j]
+    inside = (est.t >= tr[0]) & (est.t <= tr[-1])
+    lo = np.clip(j - 1, 0, len(tr) - 2)
+    hi = lo + 1
+    exact_hi = est.t == tr[-1]
+    gap = tr[hi] - tr[lo]
+    ok = inside & ((gap <= max_gap_s) | (est.t == tr[lo]) | exact_hi)
+    ei = np.nonzero(ok)[0]
+    if len(ei) == 0:
+        raise SkyfixError(
+            f"no estimate pose lies inside the reference's span [{tr[0]:.3f}, {tr[-1]:.3f}] s with reference "
+            f"samples at most {max_gap_s} s apart; the estimate spans [{est.t[0]:.3f}, {est.t[-1]:.3f}] s")
+    lo, hi = lo[ei], hi[ei]
+    w = (est.t[ei] - tr[lo]) / (tr[hi] - tr[lo])
+    xyz = ref.xyz[lo] + w[:, None] * (ref.xyz[hi] - ref.xyz[lo])
+    q = None if ref.quat_wxyz is None else _slerp(ref.quat_wxyz[lo], ref.quat_wxyz[hi], w)
+    at = Trajectory(est.t[ei].copy(), xyz, q, None, None, None, ref.crs, False, ref.source + " (interpolated)")
+    return Association(ei, lo, est.t[ei] - tr[lo], False, True), at
+
+
+def _paired(est: Trajectory, ref: Trajectory, max_dt_s: float, interpolate: bool,
+            max_gap_s: float) -> tuple[Association, Trajectory, Trajectory]:
+    """(association, estimate poses, reference poses), one pair per row."""
+    if interpolate:
+        assoc, ref_at = associate_interpolated(est, ref, max_gap_s)
+        return assoc, est.subset(assoc.est_idx), ref_at
+    assoc = associate(est, ref, max_dt_s)
+    return assoc, est.subset(assoc.est_idx), ref.subset(assoc.ref_idx)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -260,8 +322,7 @@ class AteResult:
         out: dict[str, object] = {k: _q(getattr(self.stats, k), "m")
                                   for k in ("rmse", "mean", "median", "std", "p95", "min", "max")}
         out.update({"alignment": self.alignment.kind, "alignment_parameters": self.alignment.to_json(),
-                    "n_poses": self.n_poses, "dims": self.dims, "associated_by": "index"
-                    if self.association.by_index else "time",
+                    "n_poses": self.n_poses, "dims": self.dims, "associated_by": self.association.method,
                     "max_abs_dt": _q(float(np.max(np.abs(self.association.dt_s))) if self.n_poses else math.nan,
                                      "s")})
         return out
@@ -272,15 +333,17 @@ def _check_dims(dims: int) -> None:
         raise SkyfixError(f"dims must be 2 (xy) or 3 (xyz), got {dims}")
 
 
-def ate(est: Trajectory, ref: Trajectory, align: str = "none", max_dt_s: float = 0.01, dims: int = 2) -> AteResult:
+def ate(est: Trajectory, ref: Trajectory, align: str = "none", max_dt_s: float = 0.01, dims: int = 2, *,
+        interpolate: bool = False, max_gap_s: float = 1.0) -> AteResult:
     """Absolute trajectory error of ``est`` against ``ref`` (positions, metres).
 
-    Associate (:func:`associate`), align on all associated poses (:func:`align`), then the per-pose
+    Associate (:func:`associate`, nearest time within ``max_dt_s``; or, with ``interpolate``,
+    :func:`associate_interpolated`), align on all associated poses (:func:`align`), then the per-pose
     distance over xy (``dims=2``) or xyz (``dims=3``)."""
     _check_dims(dims)
-    assoc = associate(est, ref, max_dt_s)
-    p_est = est.xyz[assoc.est_idx]
-    p_ref = ref.xyz[assoc.ref_idx]
+    assoc, e_sub, r_sub = _paired(est, ref, max_dt_s, interpolate, max_gap_s)
+    p_est = e_sub.xyz
+    p_ref = r_sub.xyz
     al = _align(p_est, p_ref, align)
     d = p_ref - al.apply(p_est)
     e = np.linalg.norm(d[:, :dims], axis=1)
@@ -357,17 +420,16 @@ def _rot_angle(r: np.ndarray) -> np.ndarray:
 
 
 def rpe(est: Trajectory, ref: Trajectory, delta: float = 1, unit: str = "frames", align: str = "none",
-        max_dt_s: float = 0.01, dims: int = 3, pairs_from: str = "estimate") -> RpeResult:
+        max_dt_s: float = 0.01, dims: int = 3, pairs_from: str = "estimate", *, interpolate: bool = False,
+        max_gap_s: float = 1.0) -> RpeResult:
     """Relative pose error of ``est`` against ``ref``: pairs every ``delta`` frames or metres along the
     path of ``pairs_from`` ('estimate', evo's default, or 'reference'; consecutive, non-overlapping); translation part (m), rotation part
     (rad). ``align`` matters only through scale (sim3) and for displacement mode. ``dims=2`` zeroes z
     of both before the comparison."""
     _check_dims(dims)
-    assoc = associate(est, ref, max_dt_s)
+    assoc, e_sub, r_sub = _paired(est, ref, max_dt_s, interpolate, max_gap_s)
     if len(assoc) < 2:
         raise SkyfixError(f"RPE needs at least 2 associated poses, got {len(assoc)}")
-    e_sub = est.subset(assoc.est_idx)
-    r_sub = ref.subset(assoc.ref_idx)
     al = _align(e_sub.xyz, r_sub.xyz, align)
     P = al.apply_poses(e_sub.poses_se3())
     Q = r_sub.poses_se3()
@@ -423,7 +485,8 @@ class EvaluationResult:
     def to_text(self) -> str:
         a = self.ate
         s = a.stats
-        how = "by index" if a.association.by_index else "by time"
+        how = {"index": "by index", "time": "by time", "interpolated": "reference interpolated"}[
+            a.association.method]
         lines = [f"ATE ({'xy' if a.dims == 2 else 'xyz'}), alignment {a.alignment.kind}, "
                  f"{a.n_poses} associated poses ({how})",
                  f"  rmse {s.rmse:.3f} m  mean {s.mean:.3f} m  median {s.median:.3f} m  p95 {s.p95:.3f} m  "
@@ -452,16 +515,19 @@ class EvaluationResult:
 def evaluate(est: Trajectory, ref: Trajectory, *, align: str = "none", max_dt_s: float = 0.05, dims: int = 2,
              rpe_delta: float = 1, rpe_unit: str = "frames",
              thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0), est_path: str = "",
-             ref_path: str = "") -> EvaluationResult:
-    """ATE, RPE and recall of an estimate against a reference (both in the same working CRS)."""
+             ref_path: str = "", interpolate: bool = False, max_gap_s: float = 1.0) -> EvaluationResult:
+    """ATE, RPE and recall of an estimate against a reference (both in the same working CRS).
+    ``interpolate``: the reference is interpolated at the estimate's times (for a reference on
+    another clock rate) instead of nearest-time association within ``max_dt_s``."""
     notes = []
     if est.crs and ref.crs and est.crs != ref.crs:
         notes.append(f"the estimate is in {est.crs} and the reference in {ref.crs}; compared as given")
-    a = ate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims)
+    a = ate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, interpolate=interpolate, max_gap_s=max_gap_s)
     r: RpeResult | None = None
     skipped = ""
     try:
-        r = rpe(est, ref, delta=rpe_delta, unit=rpe_unit, align=align, max_dt_s=max_dt_s, dims=dims)
+        r = rpe(est, ref, delta=rpe_delta, unit=rpe_unit, align=align, max_dt_s=max_dt_s, dims=dims,
+                interpolate=interpolate, max_gap_s=max_gap_s)
     except SkyfixError as e:
         skipped = str(e)
     return EvaluationResult(est_path or est.source, ref_path or ref.source, a, r, recall(a.errors_m, thresholds),
@@ -470,7 +536,8 @@ def evaluate(est: Trajectory, ref: Trajectory, *, align: str = "none", max_dt_s:
 
 def evaluate_files(est_path: str | Path, ref_path: str | Path, *, align: str = "none", max_dt_s: float = 0.05,
                    est_format: str = "auto", ref_format: str = "auto", crs: str | None = None, dims: int = 2,
-                   rpe_delta: float = 1, rpe_unit: str = "frames") -> EvaluationResult:
+                   rpe_delta: float = 1, rpe_unit: str = "frames", interpolate: bool = False,
+                   max_gap_s: float = 1.0) -> EvaluationResult:
     """Read two trajectory files (any format of :mod:`fusion.io.trajectory`) and evaluate the first
     against the second. The reference is read first; its CRS (given, or its sequence's, or the
     UTM zone of its first point) becomes the estimate's where the estimate is in WGS84."""
@@ -479,4 +546,4 @@ def evaluate_files(est_path: str | Path, ref_path: str | Path, *, align: str = "
     ref = read_trajectory(ref_path, ref_format, crs)
     est = read_trajectory(est_path, est_format, crs or ref.crs)
     return evaluate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
-                    est_path=str(est_path), ref_path=str(ref_path))
+                    est_path=str(est_path), ref_path=str(ref_path), interpolate=interpolate, max_gap_s=max_gap_s)

@@ -151,3 +151,31 @@ def test_json_carries_units_alignment_and_count() -> None:
 def test_align_rejects_unknown_kind() -> None:
     with pytest.raises(SkyfixError, match="se2"):
         align(np.zeros((3, 3)), np.zeros((3, 3)), "affine")
+
+
+def test_interpolated_reference_on_another_clock() -> None:
+    """A 1 Hz reference on a straight, constant-speed line; a 10 Hz estimate exactly on it."""
+    tr = np.arange(0.0, 11.0)
+    ref = Trajectory.from_xy_yaw(tr, 3.0 * tr, -1.0 * tr, np.linspace(0.0, 1.0, len(tr)))
+    te = np.arange(0.0, 10.001, 0.1)
+    est = Trajectory.from_xy_yaw(te, 3.0 * te, -1.0 * te, np.linspace(0.0, 1.0, len(te)))
+    res = ate(est, ref, interpolate=True)
+    assert res.n_poses == len(te) and res.stats.max < 1e-9
+    assert res.to_json()["associated_by"] == "interpolated"
+    # nearest-time association (evo's rule) keeps one estimate pose per reference pose: 11, not 101
+    near = ate(est, ref, max_dt_s=0.05)
+    assert near.n_poses == len(tr)
+    r = rpe(est, ref, interpolate=True)
+    assert r.translation.max < 1e-9 and r.rotation is not None and r.rotation.max < 1e-9  # slerp of a linear yaw
+
+
+def test_interpolation_skips_gaps_and_the_outside() -> None:
+    tr = np.array([0.0, 1.0, 2.0, 7.0, 8.0])
+    ref = Trajectory.from_xy_yaw(tr, tr, np.zeros(5))
+    est = Trajectory.from_xy_yaw(np.array([-0.5, 0.5, 1.5, 3.0, 7.0, 7.5, 9.0]), np.zeros(7), np.zeros(7))
+    res = ate(est, ref, interpolate=True, max_gap_s=1.5)
+    assert list(res.association.est_idx) == [1, 2, 4, 5]  # not before/after the span, not inside the 5 s gap
+    assert np.allclose(res.errors_m, [0.5, 1.5, 7.0, 7.5])
+    kitti = Trajectory(np.arange(3.0), np.zeros((3, 3)), t_is_index=True)
+    with pytest.raises(SkyfixError, match="KITTI"):
+        ate(kitti, ref, interpolate=True)
