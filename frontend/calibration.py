@@ -192,25 +192,45 @@ def manhattan_directions(pitch_rad: np.ndarray, roll_rad: np.ndarray, yaw_rad: n
             cam_from_level(pitch_rad, roll_rad, (0.0 * one, 0.0 * one, one))]
 
 
-def _support(seg: Segments, pitch: np.ndarray, roll: np.ndarray, yaw: np.ndarray, tau: float) -> np.ndarray:
-    """Length-weighted support of each hypothesis on the grid ``pitch`` x ``roll`` x ``yaw`` (1-D
-    arrays, radians): shape (len(pitch), len(roll), len(yaw))."""
+def _rho(seg_mid: np.ndarray, seg_dir: np.ndarray, v: tuple[np.ndarray, np.ndarray, np.ndarray],
+         tau: float) -> np.ndarray:
+    """Truncated-quadratic support of each segment for vanishing direction ``v`` (broadcast)."""
+    r = vp_residual(seg_mid, seg_dir, tuple(np.asarray(c, dtype=np.float32) for c in v))  # type: ignore[arg-type]
+    return np.maximum(0.0, 1.0 - (r / tau) ** 2)
+
+
+def _support(seg: Segments, pitch: np.ndarray, roll: np.ndarray, yaw: np.ndarray, tau: float,
+             n_yaws: int) -> tuple[np.ndarray, np.ndarray]:
+    """Length-weighted support of each (pitch, roll) hypothesis on the grid ``pitch`` x ``roll`` (1-D,
+    radians), with the vertical and ``n_yaws`` horizontal direction pairs (along/across) whose yaws are
+    picked greedily from ``yaw`` (1-D). Returns the support (P, R) and the yaw indices (P, R, n_yaws);
+    each segment counts once, for the direction it supports best."""
     P, R, A = np.meshgrid(pitch, roll, yaw, indexing="ij")
     along, across, _ = manhattan_directions(P, R, A)
-    # the vertical direction does not depend on the road's yaw: evaluate it on the (pitch, roll) grid
-    P2, R2 = np.meshgrid(pitch, roll, indexing="ij")
-    one = np.ones_like(P2)
-    up = cam_from_level(P2, R2, (0.0 * one, 0.0 * one, one))
     mid = seg.mid.astype(np.float32)
     dirs = seg.dir.astype(np.float32)
+    w = seg.weight.astype(np.float32)
+    rho_h = np.maximum(_rho(mid, dirs, along, tau), _rho(mid, dirs, across, tau))  # (P, R, A, N)
+    P2, R2 = np.meshgrid(pitch, roll, indexing="ij")
+    one = np.ones_like(P2)
+    best = _rho(mid, dirs, cam_from_level(P2, R2, (0.0 * one, 0.0 * one, one)), tau)  # (P, R, N)
+    picks = []
+    for _ in range(n_yaws):
+        cand = np.maximum(best[:, :, None, :], rho_h) @ w  # (P, R, A)
+        k = np.argmax(cand, axis=2)
+        picks.append(k)
+        best = np.maximum(best, np.take_along_axis(rho_h, k[:, :, None, None], axis=2)[:, :, 0, :])
+    return best @ w, np.stack(picks, axis=2)
 
-    def rho(v: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-        r = vp_residual(mid, dirs, tuple(np.asarray(c, dtype=np.float32) for c in v))  # type: ignore[arg-type]
-        return np.maximum(0.0, 1.0 - (r / tau) ** 2)
 
-    best = np.maximum(rho(along), rho(across))
-    best = np.maximum(best, rho(up)[:, :, None, :])
-    return best @ seg.weight.astype(np.float32)
+def atlanta_directions(x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Camera-frame directions for parameters ``x = (pitch, roll, yaw_1, ..., yaw_K)``: the vertical,
+    then along and across for each road yaw (2K + 1 directions)."""
+    out = [manhattan_directions(x[0], x[1], x[2])[2]]
+    for a in x[2:]:
+        along, across, _ = manhattan_directions(x[0], x[1], a)
+        out += [along, across]
+    return out
 
 
 class HorizonCalibrator:
@@ -239,43 +259,57 @@ class HorizonCalibrator:
             gray = cv2.resize(gray, (self.intr.width, self.intr.height), interpolation=cv2.INTER_AREA)
         return detect_segments(gray, self.intr, self.min_length_px)
 
-    def measure(self, seg: Segments) -> Attitude:
-        """The raw single-frame fit (no smoothing, no gate)."""
+    def measure(self, seg: Segments, prior: tuple[float, float] | None = None) -> Attitude:
+        """The raw single-frame fit (no smoothing, no gate); ``prior`` (pitch, roll) rad narrows the
+        search to ``prior_window_deg`` around it (1.5 times that for roll)."""
         cfg = self.cfg
         if len(seg) < cfg.min_segments:
             return Attitude(np.nan, np.nan, np.inf, np.inf, STATUS_NO_LINES, self.name)
         deg = np.pi / 180.0
+        K = cfg.road_directions
         # 1. coarse grid on the longest segments
         top = seg.take(np.argsort(-seg.weight)[:150])
-        p = np.arange(cfg.min_pitch_deg, cfg.max_pitch_deg + 1e-9, 2.0) * deg
-        r = np.arange(-cfg.max_search_roll_deg, cfg.max_search_roll_deg + 1e-9, 2.0) * deg
+        p_lo, p_hi = cfg.min_pitch_deg, cfg.max_pitch_deg
+        r_lo, r_hi = -cfg.max_search_roll_deg, cfg.max_search_roll_deg
+        if prior is not None:  # the previous frame narrows the search (pitch drifts, roll jitters)
+            p_c, r_c = np.rad2deg(prior[0]), np.rad2deg(prior[1])
+            p_lo, p_hi = max(p_lo, p_c - cfg.prior_window_deg), min(p_hi, p_c + cfg.prior_window_deg)
+            r_lo, r_hi = max(r_lo, r_c - 1.5 * cfg.prior_window_deg), min(r_hi, r_c + 1.5 * cfg.prior_window_deg)
+        p = np.arange(p_lo, p_hi + 1e-9, 2.0) * deg
+        r = np.arange(r_lo, r_hi + 1e-9, 2.0) * deg
         a = np.arange(-45.0, 45.0, 3.0) * deg
-        s = _support(top, p, r, a, np.sin(3.0 * deg))
-        i = np.unravel_index(int(np.argmax(s)), s.shape)
-        x0 = np.array([p[i[0]], r[i[1]], a[i[2]]])
-        # 2. finer grid around it, all segments
-        dp = np.arange(-2.0, 2.0 + 1e-9, 0.5) * deg
-        da = np.arange(-3.0, 3.0 + 1e-9, 0.75) * deg
-        p, r, a = x0[0] + dp, x0[1] + dp, x0[2] + da
-        s = _support(seg, p, r, a, np.sin(1.5 * cfg.inlier_deg * deg))
-        i = np.unravel_index(int(np.argmax(s)), s.shape)
-        x = np.array([p[i[0]], r[i[1]], a[i[2]]])
-        # 3. robust least squares over the inliers, re-assigned twice
+        if len(p) == 0 or len(r) == 0:  # a prior outside the search range
+            return Attitude(np.nan, np.nan, np.inf, np.inf, STATUS_NO_VP, self.name)
+        sc, ks = _support(top, p, r, a, np.sin(3.0 * deg), K)
+        i = np.unravel_index(int(np.argmax(sc)), sc.shape)
+        # 2. finer grid around it, all segments, yaws re-picked on a finer grid
+        dp = np.arange(-1.5, 1.5 + 1e-9, 0.5) * deg
+        p, r, a = p[i[0]] + dp, r[i[1]] + dp, np.arange(-45.0, 45.0, 1.5) * deg
+        sc, ks = _support(seg, p, r, a, np.sin(1.5 * cfg.inlier_deg * deg), K)
+        i = np.unravel_index(int(np.argmax(sc)), sc.shape)
+        x = np.concatenate([[p[i[0]], r[i[1]]], a[ks[i[0], i[1]]]])
+        # 3. robust least squares over the inliers, re-assigned twice; yaws without support are dropped
         tau = np.sin(cfg.inlier_deg * deg)
         fit = None
         for _ in range(2):
-            res = np.stack([vp_residual(seg.mid, seg.dir, v)
-                            for v in manhattan_directions(x[0], x[1], x[2])])  # (3, N)
+            res = np.stack([vp_residual(seg.mid, seg.dir, v) for v in atlanta_directions(x)])  # (2K+1, N)
             k = np.argmin(np.abs(res), axis=0)
             inl = np.abs(res[k, np.arange(len(seg))]) < 2.0 * tau
-            counts = [int(np.sum(inl & (k == j))) for j in range(3)]
-            if sum(counts) < cfg.min_segments:
+            counts = np.array([int(np.sum(inl & (k == j))) for j in range(len(res))])
+            keep = [j for j in range(len(x) - 2) if counts[1 + 2 * j] + counts[2 + 2 * j] >= 2]
+            if int(counts.sum()) < cfg.min_segments or not keep:
                 return Attitude(np.nan, np.nan, np.inf, np.inf, STATUS_NO_VP, self.name)
+            if len(keep) < len(x) - 2:
+                x = np.concatenate([x[:2], x[2:][keep]])
+                continue
             fit = _refine(seg.take(np.nonzero(inl)[0]), k[inl], x, tau)
             x = fit[0]
-        assert fit is not None
+        if fit is None:
+            fit = (x, np.diag(np.full(len(x), np.deg2rad(1.0) ** 2)))
         x, cov = fit
-        self.last_fit = {"pitch_rad": x[0], "roll_rad": x[1], "yaw_rad": x[2], "inliers": counts}
+        n_vert = int(counts[0])
+        self.last_fit = {"pitch_rad": float(x[0]), "roll_rad": float(x[1]), "yaw_rad": [float(v) for v in x[2:]],
+                         "inliers": [int(np.sum(counts[1::2])), int(np.sum(counts[2::2])), n_vert]}
         floor = cfg.min_sigma_deg * deg
         sp = float(max(np.sqrt(max(cov[0, 0], 0.0)), floor))
         sr = float(max(np.sqrt(max(cov[1, 1], 0.0)), floor))
@@ -285,56 +319,56 @@ class HorizonCalibrator:
     def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
         previous frame's result, for causal smoothing."""
-        meas = self.measure(self.segments(image))
+        have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
+        prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
+        meas = self.measure(self.segments(image), prior)
         att = meas
-        if self.cfg.smooth and prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
+        if self.cfg.smooth and prev is not None and have_prev:
             att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
                                np.deg2rad(self.cfg.roll_process_deg))
         return _gate(att, self.cfg.max_abs_roll_deg)
 
 
 def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
-    """Robust Gauss-Newton (Cauchy weights, scale ``tau``) of (pitch, roll, yaw) on segments assigned to
-    the families 0 along, 1 across, 2 vertical. Returns the angles and their 3x3 covariance."""
+    """Robust Gauss-Newton (Cauchy weights, scale ``tau``) of ``x = (pitch, roll, yaw_1..yaw_K)`` on
+    segments assigned to the directions of :func:`atlanta_directions` (``family`` indexes them).
+    Returns the parameters and their covariance."""
     x = x0.astype(np.float64).copy()
+    n = len(x)
     w = np.sqrt(seg.weight)
     eps = 1e-6
 
     def resid(xx: np.ndarray) -> np.ndarray:
-        dirs = manhattan_directions(xx[0], xx[1], xx[2])
-        out = np.empty(len(seg))
-        for j in range(3):
+        dirs = atlanta_directions(xx)
+        out = np.zeros(len(seg))
+        for j, v in enumerate(dirs):
             m = family == j
             if np.any(m):
-                out[m] = vp_residual(seg.mid[m], seg.dir[m], dirs[j])
+                out[m] = vp_residual(seg.mid[m], seg.dir[m], v)
         return out
 
-    cov = np.diag([np.inf, np.inf, np.inf])
-    for _ in range(10):
-        r0 = resid(x)
-        # the sign of each residual is arbitrary but fixed near x: numerical derivatives are consistent
-        J = np.stack([(resid(x + eps * e) - r0) / eps for e in np.eye(3)], axis=1)
+    def system(xx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r0 = resid(xx)
+        # the sign of each residual is arbitrary but fixed near xx: numerical derivatives are consistent
+        J = np.stack([(resid(xx + eps * e) - r0) / eps for e in np.eye(n)], axis=1)
         rw = np.sqrt(1.0 / (1.0 + (r0 / tau) ** 2)) * w  # IRLS weights of the Cauchy loss
-        A = J * rw[:, None]
-        b = r0 * rw
+        return J * rw[:, None], r0 * rw, r0
+
+    for _ in range(10):
+        A, b, _r = system(x)
         H = A.T @ A
         # a weakly observed angle (roll without verticals or crossing lines) is held by a weak prior
-        H_reg = H + np.diag([1e-9, 1e-9, 1e-9]) * max(1.0, np.trace(H))
-        step = np.linalg.solve(H_reg, -A.T @ b)
+        step = np.linalg.solve(H + np.eye(n) * 1e-9 * max(1.0, np.trace(H)), -A.T @ b)
         x += step
         if np.max(np.abs(step)) < 1e-7:
             break
-    r0 = resid(x)
-    rw = np.sqrt(1.0 / (1.0 + (r0 / tau) ** 2)) * w
-    J = np.stack([(resid(x + eps * e) - r0) / eps for e in np.eye(3)], axis=1)
-    A = J * rw[:, None]
+    A, b, _r = system(x)
     H = A.T @ A
-    dof = max(1, len(r0) - 3)
-    s2 = float(np.sum((r0 * rw) ** 2) / dof)
+    s2 = float(np.sum(b ** 2) / max(1, len(b) - n))
     try:
         cov = np.linalg.inv(H) * s2
     except np.linalg.LinAlgError:
-        pass
+        cov = np.diag(np.full(n, np.inf))
     return x, cov
 
 
@@ -548,8 +582,8 @@ class FusedCalibrator:
     def measure(self, image: np.ndarray, prev: Attitude | None = None) -> Attitude:
         """This frame's fused measurement (no smoothing, no gate)."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
-        h = self.horizon.measure(self.horizon.segments(image))
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
+        h = self.horizon.measure(self.horizon.segments(image), prior)
         if prior is None and np.isfinite(h.pitch_rad):
             prior = (h.pitch_rad, h.roll_rad)
         g = self.flow.measure(image, prior)

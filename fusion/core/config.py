@@ -44,7 +44,9 @@ class CalibrationConfig(Section):
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
     segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than
     ``max_width_px`` are downscaled first; a segment supports a vanishing point when its direction is
-    within ``inlier_deg``. Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle
+    within ``inlier_deg``; up to ``road_directions`` horizontal direction pairs (roads, junctions,
+    buildings at other angles) share the horizon with the vertical; with the previous frame's estimate
+    the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it. Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle
     against the previous frame's estimate, with the per-frame process noise ``pitch_process_deg`` and
     ``roll_process_deg`` (pitch drifts slowly, roll jitters)."""
 
@@ -61,6 +63,8 @@ class CalibrationConfig(Section):
     inlier_deg: float = Field(1.0, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
     min_sigma_deg: float = Field(0.05, gt=0)
+    road_directions: int = Field(2, ge=1, le=4)
+    prior_window_deg: float = Field(6.0, gt=0)
     smooth: bool = True
     pitch_process_deg: float = Field(0.5, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)
@@ -128,6 +132,9 @@ class MatcherConfig(Section):
     dense_exclusion_m: float = Field(1.5, gt=0)  # radius around the peak excluded for the second peak
     dense_spread_tau: float = Field(0.03, gt=0)  # NCC drop that weighs a secondary peak by 1/e
     dense_cov_scale: float = Field(1.0, gt=0)  # multiplies the curvature covariance
+    # NCC denominator: the window's energy under the BEV (local) or its mean energy (global: aerial-only
+    # clutter such as parked cars does not lower the score of the true position)
+    dense_norm: Literal["local", "global"] = "local"
 
 
 class RegistrationConfig(Section):
@@ -179,6 +186,10 @@ class OdometryConfig(Section):
     min_inliers: int = Field(15, ge=4)
     bev_ransac_m: float = Field(0.15, gt=0)
     bev_max_scale_dev: float = Field(0.05, ge=0)
+    bev_dense_refine: bool = True
+    bev_dense_fallback: bool = True
+    bev_min_ecc: float = Field(0.6, ge=-1, le=1)
+    bev_refine_min_ecc: float = Field(0.93, ge=-1, le=1)
     vo_ransac_px: float = Field(1.0, gt=0)
     vo_max_ground_m: float = Field(30.0, gt=0)
     vo_fallback: bool = True
