@@ -4,9 +4,10 @@ Stages (each starts from the previous solution):
 
 1. Huber on the visual fixes (convex: it converges from a GPS-level start even when the fixes are
    20 sigma away from it) and ``backend.gps_kernel`` on GPS.
-2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling. It is non-convex,
-   so it starts twice, from stage 1 and from the solution without any fix (GPS + odometry), and keeps
-   the lower robust cost: when most fixes are wrong, stage 1 has been dragged by them.
+2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling. It is non-convex:
+   when fewer than half of the fixes end within ``fix_gate_sigma``, it starts again from the solution
+   without any fix (GPS + odometry) and keeps the lower robust cost (stage 1 may have been dragged by
+   a majority of wrong fixes).
 3. With ``refit_inliers``: the fixes whose residual is within ``fix_gate_sigma`` (Mahalanobis, their
    own covariance) and have another such fix within ``fix_support_s`` enter Gaussian, the others
    are dropped (a lone fitted fix is more likely a wrong one the non-convex stage settled on); only
@@ -251,6 +252,13 @@ class BatchSmoother:
         self.report.errors.append(float(graph.error(res)))
         return res
 
+    def _inlier_fraction(self, values: gtsam.Values) -> float:
+        b = self.builder
+        assert b is not None
+        n_in = sum(1 for s in b.fix_slots
+                   if b.specs[s].mahalanobis(values.atPose2(b.specs[s].key)) <= self.cfg.fix_gate_sigma)  # type: ignore[union-attr]
+        return n_in / max(len(b.fix_slots), 1)
+
     def _near_without(self, spec: FixSpec, without: gtsam.Values | None) -> bool:
         """Is a fix within 2 sigma (its own and the GPS's) of the solution without any fix?"""
         if without is None or not self._gps_sigma:
@@ -271,19 +279,20 @@ class BatchSmoother:
         tt = time.perf_counter()
         g = b.graph("huber", cfg.gps_kernel)
         values = self._lm(g, values)
+        without: gtsam.Values | None = None
         if cfg.fix_kernel != "huber" and b.fix_slots:
             # two starts for the redescending kernel: the Huber solution (right when the fixes agree with
             # each other) and the solution without fixes (right when most of them are wrong); keep the
             # one with the lower robust cost
             g = b.graph(cfg.fix_kernel, cfg.gps_kernel)
-            from_huber = self._lm(g, values)
-            without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
-            from_without = self._lm(g, without)
-            values = from_huber if g.error(from_huber) <= g.error(from_without) else from_without
+            values = self._lm(g, values)
+            if self._inlier_fraction(values) < 0.5:  # most fixes disagree: try the start without them
+                without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
+                from_without = self._lm(g, without)
+                if g.error(from_without) < g.error(values):
+                    values = from_without
         n_in = len(b.fix_slots)
         out: set[int] = set()
-        if not (cfg.fix_kernel != "huber" and b.fix_slots):
-            without = None
         if cfg.refit_inliers and b.fix_slots:
             for slot in b.fix_slots:
                 spec = b.specs[slot]

@@ -1,0 +1,104 @@
+"""Back-end benchmark: batch smoothing time and peak memory against the number of frames, the fitted
+growth exponent, and the online latency per frame of iSAM2 and the EKF.
+
+Data: backend.synthetic (frames at 10 Hz, GPS 1 Hz with a Gauss-Markov bias, visual fixes on 30 % of the
+frames with 3 % wrong, odometry 1.5 %). Each batch size runs in its own process so that its peak RSS is
+its own. Figures: wall-clock seconds on this machine (2 shared cores), MiB, ms; the median position
+error (m, no alignment, all frames) so a fast wrong answer shows. Run:
+``.venv/bin/python benchmarks/bench_backend.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _common import Recorder, peak_rss_mib  # noqa: E402
+
+
+def _sequence(n: int, seed: int = 0):
+    from backend.synthetic import make_sequence
+
+    return make_sequence(np.random.default_rng(seed), n_frames=n, rate_hz=10.0, fix_fraction=0.3)
+
+
+def one_batch(n: int) -> dict[str, float]:
+    """Smooth n frames once (this process); returns timings (s), peak RSS (MiB) and the median error (m)."""
+    from backend import BatchSmoother
+
+    seq = _sequence(n)
+    rss_data = peak_rss_mib()
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    bs = BatchSmoother()
+    bs.build(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry)
+    est = bs.optimize()
+    total = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    err = seq.errors_m(np.array([[e.x, e.y] for e in est]))
+    r = bs.report
+    return {"n": n, "total_s": total, "cpu_s": cpu, "build_s": r.time_s["build"], "optimize_s": r.time_s["optimize"],
+            "covariance_s": r.time_s["covariance"], "iterations": float(sum(r.iterations)),
+            "peak_rss_mib": peak_rss_mib(), "rss_after_data_mib": rss_data, "median_err_m": float(np.median(err))}
+
+
+def online_latency(n: int, estimator: str) -> tuple[np.ndarray, float]:
+    from backend import filter_online
+
+    seq = _sequence(n, seed=1)
+    est, lat = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, None, estimator)
+    return lat, float(np.median(seq.errors_m(np.array([[e.x, e.y] for e in est]))))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="small sizes (1k, 2k, 5k frames; 500 online)")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(one_batch(args.one)))
+        return
+    rec = Recorder("backend")
+    sizes = [1000, 2000, 5000] if args.quick else [1000, 10_000, 50_000]
+    rows = []
+    for n in sizes:
+        out = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True, check=True)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        tag = f"{n // 1000}k" if n >= 1000 else str(n)
+        goal = {"goal": "< 10 s"} if n == 50_000 else {}
+        rec.add(f"batch {tag} frames: total (build+LM+covariances)", row["total_s"], "s", **goal)
+        rec.add(f"batch {tag} frames: total CPU time (process)", row["cpu_s"], "s")
+        rec.add(f"batch {tag} frames: LM stages", row["optimize_s"], "s", iterations=int(row["iterations"]))
+        rec.add(f"batch {tag} frames: marginal covariances", row["covariance_s"], "s")
+        rec.add(f"batch {tag} frames: peak RSS", row["peak_rss_mib"], "MiB",
+                **({"goal": "< 2048 MiB"} if n == 50_000 else {}))
+        rec.add(f"batch {tag} frames: median error", row["median_err_m"], "m")
+    ns = np.array([r["n"] for r in rows], dtype=float)
+    ts = np.array([r["total_s"] for r in rows])
+    slope = float(np.polyfit(np.log(ns), np.log(ts), 1)[0])
+    rec.add("batch wall time growth exponent (fit of log t on log N)", slope, "", sizes=",".join(str(int(n)) for n in ns))
+    cs = np.array([r["cpu_s"] for r in rows])
+    rec.add("batch CPU time growth exponent", float(np.polyfit(np.log(ns), np.log(cs), 1)[0]), "")
+    n_on = 500 if args.quick else 3000
+    for estimator in ("isam2", "ekf"):
+        lat, med = online_latency(n_on, estimator)
+        rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms")
+        rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms")
+        rec.add(f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10:].mean(), "ms")
+        rec.add(f"online {estimator}: median error", med, "m")
+    rec.finish()
+
+
+if __name__ == "__main__":
+    main()
