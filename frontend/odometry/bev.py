@@ -22,6 +22,8 @@ independent point errors and so is optimistic), plus the OdometryConfig floor (s
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
@@ -38,7 +40,8 @@ from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount
 from fusion.core.config import IpmConfig, OdometryConfig
 
-_Feat = tuple[int, float, np.ndarray, np.ndarray | None]  # frame, t, xy_ground_m (N, 2), descriptors
+# frame, t, xy_ground_m (N, 2), descriptors, BEV image (HxW uint8), its eroded valid mask (HxW uint8)
+_Feat = tuple[int, float, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]
 
 
 def frame_angles(frame: OdometryFrame, camera: CameraMount) -> tuple[float, float]:
@@ -46,6 +49,16 @@ def frame_angles(frame: OdometryFrame, camera: CameraMount) -> tuple[float, floa
     pitch = frame.pitch_rad if frame.pitch_rad is not None else np.deg2rad(camera.pitch_deg or 0.0)
     roll = frame.roll_rad if frame.roll_rad is not None else np.deg2rad(camera.roll_deg or 0.0)
     return float(pitch), float(roll)
+
+
+def _highpass(img: np.ndarray, mask: np.ndarray, sigma_px: float = 6.0) -> np.ndarray:
+    """float32 image minus its masked Gaussian blur (normalised by the blurred mask, so the dark
+    area outside the BEV's footprint does not leak in), zero outside the mask: removes vignetting
+    and exposure gradients, which are fixed to the camera and would pull a dense fit to zero motion."""
+    m = (mask > 0).astype(np.float32)
+    f = img.astype(np.float32) * m
+    low = cv2.GaussianBlur(f, (0, 0), sigma_px) / np.maximum(cv2.GaussianBlur(m, (0, 0), sigma_px), 1e-3)
+    return (f - low) * m
 
 
 class BevOdometry:
@@ -63,6 +76,7 @@ class BevOdometry:
 
     def reset(self) -> None:
         self._prev: _Feat | None = None
+        self._last: tuple[float, float, float, float] | None = None  # last good (dx, dy, dyaw, dt)
 
     def features(self, frame: OdometryFrame) -> _Feat | None:
         """Ground-metre features of one frame, or None without an image."""
@@ -72,7 +86,7 @@ class BevOdometry:
         bev = self.ipm.project(to_gray(frame.image), pitch, roll)
         mask = cv2.erode(bev.valid.astype(np.uint8) * 255, self._kernel)
         uv, desc = self.feat.detect(bev.image, mask)
-        return frame.frame, frame.t, bev.ground_from_px(uv) if len(uv) else np.zeros((0, 2)), desc
+        return frame.frame, frame.t, bev.ground_from_px(uv) if len(uv) else np.zeros((0, 2)), desc, bev.image, mask
 
     def push(self, frame: OdometryFrame) -> OdometryResult | None:
         f = self.features(frame)
@@ -92,8 +106,91 @@ class BevOdometry:
         return self.register(fa, fb)
 
     def register(self, fi: _Feat, fj: _Feat) -> OdometryResult:
-        i, t_i, xy_i, d_i = fi
-        j, t_j, xy_j, d_j = fj
+        """Features + RANSAC; then a dense ECC refinement from that fit (kept when it converges
+        with a correlation of at least ``bev_refine_min_ecc`` within 0.3 m and 1 deg of the features' fit);
+        where the features fail, ECC alone from the constant-velocity prediction (kept when within
+        0.5 m + 30 % of the prediction) if ``bev_dense_fallback``."""
+        res = self._register_features(fi, fj)
+        if res.ok and self.cfg.bev_dense_refine:
+            assert res.delta is not None
+            d = res.delta
+            dense = self._register_dense(fi, fj, (d.dx, d.dy, d.dyaw))
+            if (dense.ok and dense.delta is not None and dense.residual >= self.cfg.bev_refine_min_ecc
+                    and np.hypot(dense.delta.dx - d.dx, dense.delta.dy - d.dy) < 0.3
+                    and abs(dense.delta.dyaw - d.dyaw) < np.deg2rad(1.0)):
+                res = OdometryResult(res.frame_i, res.frame_j, "ok", replace(dense.delta, source=self.name),
+                                     res.inliers, dense.residual)
+        elif not res.ok and self.cfg.bev_dense_fallback:
+            pred = self._predict(fj[1] - fi[1])
+            dense = self._register_dense(fi, fj, pred)
+            if dense.ok and dense.delta is not None and (
+                    self._last is None
+                    or np.hypot(dense.delta.dx - pred[0], dense.delta.dy - pred[1]) < 0.5 + 0.3 * np.hypot(*pred[:2])):
+                res = dense
+        if res.ok:
+            assert res.delta is not None
+            self._last = (res.delta.dx, res.delta.dy, res.delta.dyaw, fj[1] - fi[1])
+        return res
+
+    def _predict(self, dt: float) -> tuple[float, float, float]:
+        """Constant-velocity guess of the next delta from the last good one (zero without one)."""
+        if self._last is None or self._last[3] <= 0 or dt <= 0:
+            return 0.0, 0.0, 0.0
+        k = min(dt / self._last[3], 3.0)
+        return self._last[0] * k, self._last[1] * k, self._last[2] * k
+
+    def _register_dense(self, fi: _Feat, fj: _Feat, init: tuple[float, float, float]) -> OdometryResult:
+        """ECC (Euclidean, masked, high-passed, coarse to fine) of BEV j onto BEV i from ``init``."""
+        i, t_i, _, _, img_i, m_i = fi
+        j, t_j, _, _, img_j, m_j = fj
+        g = self.ipm.cfg.gsd_m
+        u0, v0 = self.ipm.origin_px
+        A = np.array([[0.0, -g], [-g, 0.0]])  # ground (x fwd, y left) = A @ (u, v) + a0
+        a0 = np.array([v0 * g, u0 * g])
+        Ainv = np.linalg.inv(A)
+        dx, dy, dyaw = init
+        c, s = np.cos(dyaw), np.sin(dyaw)
+        R = np.array([[c, -s], [s, c]])
+        W = np.zeros((2, 3), np.float32)
+        W[:, :2] = Ainv @ R @ A  # BEV px of j -> BEV px of i
+        W[:, 2] = Ainv @ (R @ a0 + np.array([dx, dy]) - a0)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5)
+        img_i, img_j = _highpass(img_i, m_i), _highpass(img_j, m_j)
+        for im, m in ((img_i, m_i), (img_j, m_j)):
+            if not m.any() or float(im[m > 0].std()) < 1.5:  # grey levels: nothing for ECC to hold on to
+                return fail(i, j, "textureless")
+        cc = -1.0
+        try:
+            for scale in (0.25, 0.5, 1.0):
+                size = (max(int(img_j.shape[1] * scale), 8), max(int(img_j.shape[0] * scale), 8))
+                Ws = W.copy()
+                Ws[:, 2] *= scale
+                tj, ti = cv2.resize(img_j, size, interpolation=cv2.INTER_AREA), cv2.resize(img_i, size,
+                                                                                          interpolation=cv2.INTER_AREA)
+                mj = cv2.resize(m_j, size, interpolation=cv2.INTER_NEAREST)
+                mi = cv2.resize(m_i, size, interpolation=cv2.INTER_NEAREST)
+                cc, Ws = cv2.findTransformECCWithMask(tj, ti, mj, mi, Ws, cv2.MOTION_EUCLIDEAN, crit, 5)
+                W = Ws.copy()
+                W[:, 2] /= scale
+        except cv2.error:
+            return fail(i, j, "dense-diverged")
+        if not np.isfinite(cc) or cc < self.cfg.bev_min_ecc:
+            return fail(i, j, "dense-low-correlation", 0, float(cc))
+        M, w = W[:, :2].astype(np.float64), W[:, 2].astype(np.float64)
+        Rm = A @ M @ Ainv
+        t = A @ w + a0 - Rm @ a0
+        dx, dy, dyaw = float(t[0]), float(t[1]), float(np.arctan2(Rm[1, 0], Rm[0, 0]))
+        dt = t_j - t_i
+        if dt > 0 and np.hypot(dx, dy) / dt > self.cfg.max_speed_mps:
+            return fail(i, j, "implausible-motion", 0, float(cc))
+        s_px = 0.5 * g  # ECC gives no covariance: half a BEV pixel per axis, that over 10 m in yaw
+        fit = np.diag([s_px**2, s_px**2, (s_px / 10.0) ** 2])
+        return OdometryResult(i, j, "ok", make_delta(self.cfg, i, j, dx, dy, dyaw, fit, f"{self.name}-dense"),
+                              0, float(cc))
+
+    def _register_features(self, fi: _Feat, fj: _Feat) -> OdometryResult:
+        i, t_i, xy_i, d_i = fi[:4]
+        j, t_j, xy_j, d_j = fj[:4]
         cfg = self.cfg
         if len(xy_i) < cfg.min_inliers or len(xy_j) < cfg.min_inliers:
             return fail(i, j, "few-features")
