@@ -387,8 +387,9 @@ class RpeResult:
         return out
 
 
-def _pairs(ref_xyz: np.ndarray, delta: float, unit: str) -> np.ndarray:
-    n = len(ref_xyz)
+def _pairs(xyz: np.ndarray, delta: float, unit: str) -> np.ndarray:
+    """Consecutive index pairs (K, 2) every ``delta`` frames, or every ``delta`` metres of the path ``xyz`` (N, 3)."""
+    n = len(xyz)
     if unit == "frames":
         d = int(delta)
         if d < 1 or d != delta:
@@ -398,15 +399,15 @@ def _pairs(ref_xyz: np.ndarray, delta: float, unit: str) -> np.ndarray:
     if unit == "m":
         if not delta > 0:
             raise SkyfixError(f"RPE delta in metres must be positive, got {delta}")
-        ids = [0]
+        keep = [0]
         path = 0.0
-        step = np.linalg.norm(np.diff(ref_xyz, axis=0), axis=1)
+        step = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
         for i in range(1, n):
             path += float(step[i - 1])
             if path >= delta:
-                ids.append(i)
+                keep.append(i)
                 path = 0.0
-        return np.array([(i, j) for i, j in zip(ids, ids[1:], strict=False)], dtype=np.int64).reshape(-1, 2)
+        return np.array([(i, j) for i, j in zip(keep, keep[1:], strict=False)], dtype=np.int64).reshape(-1, 2)
     raise SkyfixError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
 
 

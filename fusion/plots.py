@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -23,7 +24,7 @@ from fusion.core.raster import Orthophoto
 from fusion.io.csvtable import atomic_write_bytes
 from fusion.report import FrameSeries
 
-_STYLE = {
+_STYLE: dict[str, dict[str, Any]] = {
     "truth": {"color": "#000000", "label": "reference"},
     "gps": {"color": "#1f77b4", "label": "GPS"},
     "fixes": {"color": "#2ca02c", "label": "visual fixes"},

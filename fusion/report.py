@@ -349,8 +349,8 @@ def report_markdown(series: list[FrameSeries] | FrameSeries, *, title: str = "sk
            "counts as missed.", ""]
     rows = []
     for m in per + ([tot] if tot is not None else []):
-        for src, r in m.recall.items():
-            rows.append([m.name, _LABELS[src], *(_f(100 * r[th], 1, " %") for th in thresholds)])
+        for src, rec in m.recall.items():
+            rows.append([m.name, _LABELS[src], *(_f(100 * rec[th], 1, " %") for th in thresholds)])
     md += _table(["set", "source", *(f"<= {th:g} m" for th in thresholds)], rows)
 
     md += ["## Errors over all frames with an estimate", ""]

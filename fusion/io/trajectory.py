@@ -739,15 +739,24 @@ def _parse_iso_time(text: str) -> float:
     return dt.timestamp()
 
 
+@dataclass
+class _GpxPoint:
+    kind: str
+    line: int
+    lat: float
+    lon: float
+    fields: dict[str, tuple[str, int]] = field(default_factory=dict)  # tag -> (text, line)
+
+
 def read_gpx_track(path: str | Path) -> GeoTrack:
     """GPX 1.0/1.1: every ``trkpt`` (else ``rtept``) with lat/lon attributes, ``ele``, ``time``
     (ISO 8601, required) and ``hdop`` (-> sigma hint ``hdop * NMEA_UERE_M``)."""
     path = Path(path)
     if not path.exists():
         raise InputError(path, "file not found")
-    points: list[dict[str, object]] = []
+    points: list[_GpxPoint] = []
     stack: list[str] = []
-    cur: dict[str, object] | None = None
+    cur: list[_GpxPoint] = []  # the open point, if any
     text_buf: list[str] = []
     parser = xml.parsers.expat.ParserCreate()
 
@@ -755,37 +764,33 @@ def read_gpx_track(path: str | Path) -> GeoTrack:
         return name.rsplit(":", 1)[-1].rsplit("}", 1)[-1]
 
     def start(name: str, attrs: dict[str, str]) -> None:
-        nonlocal cur
         tag = local(name)
         stack.append(tag)
         text_buf.clear()
         if tag in ("trkpt", "rtept"):
             line = parser.CurrentLineNumber
-            vals: dict[str, object] = {"kind": tag, "line": line}
+            vals = []
             for key in ("lat", "lon"):
                 if key not in attrs:
                     raise InputError(path, f"<{tag}> has no '{key}' attribute", line=line, field=key)
                 try:
-                    vals[key] = float(attrs[key])
+                    vals.append(float(attrs[key]))
                 except ValueError:
                     raise InputError(path, f"expected degrees, got {attrs[key]!r}", line=line, field=key) from None
-            if not (abs(vals["lat"]) <= 90 and abs(vals["lon"]) <= 180):  # type: ignore[operator]
-                raise InputError(path, f"({vals['lat']}, {vals['lon']}) is not a WGS84 position", line=line,
-                                 field="lat")
-            cur = vals
+            if not (abs(vals[0]) <= 90 and abs(vals[1]) <= 180):
+                raise InputError(path, f"({vals[0]}, {vals[1]}) is not a WGS84 position", line=line, field="lat")
+            cur.append(_GpxPoint(tag, line, vals[0], vals[1]))
 
     def chars(data: str) -> None:
         text_buf.append(data)
 
     def end(name: str) -> None:
-        nonlocal cur
         tag = local(name)
         stack.pop()
-        if cur is not None and tag in ("ele", "time", "hdop") and stack and stack[-1] == cur["kind"]:
-            cur[tag] = ("".join(text_buf).strip(), parser.CurrentLineNumber)
-        if tag in ("trkpt", "rtept") and cur is not None:
-            points.append(cur)
-            cur = None
+        if cur and tag in ("ele", "time", "hdop") and stack and stack[-1] == cur[-1].kind:
+            cur[-1].fields[tag] = ("".join(text_buf).strip(), parser.CurrentLineNumber)
+        if tag in ("trkpt", "rtept") and cur:
+            points.append(cur.pop())
         text_buf.clear()
 
     parser.StartElementHandler = start
@@ -795,41 +800,37 @@ def read_gpx_track(path: str | Path) -> GeoTrack:
         parser.Parse(path.read_bytes(), True)
     except xml.parsers.expat.ExpatError as e:
         raise InputError(path, f"not valid XML ({xml.parsers.expat.ErrorString(e.code)})", line=e.lineno) from None
-    kinds = {p["kind"] for p in points}
-    use = "trkpt" if "trkpt" in kinds else "rtept"
-    points = [p for p in points if p["kind"] == use]
+    use = "trkpt" if any(p.kind == "trkpt" for p in points) else "rtept"
+    points = [p for p in points if p.kind == use]
     if not points:
         raise InputError(path, "no <trkpt> or <rtept> points; expected a GPX track")
     n = len(points)
     t = np.empty(n)
-    lat = np.empty(n)
-    lon = np.empty(n)
     alt = np.full(n, np.nan)
     sig = np.full(n, np.nan)
     for k, p in enumerate(points):
-        lat[k], lon[k] = p["lat"], p["lon"]  # type: ignore[assignment]
-        if "time" not in p:
-            raise InputError(path, f"<{use}> has no <time>; the importer needs times", line=int(p["line"]),  # type: ignore[arg-type]
-                             field="time")
-        txt, ln = p["time"]  # type: ignore[misc]
+        if "time" not in p.fields:
+            raise InputError(path, f"<{use}> has no <time>; the importer needs times", line=p.line, field="time")
+        txt, ln = p.fields["time"]
         try:
             t[k] = _parse_iso_time(txt)
         except ValueError:
             raise InputError(path, f"expected an ISO 8601 time, got {txt!r}", line=ln, field="time") from None
         for key, arr in (("ele", alt), ("hdop", sig)):
-            if key in p:
-                txt, ln = p[key]  # type: ignore[misc]
+            if key in p.fields:
+                txt, ln = p.fields[key]
                 try:
                     arr[k] = float(txt)
                 except ValueError:
                     raise InputError(path, f"expected a number, got {txt!r}", line=ln, field=key) from None
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if len(bad):
+        k = int(bad[0]) + 1
+        raise InputError(path, f"time {_iso_utc(t[k])} is not after the previous point's {_iso_utc(t[k - 1])}; "
+                         "expected increasing times", line=points[k].line, field="time")
     sig = sig * NMEA_UERE_M
-    order_ok = np.all(np.diff(t) > 0)
-    if not order_ok:
-        k = int(np.nonzero(np.diff(t) <= 0)[0][0]) + 1
-        raise InputError(path, f"time {_iso_utc(t[k])} is not after the previous point's "
-                         f"{_iso_utc(t[k - 1])}; expected increasing times", line=int(points[k]["line"]),  # type: ignore[arg-type]
-                         field="time")
+    lat = np.array([p.lat for p in points])
+    lon = np.array([p.lon for p in points])
     return GeoTrack(t, lat, lon, None if np.all(np.isnan(alt)) else alt, None if np.all(np.isnan(sig)) else sig,
                     str(path))
 
@@ -884,102 +885,120 @@ def _nmea_tod(value: str, path: Path, line: int) -> float:
     return hh * 3600 + mm * 60 + ss
 
 
+@dataclass
+class _NmeaEpoch:
+    tod_s: float  # time of day, seconds
+    line: int
+    lat: float
+    lon: float
+    src: str  # 'GGA' or 'RMC': which sentence the position came from
+    date: datetime | None = None
+    hdop: float = math.nan
+    alt_m: float = math.nan
+
+
+def _nmea_float(value: str, name: str, path: Path, line: int) -> float:
+    if not value:
+        return math.nan
+    try:
+        return float(value)
+    except ValueError:
+        raise InputError(path, f"expected a number, got {value!r}", line=line, field=name) from None
+
+
+def _nmea_sentence(f: list[str], path: Path, ln: int) -> _NmeaEpoch | None:
+    """One GGA or RMC sentence's fields -> an epoch record, or None for no fix (GGA quality 0, RMC 'V')."""
+    kind = f[0][2:]
+    if len(f) < 10:
+        raise InputError(path, f"{kind} needs at least 10 fields, got {len(f)}", line=ln)
+    if kind == "GGA":
+        if not f[6] or f[6] == "0" or not f[2]:
+            return None
+        return _NmeaEpoch(_nmea_tod(f[1], path, ln), ln, _nmea_coord(f[2], f[3], True, path, ln),
+                          _nmea_coord(f[4], f[5], False, path, ln), "GGA",
+                          hdop=_nmea_float(f[8], "hdop", path, ln), alt_m=_nmea_float(f[9], "alt", path, ln))
+    if f[2] != "A":
+        return None
+    d = f[9]
+    try:
+        yy = int(d[4:6])
+        date = datetime((1900 if yy >= 80 else 2000) + yy, int(d[2:4]), int(d[0:2]), tzinfo=timezone.utc)
+    except (ValueError, IndexError):
+        raise InputError(path, f"expected a date ddmmyy, got {d!r}", line=ln, field="date") from None
+    return _NmeaEpoch(_nmea_tod(f[1], path, ln), ln, _nmea_coord(f[3], f[4], True, path, ln),
+                      _nmea_coord(f[5], f[6], False, path, ln), "RMC", date)
+
+
 def read_nmea_track(path: str | Path) -> GeoTrack:
     """NMEA 0183: ``$GPGGA``/``$GNGGA`` (position, altitude, HDOP) and ``$GPRMC``/``$GNRMC`` (position,
     date). Sentences of one epoch (same time of day) merge; GGA wins for position. The date comes
     from RMC (an epoch before the first RMC takes the first RMC's date; a time of day that jumps
     back by over 12 h without a new date rolls to the next day). Lines with a bad checksum, GGA
     without a fix and RMC with status V are skipped and counted. HDOP * :data:`NMEA_UERE_M` is the
-    sigma hint."""
+    sigma hint. Two-digit years 80-99 are 19xx, 00-79 20xx."""
     path = Path(path)
     if not path.exists():
         raise InputError(path, "file not found")
     text = path.read_text(encoding="ascii", errors="replace")
-    epochs: list[dict[str, object]] = []  # ordered, keyed by tod
+    epochs: list[_NmeaEpoch] = []
     skipped = 0
     warnings: list[str] = []
     for ln, raw in enumerate(text.splitlines(), start=1):
         s = raw.strip()
         if not s.startswith("$"):
             continue
-        ok = _nmea_checksum_ok(s)
-        if ok is False:
+        if _nmea_checksum_ok(s) is False:
             skipped += 1
             if len(warnings) < 10:
                 warnings.append(f"{path}:{ln}: bad checksum, line skipped")
             continue
-        body = s[1:].split("*")[0]
-        f = body.split(",")
-        kind = f[0][2:] if len(f[0]) == 5 else ""
-        if kind not in ("GGA", "RMC"):
+        f = s[1:].split("*")[0].split(",")
+        if len(f[0]) != 5 or f[0][2:] not in ("GGA", "RMC"):
             continue
-        if kind == "GGA":
-            if len(f) < 10:
-                raise InputError(path, f"GGA needs at least 10 fields, got {len(f)}", line=ln)
-            if not f[6] or f[6] == "0" or not f[2]:
-                skipped += 1
-                continue
-            tod = _nmea_tod(f[1], path, ln)
-            rec: dict[str, object] = {"tod": tod, "line": ln,
-                                      "lat": _nmea_coord(f[2], f[3], True, path, ln),
-                                      "lon": _nmea_coord(f[4], f[5], False, path, ln), "src": "GGA"}
-            for key, idx in (("hdop", 8), ("alt", 9)):
-                if f[idx]:
-                    try:
-                        rec[key] = float(f[idx])
-                    except ValueError:
-                        raise InputError(path, f"expected a number, got {f[idx]!r}", line=ln, field=key) from None
-        else:
-            if len(f) < 10:
-                raise InputError(path, f"RMC needs at least 10 fields, got {len(f)}", line=ln)
-            if f[2] != "A":
-                skipped += 1
-                continue
-            tod = _nmea_tod(f[1], path, ln)
-            d = f[9]
-            try:
-                yy = int(d[4:6])
-                date = datetime((1900 if yy >= 80 else 2000) + yy, int(d[2:4]), int(d[0:2]), tzinfo=timezone.utc)
-            except (ValueError, IndexError):
-                raise InputError(path, f"expected a date ddmmyy, got {d!r}", line=ln, field="date") from None
-            rec = {"tod": tod, "line": ln, "lat": _nmea_coord(f[3], f[4], True, path, ln),
-                   "lon": _nmea_coord(f[5], f[6], False, path, ln), "src": "RMC", "date": date}
-        if epochs and abs(float(epochs[-1]["tod"]) - tod) < 1e-6:  # type: ignore[arg-type]
-            last = epochs[-1]
-            if rec["src"] == "GGA" or last["src"] != "GGA":
-                last.update({k: v for k, v in rec.items() if k != "date"})
-            if "date" in rec:
-                last["date"] = rec["date"]
+        rec = _nmea_sentence(f, path, ln)
+        if rec is None:
+            skipped += 1
+            continue
+        last = epochs[-1] if epochs else None
+        if last is not None and abs(last.tod_s - rec.tod_s) < 1e-6:
+            # the same epoch: GGA's position (with altitude and HDOP) wins; RMC adds the date
+            if rec.src == "GGA" or last.src != "GGA":
+                last.line, last.lat, last.lon, last.src = rec.line, rec.lat, rec.lon, rec.src
+            if rec.date is not None:
+                last.date = rec.date
+            if not math.isnan(rec.hdop):
+                last.hdop = rec.hdop
+            if not math.isnan(rec.alt_m):
+                last.alt_m = rec.alt_m
         else:
             epochs.append(rec)
     if not epochs:
         raise InputError(path, "no usable $--GGA or $--RMC sentence with a fix")
-    dated = [e for e in epochs if "date" in e]
-    if not dated:
+    first_date = next((e.date for e in epochs if e.date is not None), None)
+    if first_date is None:
         raise InputError(path, "no $--RMC sentence: NMEA GGA has no date, so the track cannot be put on a clock")
-    date = dated[0]["date"]
+    date = first_date
     day_offset = 0
     prev_tod: float | None = None
     t = np.empty(len(epochs))
     for k, e in enumerate(epochs):
-        tod = float(e["tod"])  # type: ignore[arg-type]
-        if "date" in e:
-            if e["date"] != date:
-                date = e["date"]
+        if e.date is not None:
+            if e.date != date:
+                date = e.date
                 day_offset = 0
-        elif prev_tod is not None and tod < prev_tod - 43200:
+        elif prev_tod is not None and e.tod_s < prev_tod - 43200:
             day_offset += 1
-        prev_tod = tod
-        t[k] = (date + timedelta(days=day_offset)).timestamp() + tod  # type: ignore[operator]
-    d = np.diff(t)
-    if np.any(d <= 0):
-        k = int(np.nonzero(d <= 0)[0][0]) + 1
+        prev_tod = e.tod_s
+        t[k] = (date + timedelta(days=day_offset)).timestamp() + e.tod_s
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if len(bad):
+        k = int(bad[0]) + 1
         raise InputError(path, "time is not after the previous epoch; expected increasing times",
-                         line=int(epochs[k]["line"]), field="time")  # type: ignore[arg-type]
-    lat = np.array([float(e["lat"]) for e in epochs])  # type: ignore[arg-type]
-    lon = np.array([float(e["lon"]) for e in epochs])  # type: ignore[arg-type]
-    alt = np.array([float(e.get("alt", np.nan)) for e in epochs])  # type: ignore[arg-type]
-    hdop = np.array([float(e.get("hdop", np.nan)) for e in epochs])  # type: ignore[arg-type]
+                         line=epochs[k].line, field="time")
+    lat = np.array([e.lat for e in epochs])
+    lon = np.array([e.lon for e in epochs])
+    alt = np.array([e.alt_m for e in epochs])
+    hdop = np.array([e.hdop for e in epochs])
     return GeoTrack(t, lat, lon, None if np.all(np.isnan(alt)) else alt,
                     None if np.all(np.isnan(hdop)) else hdop * NMEA_UERE_M, str(path), skipped, warnings)
 

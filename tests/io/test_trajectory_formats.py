@@ -266,3 +266,39 @@ def test_unknown_file_is_refused(tmp_path: Path) -> None:
         read_trajectory(p)
     with pytest.raises(InputError, match="unknown trajectory format"):
         read_trajectory(p, fmt="bag")
+
+
+def test_real_kiss_icp_kitti_poses_match_evo(shared_data: Path) -> None:
+    """The KITTI pose file PyPI kiss-icp 1.3.0 wrote for five real Velodyne scans."""
+    from evo.tools import file_interface
+
+    p = shared_data / "kitti_velodyne_5frames" / "kiss_icp_1.3.0_reference_poses_kitti.txt"
+    assert detect_format(p) == "kitti"
+    tr = read_trajectory(p)
+    ev = file_interface.read_kitti_poses_file(str(p))
+    assert len(tr) == ev.num_poses == 5 and tr.t_is_index
+    assert np.allclose(tr.poses_se3(), np.array(ev.poses_se3), atol=1e-9)
+    # the source says: about 0.08 m per frame while turning about 0.4 deg per frame
+    steps = np.linalg.norm(np.diff(tr.xyz, axis=0), axis=1)
+    assert np.all(steps < 0.3)
+    dyaw = np.degrees(np.abs(np.diff(np.unwrap(tr.yaw))))
+    assert np.all(dyaw < 2.0)
+
+
+def test_nmea_gn_talker_and_southern_western_hemispheres(tmp_path: Path) -> None:
+    def sentence(body: str) -> str:
+        cs = 0
+        for ch in body:
+            cs ^= ord(ch)
+        return f"${body}*{cs:02X}"
+
+    lines = [sentence("GNRMC,235959.50,A,3351.1234,S,15112.5000,W,0.0,0.0,311224,,,A"),
+             sentence("GNGGA,235959.50,3351.1234,S,15112.5000,W,1,10,2.0,12.0,M,0.0,M,,"),
+             sentence("GNGGA,000000.50,3351.1300,S,15112.5100,W,1,10,2.0,12.0,M,0.0,M,,")]  # past midnight
+    p = tmp_path / "gn.nmea"
+    p.write_text("\r\n".join(lines) + "\r\n")
+    trk = read_nmea_track(p)
+    assert len(trk) == 2
+    assert abs(trk.lat_deg[0] + (33 + 51.1234 / 60)) < 1e-12 and abs(trk.lon_deg[0] + (151 + 12.5 / 60)) < 1e-12
+    t0 = calendar.timegm((2024, 12, 31, 23, 59, 59)) + 0.5
+    assert abs(trk.t[0] - t0) < 1e-6 and abs(trk.t[1] - (t0 + 1.0)) < 1e-6  # rolled over into 2025
