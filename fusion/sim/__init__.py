@@ -9,9 +9,18 @@ other stages can render single frames: ``World.generate(preset, rng)``, ``FrameR
 
 from fusion.sim.presets import PRESETS, SimPreset, get_preset
 from fusion.sim.render import Effects, FrameRenderer, aerial_georef, render_aerial, render_ground_frame
-from fusion.sim.simulate import GpsTruth, SimResult, Truth, load_gps_truth, load_truth, simulate
+from fusion.sim.run import (
+           GpsTruth,
+           SimPlan,
+           SimResult,
+           Truth,
+           load_gps_truth,
+           load_truth,
+           plan_sequence,
+           simulate,
+)
 from fusion.sim.world import World
 
 __all__ = ["PRESETS", "SimPreset", "get_preset", "World", "FrameRenderer", "Effects", "render_ground_frame",
            "render_aerial", "aerial_georef", "simulate", "SimResult", "Truth", "GpsTruth", "load_truth",
-           "load_gps_truth"]
+           "load_gps_truth", "SimPlan", "plan_sequence"]

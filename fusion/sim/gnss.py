@@ -83,6 +83,6 @@ def simulate_gnss_error(t_s: np.ndarray, urban: np.ndarray, rng: np.random.Gener
     e_seen = np.hypot(*(b + white).T) + 0.2 * np.hypot(*mp.T)
     a = np.exp(-dt / 8.0)
     seen = lfilter([1 - a], [1, -a], e_seen, zi=[e_seen[0] * a])[0] if n else e_seen
-    sig = (0.8 * seen + 1.2) * np.exp(rng.normal(0, 0.25, n) + 0.3 * gauss_markov(rng, n, dt, 1.0, 30.0))
+    sig = (0.8 * seen + 1.0) * np.exp(rng.normal(0, 0.08, n) + 0.15 * gauss_markov(rng, n, dt, 1.0, 30.0))
     sig = np.round(np.clip(sig, 1.0, 50.0), 1)
     return GnssError(b, white, mp, sig, burst)

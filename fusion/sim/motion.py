@@ -61,8 +61,8 @@ def drive_profile(world: World, duration_s: float, cruise_mps: float, stop_prob:
     curv = np.convolve(np.pad(curv, 4, mode="edge"), k_sm, mode="valid")
     a_lat = 1.2 if cruise_mps < 6 else 2.0
     v_curve = np.sqrt(a_lat / np.maximum(curv, 1e-4))
-    var = 1.0 + 0.15 * _ou(rng, len(s_grid), 1.0, 1.0, 60.0)
-    v_lim = np.minimum(cruise_mps * np.clip(var, 0.6, 1.35), v_curve)
+    var = 1.0 + 0.1 * _ou(rng, len(s_grid), 1.0, 1.0, 60.0)
+    v_lim = np.minimum(cruise_mps * np.clip(var, 0.75, 1.25), v_curve)
     v_lim = np.maximum(v_lim, 1.0)
     stops = [s for s in world.stop_s if rng.random() < stop_prob]
     a_acc, a_brk = (0.8, 1.5) if cruise_mps < 6 else (1.5, 2.5)

@@ -152,6 +152,7 @@ class GroundPainter:
         self._cache: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self.cache_tiles = cache_tiles
         self._items = self._build_items()
+        self._last_mosaic: tuple[tuple[int, int, int, int], tuple[np.ndarray, float, float]] | None = None
 
     # --- what gets painted, in order, as (bbox, kind, payload) -------------------------------
     def _build_items(self) -> list[tuple[tuple[float, float, float, float], str, object]]:
@@ -314,6 +315,9 @@ class GroundPainter:
         """The tiles covering the local window; returns (image, x_left, y_top) of the mosaic's
         top-left pixel corner in local metres."""
         i0, j0, i1, j1 = self.tile_range(xmin, ymin, xmax, ymax)
+        key = (i0, j0, i1, j1)
+        if self._last_mosaic is not None and self._last_mosaic[0] == key:
+            return self._last_mosaic[1]
         n = self.tile_px
         img = np.empty(((j1 - j0 + 1) * n, (i1 - i0 + 1) * n, 3), np.uint8)
         for j in range(j0, j1 + 1):
@@ -321,7 +325,9 @@ class GroundPainter:
             for i in range(i0, i1 + 1):
                 c = (i - i0) * n
                 img[r:r + n, c:c + n] = self.tile(i, j)
-        return img, i0 * self.tile_m, (j1 + 1) * self.tile_m
+        res = (img, i0 * self.tile_m, (j1 + 1) * self.tile_m)
+        self._last_mosaic = (key, res)
+        return res
 
     def sample(self, xy_local: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Bilinear samples of the painting at (H*W, 2) local metres -> HxWx3 uint8 (NaN -> 0)."""

@@ -28,6 +28,10 @@ from fusion.core.raster import Orthophoto, RasterGeoref
 from fusion.sim.paint import GroundPainter, Style, aerial_style, ground_style
 from fusion.sim.world import Box, World
 
+#: corner index pairs of the 12 edges of a box whose corners are 4 bottom (CCW) then 4 top
+_BOX_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+#: the same for a cube whose corners are enumerated by (sx, sy, sz) in {-1, 1}^3
+_CUBE_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 HAZE_BGR = np.array([222.0, 212.0, 200.0], np.float32)
 MAX_GROUND_RANGE_M = 260.0
 
@@ -69,6 +73,11 @@ class FrameRenderer:
         self.rays_cam /= np.linalg.norm(self.rays_cam, axis=1, keepdims=True)
         self.rays_cam = self.rays_cam.astype(np.float32)
         self.f_px = float(0.5 * (intrinsics.fx + intrinsics.fy))
+        self._mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
+        yy, xx = np.mgrid[0:intrinsics.height, 0:intrinsics.width].astype(np.float32)
+        r2 = ((xx - intrinsics.width / 2) / (intrinsics.width / 2)) ** 2 + \
+            ((yy - intrinsics.height / 2) / (intrinsics.height / 2)) ** 2
+        self._r2 = (r2 / 2.0)[:, :, None]
         boxes = list(world.buildings) + list(world.cars if cars is None else cars)
         boxes += [Box(t.cx, t.cy, 0.0, 2 * t.trunk_r, 2 * t.trunk_r, 0.0, t.crown_z - t.crown_r * 0.5, "trunk",
                       (40.0, 60.0, 80.0)) for t in world.trees]
@@ -103,7 +112,7 @@ class FrameRenderer:
         obj = np.full(N, -1, np.int32)
         o3 = np.array([o_loc[0], o_loc[1], height_m])
         self._cast_boxes(o3, d, R, depth, color, obj)
-        self._cast_crowns(o3, d, depth, color, obj)
+        self._cast_crowns(o3, d, R, depth, color, obj)
         # the ground where it is the nearest hit
         g = (obj < 0) & np.isfinite(t_ground)
         if g.any():
@@ -113,11 +122,11 @@ class FrameRenderer:
         if sky.any():
             color[sky] = self._sky(o3, d[sky])
         # haze with distance
-        hit = np.isfinite(depth)
-        fog = np.exp(-depth[hit] / 900.0)[:, None]
-        color[hit] = color[hit] * fog + HAZE_BGR[None] * (1 - fog)
+        fog = np.where(np.isfinite(depth), np.exp(-np.minimum(depth, 1e4) / 900.0), 1.0).astype(np.float32)[:, None]
+        color *= fog
+        color += HAZE_BGR[None] * (1 - fog)
         img = color.reshape(H, W, 3)
-        return _apply_effects(img, effects if effects is not None else Effects.none(), rng)
+        return _apply_effects(img, effects if effects is not None else Effects.none(), rng, self._r2)
 
     # --- ground -----------------------------------------------------------------------------
     def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, h: float) -> np.ndarray:
@@ -136,55 +145,80 @@ class FrameRenderer:
         return out
 
     # --- raised objects -----------------------------------------------------------------------
+    def _pixel_window(self, pc: np.ndarray, edges: list[tuple[int, int]] | None, margin: int = 3) -> np.ndarray | None:
+        """Flat pixel indices that can see the convex object whose points (camera frame) are ``pc``:
+        the convex hull of their projections (edges straddling the near plane clipped to it), grown
+        by ``margin`` px (more under lens distortion, which bends the hull's edges). None: nothing
+        visible."""
+        W, H = self.intr.width, self.intr.height
+        near = 0.05
+        front = pc[:, 2] > near
+        if not front.any():
+            return None
+        pts = [pc[front]]
+        if edges is not None and not front.all():
+            for a, b in edges:
+                if front[a] != front[b]:
+                    t = (near - pc[a, 2]) / (pc[b, 2] - pc[a, 2])
+                    pts.append((pc[a] + t * (pc[b] - pc[a]))[None])
+        q = np.concatenate(pts)
+        xy = q[:, :2] / q[:, 2:3]
+        uv = np.stack([self.intr.fx * xy[:, 0] + self.intr.cx, self.intr.fy * xy[:, 1] + self.intr.cy], 1)
+        if self.intr.has_distortion:
+            margin += int(0.05 * max(W, H))
+        lim = 8.0 * max(W, H)
+        uv = np.clip(uv, -lim, lim)
+        if uv[:, 0].max() < -margin or uv[:, 0].min() > W + margin or uv[:, 1].max() < -margin \
+                or uv[:, 1].min() > H + margin:
+            return None
+        hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
+        mask = self._mask
+        mask[:] = 0
+        cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, 2)
+        if margin > 0:
+            cv2.polylines(mask, [hull], True, 1, 2 * margin + 1, cv2.LINE_8, 2)
+        idx = np.flatnonzero(mask)
+        return idx if len(idx) else None
+
     def _cast_boxes(self, o3: np.ndarray, d: np.ndarray, R: np.ndarray, depth: np.ndarray, color: np.ndarray,
                     obj: np.ndarray) -> None:
         if not len(self.boxes):
             return
         dist = np.hypot(self._box_c[:, 0] - o3[0], self._box_c[:, 1] - o3[1]) - self._box_r
-        W, H = self.intr.width, self.intr.height
+        R64 = R.astype(np.float64)
         for bi in np.nonzero(dist < 220.0)[0]:
             b = self.boxes[bi]
             corners = np.concatenate([np.c_[b.corners(), np.full(4, b.z0)], np.c_[b.corners(), np.full(4, b.z1)]])
-            pc = (corners - o3) @ R.astype(np.float64)  # camera frame
-            if (pc[:, 2] < 0.05).all():
+            idx = self._pixel_window((corners - o3) @ R64, _BOX_EDGES)
+            if idx is None:
                 continue
-            if (pc[:, 2] < 0.05).any():
-                idx = None
-            else:
-                uv = self.intr.project(pc)
-                m = 12
-                c0, c1 = int(max(np.floor(uv[:, 0].min()) - m, 0)), int(min(np.ceil(uv[:, 0].max()) + m, W - 1))
-                r0, r1 = int(max(np.floor(uv[:, 1].min()) - m, 0)), int(min(np.ceil(uv[:, 1].max()) + m, H - 1))
-                if c0 > c1 or r0 > r1:
-                    continue
-                rr, cc = np.meshgrid(np.arange(r0, r1 + 1), np.arange(c0, c1 + 1), indexing="ij")
-                idx = (rr * W + cc).ravel()
-            dd = d if idx is None else d[idx]
-            c, s = np.cos(b.yaw), np.sin(b.yaw)
-            # into the box frame (x along length)
-            ol = np.array([c * (o3[0] - b.cx) + s * (o3[1] - b.cy), -s * (o3[0] - b.cx) + c * (o3[1] - b.cy), o3[2]])
-            dl = np.stack([c * dd[:, 0] + s * dd[:, 1], -s * dd[:, 0] + c * dd[:, 1], dd[:, 2]], 1)
-            lo = np.array([-b.length / 2, -b.width / 2, b.z0])
-            hi = np.array([b.length / 2, b.width / 2, b.z1])
+            dd = d[idx]
+            c, s = np.float32(np.cos(b.yaw)), np.float32(np.sin(b.yaw))
+            # into the box frame (x along length), float32 with a local origin
+            ox, oy = o3[0] - b.cx, o3[1] - b.cy
+            ol = np.array([c * ox + s * oy, -s * ox + c * oy, o3[2]], np.float32)
+            dl = np.empty_like(dd)
+            dl[:, 0] = c * dd[:, 0] + s * dd[:, 1]
+            dl[:, 1] = -s * dd[:, 0] + c * dd[:, 1]
+            dl[:, 2] = dd[:, 2]
+            lo = np.array([-b.length / 2, -b.width / 2, b.z0], np.float32)
+            hi = np.array([b.length / 2, b.width / 2, b.z1], np.float32)
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv = 1.0 / dl
                 t1 = (lo - ol) * inv
                 t2 = (hi - ol) * inv
-            tmin = np.minimum(t1, t2)
-            tmax = np.maximum(t1, t2)
-            tmin = np.where(np.isnan(tmin), -np.inf, tmin)
-            tmax = np.where(np.isnan(tmax), np.inf, tmax)
+            tmin = np.fmin(t1, t2)
             tn = tmin.max(1)
-            tf = tmax.min(1)
-            cur = depth if idx is None else depth[idx]
-            hit = (tn <= tf) & (tn > 0.05) & (tn < cur)
+            tf = np.fmax(t1, t2).min(1)
+            hit = (tn <= tf) & (tn > 0.05) & (tn < depth[idx])
             if not hit.any():
                 continue
-            hi_idx = np.nonzero(hit)[0] if idx is None else idx[hit]
+            hi_idx = idx[hit]
             tn_h = tn[hit]
             axis = tmin[hit].argmax(1)
-            sign = -np.sign(dl[hit][np.arange(len(axis)), axis])
-            pl = ol[None] + dl[hit] * tn_h[:, None]
+            dlh = dl[hit]
+            sign = -np.sign(dlh[np.arange(len(axis)), axis])
+            pl = ol[None].astype(np.float64) + dlh.astype(np.float64) * tn_h[:, None]
             depth[hi_idx] = tn_h
             obj[hi_idx] = bi
             color[hi_idx] = self._box_shade(b, pl, axis, sign)
@@ -214,23 +248,23 @@ class FrameRenderer:
             base[span < 0.22] *= 0.35  # wheels and the dark underbody
         return (base * lam[:, None]).astype(np.float32)
 
-    def _cast_crowns(self, o3: np.ndarray, d: np.ndarray, depth: np.ndarray, color: np.ndarray,
+    def _cast_crowns(self, o3: np.ndarray, d: np.ndarray, R: np.ndarray, depth: np.ndarray, color: np.ndarray,
                      obj: np.ndarray) -> None:
+        R64 = R.astype(np.float64)
         for ti, t in enumerate(self.world.trees):
             c = np.array([t.cx, t.cy, t.crown_z])
             oc = o3 - c
-            dist = np.linalg.norm(oc[:2])
-            if dist > 150:
+            if np.hypot(oc[0], oc[1]) > 150:
                 continue
-            # quick reject by angle: the crown's angular radius around its direction
-            dirc = -oc / max(np.linalg.norm(oc), 1e-9)
-            cosr = np.cos(np.arcsin(min(t.crown_r / max(np.linalg.norm(oc), 1e-9), 1.0)))
-            cand = np.nonzero(d @ dirc.astype(np.float32) > cosr - 1e-3)[0]
-            if not len(cand):
+            r = t.crown_r
+            # the crown's bounding cube as the object to window
+            cube = c + r * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+            cand = self._pixel_window((cube - o3) @ R64, _CUBE_EDGES)
+            if cand is None:
                 continue
             dd = d[cand].astype(np.float64)
             bq = dd @ oc
-            cq = oc @ oc - t.crown_r ** 2
+            cq = oc @ oc - r ** 2
             disc = bq * bq - cq
             ok = disc > 0
             tt = -bq - np.sqrt(np.where(ok, disc, 0))
@@ -239,7 +273,7 @@ class FrameRenderer:
                 continue
             ii = cand[hit]
             p = o3 + dd[hit] * tt[hit, None]
-            n = (p - c) / t.crown_r
+            n = (p - c) / r
             lam = 0.5 + 0.5 * np.clip(n @ self.sun, 0, 1)
             leaf = 0.75 + 0.5 * np.abs(np.sin(p[:, 0] * 7.1 + p[:, 2] * 5.3) * np.cos(p[:, 1] * 6.7 - p[:, 2] * 3.1))
             depth[ii] = tt[hit]
@@ -263,13 +297,15 @@ class FrameRenderer:
         return col
 
 
-def _apply_effects(img: np.ndarray, fx: Effects, rng: np.random.Generator | None) -> np.ndarray:
+def _apply_effects(img: np.ndarray, fx: Effects, rng: np.random.Generator | None,
+                   r2: np.ndarray | None = None) -> np.ndarray:
     H, W = img.shape[:2]
-    out = img * float(fx.gain)
+    out = img * np.float32(fx.gain)
     if fx.vignette > 0:
-        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
-        r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
-        out *= (1.0 - fx.vignette * r2 / 2.0)[:, :, None]
+        if r2 is None:
+            yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+            r2 = ((((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2) / 2.0)[:, :, None]
+        out *= 1.0 - np.float32(fx.vignette) * r2
     if fx.blur_px >= 1.0:
         n = int(np.ceil(fx.blur_px)) | 1
         k = np.zeros((n, n), np.float32)
@@ -280,8 +316,9 @@ def _apply_effects(img: np.ndarray, fx: Effects, rng: np.random.Generator | None
         out = cv2.filter2D(out, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT)
     if fx.noise_sigma > 0:
         rng = rng or np.random.default_rng()
-        sig = np.sqrt(fx.noise_sigma ** 2 + np.clip(out, 0, 255) * (fx.noise_sigma ** 2 / 255.0))
-        out = out + rng.standard_normal(out.shape).astype(np.float32) * sig
+        s2 = np.float32(fx.noise_sigma ** 2)
+        sig = np.sqrt(s2 + np.clip(out, 0, 255) * (s2 / 255.0))
+        out += rng.standard_normal(out.shape, dtype=np.float32) * sig
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -295,9 +332,11 @@ def render_ground_frame(world: World, intrinsics: Intrinsics, x: float, y: float
                                                                effects, rng)
 
 
-def aerial_georef(world: World, gsd_m: float, margin_m: float = 40.0) -> RasterGeoref:
-    """The aerial's north-up grid: the world's bounds plus margin, snapped to the painter's tile grid."""
-    x0, y0, x1, y1 = world.bounds_local(margin_m)
+def aerial_georef(world: World, gsd_m: float, margin_m: float = 45.0) -> RasterGeoref:
+    """The aerial's north-up grid: the drive's bounds plus ``margin_m``, snapped to the painter's tiles."""
+    # the drive's corridor (side streets and stubs are within ~40 m of it)
+    x0, y0 = world.drive.xy.min(0) - margin_m
+    x1, y1 = world.drive.xy.max(0) + margin_m
     T = 512 * gsd_m
     i0, j0 = int(np.floor(x0 / T)), int(np.floor(y0 / T))
     i1, j1 = int(np.floor(x1 / T)), int(np.floor(y1 / T))
@@ -307,7 +346,7 @@ def aerial_georef(world: World, gsd_m: float, margin_m: float = 40.0) -> RasterG
 
 
 def render_aerial(world: World, gsd_m: float = 0.05, *, blur_px: float = 0.8, jpeg_quality: int = 70,
-                  style: Style | None = None, margin_m: float = 40.0) -> Orthophoto:
+                  style: Style | None = None, margin_m: float = 45.0) -> Orthophoto:
     """The orthophoto of ``world``: the aerial rendition at ``gsd_m`` m/px, north-up, in ``world.crs``,
     blurred (Gaussian sigma ``blur_px``) and JPEG-compressed at ``jpeg_quality`` (0: no compression)."""
     st = style or aerial_style(world)

@@ -297,18 +297,21 @@ def _plan_route(preset: object, rng: np.random.Generator) -> tuple[list[np.ndarr
         else:
             h = heading
             cur = p.copy()
-            leg_len = float(rng.uniform(70, 140))
+            if k == 0:  # the first turn comes early enough for short sequences to contain it
+                leg_len = float(np.clip(rng.uniform(0.2, 0.32) * L_total, 40.0, 140.0))
+            else:
+                leg_len = float(min(rng.uniform(70, 140), max(L_total - done + 10.0, 45.0)))
             a = leg_len * rng.uniform(0.25, 0.5)
             cur = cur + a * np.array([np.cos(h), np.sin(h)])
             pts.append(cur)
             if rng.random() < 0.8:
                 radius = float(rng.uniform(45, 110))
-                ang = np.deg2rad(rng.uniform(15, 35)) * rng.choice([-1, 1])
+                ang = min(np.deg2rad(rng.uniform(15, 35)), 0.35 * leg_len / radius) * rng.choice([-1, 1])
                 arc = _arc_points(cur, h, radius, ang)
                 pts.extend(arc)
                 cur = arc[-1]
                 h += ang
-            b = max(leg_len - a, 30.0)
+            b = max(leg_len - Path2(np.array(pts)).length, 25.0)
             cur = cur + b * np.array([np.cos(h), np.sin(h)])
             pts.append(cur)
             heading = h

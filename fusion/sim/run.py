@@ -41,7 +41,7 @@ from fusion.io.sequence import (
     write_sequence_yaml,
 )
 from fusion.sim.gnss import GnssError, simulate_gnss_error
-from fusion.sim.motion import DT_S, Motion, _ou, attitude, drive_profile
+from fusion.sim.motion import Motion, _ou, attitude, drive_profile
 from fusion.sim.presets import SimPreset, get_preset
 from fusion.sim.render import Effects, FrameRenderer, render_aerial
 from fusion.sim.world import World
@@ -88,6 +88,7 @@ class SimResult:
     preset: SimPreset
     world: World
     seconds: float
+    timings_s: dict[str, float]
 
 
 def _frame_times(pr: SimPreset, n: int, t_max: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -101,19 +102,33 @@ def _frame_times(pr: SimPreset, n: int, t_max: float, rng: np.random.Generator) 
     return ids[keep], t[keep]
 
 
-def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
-             progress: Callable[[int, int], None] | None = None, **overrides: object) -> SimResult:
-    """Generate a world for ``preset`` (a name in :data:`fusion.sim.PRESETS`, fields replaced by
-    ``overrides``) from ``seed`` and write its sequence folder to ``out``. ``progress(done, total)``
-    is called after each frame. Returns a :class:`SimResult`."""
-    t_start = time.perf_counter()
+@dataclass
+class SimPlan:
+    """Everything of a simulated sequence except the rendered images and scans (cheap to make):
+    the preset, the world, the fine motion, the frame truth, the GPS truth and the noisy track
+    (``gps``: lat/lon and x/y in the working CRS), the camera, and ``t_rel`` (frame times in s from
+    the motion start) with ``epoch`` (the sequence clock at the motion start)."""
+
+    preset: SimPreset
+    seed: int
+    world: World
+    motion: Motion
+    truth: Truth
+    gps_truth: GpsTruth
+    gps: GpsTrack
+    intrinsics: Intrinsics
+    meta: SequenceMeta
+    t_rel: np.ndarray
+    epoch: float
+
+
+def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> SimPlan:
+    """The world, motion, truth and GPS of ``simulate(out, preset, seed, **overrides)``, without
+    rendering or writing anything (the same numbers: simulate calls this)."""
     pr = get_preset(preset).with_overrides(**overrides)
-    out = Path(out)
     rng_world = np.random.default_rng([seed, 11])
     rng_motion = np.random.default_rng([seed, 12])
     rng_gps = np.random.default_rng([seed, 13])
-    rng_img = np.random.default_rng([seed, 14])
-    rng_lidar = np.random.default_rng([seed, 15])
 
     n_req = int(rng_world.integers(pr.n_frames[0], pr.n_frames[1] + 1))
     world = World.generate(pr, rng_world)
@@ -144,19 +159,46 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
     nominal_h = 2.0 if pr.platform == "helmet" else 1.65
     mount = CameraMount(intr, nominal_h, float(np.rad2deg(pitch.mean())) if pr.known_mount else None,
                         float(np.rad2deg(roll.mean())) if pr.known_mount else None, (0.0, 0.0, 0.0))
+    meta = SequenceMeta(f"sim-{pr.name}-seed{seed}", mount, pr.crs, LidarMeta() if pr.lidar else None)
+    return SimPlan(pr, seed, world, motion, truth, gps_truth, gps, intr, meta, t_rel, epoch)
+
+
+def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
+             progress: Callable[[int, int], None] | None = None, **overrides: object) -> SimResult:
+    """Generate a world for ``preset`` (a name in :data:`fusion.sim.PRESETS`, fields replaced by
+    ``overrides``) from ``seed`` and write its sequence folder to ``out``. ``progress(done, total)``
+    is called after each frame. Returns a :class:`SimResult`."""
+    t_start = time.perf_counter()
+    out = Path(out)
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    plan = plan_sequence(preset, seed, **overrides)
+    pr, world, motion, truth, intr, meta = plan.preset, plan.world, plan.motion, plan.truth, plan.intrinsics, plan.meta
+    rng_img = np.random.default_rng([seed, 14])
+    rng_lidar = np.random.default_rng([seed, 15])
+    ids, t_rel = truth.frame, plan.t_rel
+    xy_m = np.stack([truth.x, truth.y], 1)
+    xy_l = world.to_local(truth.x, truth.y)
+    yaw, pitch, roll, height = truth.yaw, truth.pitch_rad, truth.roll_rad, truth.height_m
     ext = pr.image_format.lower().lstrip(".")
     image_rel = [f"images/{int(f):06d}.{ext}" for f in ids]
     lidar_rel = [f"lidar/{int(f):06d}.bin" for f in ids] if pr.lidar else None
-    meta = SequenceMeta(f"sim-{pr.name}-seed{seed}", mount, pr.crs, LidarMeta() if pr.lidar else None)
-
+    timings["world_motion_gps"] = time.perf_counter() - tick
     with staged_folder(out) as tmp:
+        tick = time.perf_counter()
         write_sequence_yaml(tmp, meta)
-        write_frames_csv(tmp, Frames(ids.astype(np.int64), t_abs, image_rel, lidar_rel))
-        write_gps_csv(tmp, gps)
-        write_reference_csv(tmp, Reference(t_abs, xy_m[:, 0], xy_m[:, 1]))
+        write_frames_csv(tmp, Frames(ids.astype(np.int64), truth.t, image_rel, lidar_rel))
+        write_gps_csv(tmp, plan.gps)
+        write_reference_csv(tmp, Reference(truth.t, xy_m[:, 0], xy_m[:, 1]))
         _write_truth(tmp, truth)
-        _write_gps_truth(tmp, gps_truth)
-        write_aerial(tmp, render_aerial(world, pr.aerial_gsd_m, jpeg_quality=pr.aerial_jpeg), "tif")
+        _write_gps_truth(tmp, plan.gps_truth)
+        ortho = render_aerial(world, pr.aerial_gsd_m, jpeg_quality=pr.aerial_jpeg)
+        timings["aerial_render"] = time.perf_counter() - tick
+        tick = time.perf_counter()
+        write_aerial(tmp, ortho, "tif")
+        del ortho
+        timings["aerial_write"] = time.perf_counter() - tick
+        t_img = t_lidar = 0.0
         n = len(ids)
         renderer = FrameRenderer(world, intr, gsd_m=pr.ground_gsd_m) if pr.write_images else None
         gain = np.exp(0.12 * _ou(rng_img, max(n, 2), 1.0 / pr.frame_rate_hz, 1.0, 8.0))[:n]
@@ -167,6 +209,7 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
 
             caster = LidarCaster(world, pr.lidar_beams, pr.lidar_azimuth_steps)
         for k in range(n):
+            tick = time.perf_counter()
             if renderer is not None:
                 fx = Effects(gain=float(gain[k]), vignette=0.25,
                              blur_px=float(np.clip(speed[k] / 5.0 * rng_img.uniform(0, 3.0), 0, 6)),
@@ -174,12 +217,17 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
                 img = renderer.render(float(xy_m[k, 0]), float(xy_m[k, 1]), float(yaw[k]), float(pitch[k]),
                                       float(roll[k]), float(height[k]), fx, rng_img)
                 write_image(tmp, image_rel[k], img, jpeg_quality=92)
+            t_img += time.perf_counter() - tick
+            tick = time.perf_counter()
             if caster is not None and lidar_rel is not None:
-                pts = caster.scan(xy_l[k], float(yaw_path[k]), float(height[k]), rng_lidar)
+                pts = caster.scan(xy_l[k], float(yaw[k]), float(height[k]), rng_lidar)
                 write_kitti_bin(tmp, lidar_rel[k], pts)
+            t_lidar += time.perf_counter() - tick
             if progress is not None:
                 progress(k + 1, n)
-    return SimResult(out, truth, gps_truth, len(ids), pr, world, time.perf_counter() - t_start)
+        timings["frames"] = t_img
+        timings["lidar"] = t_lidar
+    return SimResult(out, truth, plan.gps_truth, len(ids), pr, world, time.perf_counter() - t_start, timings)
 
 
 def _gps(pr: SimPreset, world: World, motion: Motion, t_frames: np.ndarray,
@@ -240,4 +288,4 @@ def load_gps_truth(seq_root: Path | str) -> tuple[np.ndarray, np.ndarray, np.nda
     return tab.floats("t"), tab.floats("x"), tab.floats("y")
 
 
-__all__ = ["DT_S", "SimResult", "Truth", "GpsTruth", "simulate", "load_truth", "load_gps_truth"]
+__all__ = ["SimPlan", "plan_sequence", "SimResult", "Truth", "GpsTruth", "simulate", "load_truth", "load_gps_truth"]
