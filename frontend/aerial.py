@@ -20,7 +20,7 @@ Policies (``AerialConfig.policy``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -87,7 +87,8 @@ class AerialWindow:
     ``image``: HxW[x3] uint8; ``gray``: HxW float32; ``grad``: HxWx2 float32 (d/du, d/dv in window
     pixels); ``valid``: HxW bool; ``georef``: window pixel -> map (m); ``prior_px``: the prior position
     (u, v); ``base_from_window``: 2x3, window pixel -> pixel of ``base``; ``heading_sweep_rad``: the
-    half-range of heading error (rad) that a matcher should search."""
+    half-range of heading error (rad) that a matcher should search; ``heading_sigma_rad`` and
+    ``prior_cov_px`` (2x2, window px^2) the prior's uncertainty, for matchers that weigh modes by it."""
 
     image: np.ndarray
     gray: np.ndarray
@@ -99,6 +100,8 @@ class AerialWindow:
     base_from_window: np.ndarray
     base: AerialBase | None = None
     heading_sweep_rad: float = 0.0
+    heading_sigma_rad: float = 0.0
+    prior_cov_px: np.ndarray | None = None
 
     @property
     def gsd_m(self) -> float:
@@ -205,7 +208,13 @@ class AerialWindower:
             return self._report_windows(prior_xy, heading_rad, bev_size_px, origin_px, heading_sigma_rad)
         box = self.extent(prior_cov, heading_sigma_rad, bev_size_px, origin_px)
         win = self.cut_box(prior_xy, heading_rad, box, self.heading_sweep_rad(heading_sigma_rad))
-        return [] if win is None else [win]
+        return [] if win is None else [self._with_prior(win, prior_cov, heading_sigma_rad)]
+
+    @staticmethod
+    def _with_prior(win: AerialWindow, prior_cov: np.ndarray, heading_sigma_rad: float) -> AerialWindow:
+        L = np.linalg.inv(win.georef.matrix[:2, :2])  # map m -> window px
+        cov_px = L @ np.asarray(prior_cov, dtype=np.float64) @ L.T
+        return replace(win, heading_sigma_rad=float(abs(heading_sigma_rad)), prior_cov_px=cov_px)
 
     def _report_windows(self, prior_xy: np.ndarray, heading_rad: float, bev_size_px: tuple[int, int],
                         origin_px: tuple[float, float], heading_sigma_rad: float) -> list[AerialWindow]:
@@ -220,5 +229,5 @@ class AerialWindower:
         for lc in (0.5 * side, 0.0, -0.5 * side):
             win = self.cut_box(prior_xy, snapped, (0.0, side, lc - side / 2, lc + side / 2), sweep)
             if win is not None:
-                out.append(win)
+                out.append(win)  # the report searched without a prior: none attached
         return out

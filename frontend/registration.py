@@ -144,9 +144,10 @@ class Registrar:
         cfg = self.cfg
         A = np.vstack([a.matrix(), [0.0, 0.0, 1.0]])
         ev = dict(score=a.score, scale=1.0, A_window_from_bev=A)
-        if a.score < cfg.min_score or a.peak_ratio < cfg.min_peak_ratio:
+        if a.score < cfg.min_score or a.peak_ratio < cfg.min_peak_ratio or a.alias_prob > cfg.max_alias_prob:
             return Registration("weak-peak", detail=f"peak {a.score:.3f} (min {cfg.min_score}), ratio "
-                                f"{a.peak_ratio:.3f} (min {cfg.min_peak_ratio})", **ev)
+                                f"{a.peak_ratio:.3f} (min {cfg.min_peak_ratio}), alias probability "
+                                f"{a.alias_prob:.3f} (max {cfg.max_alias_prob})", **ev)
         fwd_w = A[:2, :2] @ np.array([0.0, -1.0])
         return self._finish(np.asarray(a.camera_window_px), np.asarray(a.cov_camera_px), fwd_w, window,
                             prior_xy, prior_cov, "weak-peak", **ev)

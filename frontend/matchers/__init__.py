@@ -56,7 +56,8 @@ class DenseAlignment:
     """A direct BEV -> window estimate: ``xy_window = R(rotation_rad) @ (xy_bev - origin_bev_px) + camera_window_px``
     in pixel coordinates (u right, v down; a positive ``rotation_rad`` turns the BEV clockwise on
     screen). ``cov_camera_px``: 2x2 covariance (px^2) of ``camera_window_px``; ``sigma_rotation_rad``.
-    ``score``: peak correlation in [-1, 1]; ``peak_ratio``: best peak / best peak elsewhere (>= 1)."""
+    ``score``: peak correlation in [-1, 1]; ``peak_ratio``: best peak / best peak elsewhere (>= 1);
+    ``alias_prob``: the posterior probability that the true pose is one of the other modes."""
 
     camera_window_px: tuple[float, float]
     rotation_rad: float
@@ -66,6 +67,7 @@ class DenseAlignment:
     peak_ratio: float
     origin_bev_px: tuple[float, float]
     n_support_px: int = 0
+    alias_prob: float = 0.0  # posterior mass of the other modes (0: one clear peak)
     surface: np.ndarray | None = field(default=None, repr=False)
 
     def matrix(self) -> np.ndarray:

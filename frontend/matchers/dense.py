@@ -131,6 +131,9 @@ class DenseMatcher:
         Hp, Wp = int(np.ceil(H / F) * F), int(np.ceil(W / F) * F)
         wf = _pad_to(wf, Hp, Wp)
         wf_c = _down(wf, F)
+        vw = _pad_to(window.valid, Hp, Wp)
+        e_full = float((wf * wf).sum()) / max(int(vw.sum()), 1)  # mean window energy per valid pixel
+        e_c = float((wf_c * wf_c).sum()) / max(int((_down(vw.astype(np.float32), F) > 0.5).sum()), 1)
         sweep = float(getattr(window, "heading_sweep_rad", 0.0))
         step_c = np.deg2rad(cfg.dense_coarse_step_deg)
         step_f = np.deg2rad(cfg.dense_fine_step_deg)
@@ -158,20 +161,39 @@ class DenseMatcher:
             fc, mc = self._rotate_field(f0c, m0c, oc_bev, float(phi), size_c, oc_can)
             if mc.sum() < 16:
                 return None
-            r = cv2.matchTemplate(wf_c, fc, cv2.TM_CCORR_NORMED, mask=mc)
+            if cfg.dense_norm == "local":
+                r = cv2.matchTemplate(wf_c, fc, cv2.TM_CCORR_NORMED, mask=mc)
+            else:
+                r = cv2.matchTemplate(wf_c, fc, cv2.TM_CCORR) / (
+                    float(np.linalg.norm(fc)) * np.sqrt(e_c * float(mc.sum())) + 1e-12)
             surfaces.append(np.nan_to_num(r, nan=-1.0, posinf=-1.0, neginf=-1.0))
         S = np.stack(surfaces)
-        ia, iv, iu = np.unravel_index(int(np.argmax(S)), S.shape)
+        # log-posterior over (angle, cell): kappa * NCC + the prior on position (window.prior_px with
+        # window.prior_cov_px) and on the angle (0 +- window.heading_sigma_rad). The prior only chooses among
+        # near-equal modes (repeated dashes alias every 9 m along a road); the fix itself is the refined peak.
+        logp = cfg.dense_kappa * S
+        vv, uu = np.mgrid[0:S.shape[1], 0:S.shape[2]]
+        cam_u, cam_v = uu * F + o_c[0], vv * F + o_c[1]  # camera point (full-res window px) of each cell
+        pc = getattr(window, "prior_cov_px", None)
+        if cfg.dense_use_prior and pc is not None:
+            d0 = np.stack([cam_u - window.prior_px[0], cam_v - window.prior_px[1]], axis=-1)
+            Pi = np.linalg.inv(np.asarray(pc, dtype=np.float64))
+            logp = logp - 0.5 * np.einsum("...i,ij,...j->...", d0, Pi, d0)[None]
+        hs = float(getattr(window, "heading_sigma_rad", 0.0))
+        if cfg.dense_use_prior and hs > 0:
+            logp = logp - 0.5 * (angles[:, None, None] / hs) ** 2
+        ia, iv, iu = np.unravel_index(int(np.argmax(logp)), logp.shape)
         p1 = float(S[ia, iv, iu])
+        lmax = logp.max(axis=0)
         smax = S.max(axis=0)
-        vv, uu = np.mgrid[0:smax.shape[0], 0:smax.shape[1]]
         excl = cfg.dense_exclusion_m / (window.gsd_m * F)
         far = (vv - iv) ** 2 + (uu - iu) ** 2 > excl**2
-        # secondary peaks: local maxima of the angle-max surface outside the exclusion disc
-        loc = (smax >= cv2.dilate(smax, np.ones((3, 3), np.uint8))) & far
+        # alternative modes: local maxima of the angle-max log-posterior outside the exclusion disc
+        loc = (lmax >= cv2.dilate(lmax, np.ones((3, 3), np.uint8))) & far
         p2 = float(smax[loc].max()) if np.any(loc) else -1.0
         peak_ratio = p1 / p2 if p2 > 1e-6 else np.inf
-        w = np.exp(-(p1 - smax[loc]) / cfg.dense_spread_tau)
+        w = np.exp(np.clip(lmax[loc] - lmax[iv, iu], -700, 50))
+        alias_prob = float(w.sum() / (1.0 + w.sum())) if len(w) else 0.0
         d = np.stack([uu[loc] - iu, vv[loc] - iv], axis=1) * F
         cov_spread = (d.T * w) @ d / (1.0 + w.sum()) if len(w) else np.zeros((2, 2))
         phi_c = float(angles[ia])
@@ -191,11 +213,15 @@ class DenseMatcher:
             u1, v1 = min(tl[0] + rad + sizeL[0], wL.shape[1]), min(tl[1] + rad + sizeL[1], wL.shape[0])
             crop = np.ascontiguousarray(wL[v0:v1, u0:u1])
             energy = np.ascontiguousarray((crop * crop).sum(axis=2))
+            eL = e_full if L == 1 else e_c
 
             def ncc(phi: float) -> tuple[np.ndarray, int, tuple[int, int]]:
                 f, m = self._rotate_field(fL, mL, oL, phi, sizeL, ocL)
                 num = cv2.matchTemplate(crop, f, cv2.TM_CCORR)
-                den = np.sqrt(np.maximum(cv2.matchTemplate(energy, m, cv2.TM_CCORR), 1e-12)) * float(np.linalg.norm(f))
+                if cfg.dense_norm == "local":
+                    den = np.sqrt(np.maximum(cv2.matchTemplate(energy, m, cv2.TM_CCORR), 1e-12)) * float(np.linalg.norm(f))
+                else:
+                    den = np.sqrt(eL * float(m.sum())) * float(np.linalg.norm(f))
                 return num / np.maximum(den, 1e-12), int(m.sum()), (u0, v0)
             return ncc
 
@@ -241,6 +267,6 @@ class DenseMatcher:
         cov_curv = (evec / ev) @ evec.T / (n_eff * snr) * cfg.dense_cov_scale
         cov = cov_curv + cov_spread
         sig_phi = float(step_f / np.sqrt(max(-hphi, 1e-6) * n_eff * snr)) if hphi < 0 else float(step_c)
-        self.last_ratio = float(peak_ratio)
+        self.last_ratio = float(alias_prob)
         return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov, sig_phi, score, float(peak_ratio),
-                              (float(bev.origin_px[0]), float(bev.origin_px[1])), n_support, S)
+                              (float(bev.origin_px[0]), float(bev.origin_px[1])), n_support, alias_prob, S)
