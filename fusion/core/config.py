@@ -134,7 +134,9 @@ class MatcherConfig(Section):
     dense_cov_scale: float = Field(1.0, gt=0)  # multiplies the curvature covariance
     # NCC denominator: the window's energy under the BEV (local) or its mean energy (global: aerial-only
     # clutter such as parked cars does not lower the score of the true position)
-    dense_norm: Literal["local", "global"] = "local"
+    dense_norm: Literal["local", "global"] = "global"
+    dense_kappa: float = Field(100.0, gt=0)  # log-likelihood per unit of NCC
+    dense_use_prior: bool = True  # the prior (position, heading) chooses among near-equal modes
 
 
 class RegistrationConfig(Section):
@@ -153,7 +155,8 @@ class RegistrationConfig(Section):
     confidence: float = Field(0.999, gt=0, lt=1)
     # dense matcher gates
     min_score: float = Field(0.25, ge=-1, le=1)  # peak NCC
-    min_peak_ratio: float = Field(1.05, ge=1)  # best peak / best peak elsewhere
+    min_peak_ratio: float = Field(1.0, ge=1)  # best peak / best peak elsewhere
+    max_alias_prob: float = Field(0.05, ge=0, le=1)  # posterior mass of the other modes (dense)
     max_fix_sigma_m: float = Field(2.0, gt=0)  # a fix less certain than this is not worth emitting
 
 
