@@ -26,7 +26,7 @@ import numpy as np
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.core.types import Estimate
-from fusion.io.csvtable import atomic_write_text, format_csv, read_csv
+from fusion.io.csvtable import CsvTable, atomic_write_text, format_csv, read_csv
 
 FORMATS = ("skyfix", "tum", "kitti", "euroc", "reference", "geojson", "gpx", "nmea")
 
@@ -346,9 +346,16 @@ SKYFIX_COLUMNS = ("frame", "t", "x", "y", "yaw", "sigma_x", "sigma_y", "lat", "l
 
 def read_skyfix_csv(path: str | Path, crs: str | None = None) -> Trajectory:
     """skyfix trajectory.csv (columns by name: t and x, y — or lat, lon — required; frame, yaw,
-    sigma_x, sigma_y optional; extra numeric columns kept in ``extra``)."""
+    sigma_x, sigma_y optional; extra numeric columns kept in ``extra``). A run's fixes.csv reads too:
+    where a ``status`` column exists, only the rows with status ``ok`` are poses."""
     path = Path(path)
     table = read_csv(path, required=("t",))
+    if table.has("status"):
+        status = table.strings("status")
+        keep = [k for k, v in enumerate(status) if v == "ok"]
+        if not keep:
+            raise InputError(path, f"no row with status 'ok' among {len(status)}", field="status")
+        table = CsvTable(table.path, table.header, [table.rows[k] for k in keep], [table.lines[k] for k in keep])
     t = table.floats("t")
     _check_increasing(path, t, table.lines)
     if table.has("x") and table.has("y"):
@@ -371,7 +378,7 @@ def read_skyfix_csv(path: str | Path, crs: str | None = None) -> Trajectory:
     sy = table.floats("sigma_y", optional_empty=True) if table.has("sigma_y") else None
     extra: dict[str, np.ndarray] = {}
     for name in table.header:
-        if name in SKYFIX_COLUMNS or name == "z":
+        if name in SKYFIX_COLUMNS or name in ("z", "status"):
             continue
         vals = table.strings(name)
         if all(_is_number(v) or v == "" for v in vals):
@@ -644,7 +651,8 @@ def write_geojson(path: str | Path, traj: Trajectory, working: WorkingFrame | No
             p["sigma_y_m"] = float(traj.sigma_y[k])
         for key, arr in props.items():
             v = arr[k]
-            p[key] = v.item() if isinstance(v, np.generic) else v
+            v = v.item() if isinstance(v, np.generic) else v
+            p[key] = None if isinstance(v, float) and not math.isfinite(v) else v
         feats.append({"type": "Feature", "geometry": {"type": "Point",
                                                       "coordinates": [float(lon[k]), float(lat[k])]},
                       "properties": p})

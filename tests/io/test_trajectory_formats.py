@@ -302,3 +302,26 @@ def test_nmea_gn_talker_and_southern_western_hemispheres(tmp_path: Path) -> None
     assert abs(trk.lat_deg[0] + (33 + 51.1234 / 60)) < 1e-12 and abs(trk.lon_deg[0] + (151 + 12.5 / 60)) < 1e-12
     t0 = calendar.timegm((2024, 12, 31, 23, 59, 59)) + 0.5
     assert abs(trk.t[0] - t0) < 1e-6 and abs(trk.t[1] - (t0 + 1.0)) < 1e-6  # rolled over into 2025
+
+
+def test_a_runs_fixes_csv_reads_as_the_ok_rows(tmp_path: Path) -> None:
+    from fusion.core.types import AbsoluteFix
+    from fusion.io.run import FrameStatus, write_fixes_csv
+
+    rows = [FrameStatus(0, 10.0, "ok", AbsoluteFix(0, 10.0, 5.0, 6.0, np.diag([0.25, 0.16]))),
+            FrameStatus(1, 10.5, "roll-gate"),
+            FrameStatus(2, 11.0, "ok", AbsoluteFix(2, 11.0, 7.0, 8.0, np.eye(2)))]
+    p = tmp_path / "fixes.csv"
+    write_fixes_csv(p, rows)
+    assert detect_format(p) == "skyfix"
+    tr = read_trajectory(p)
+    assert list(tr.frame) == [0, 2] and np.array_equal(tr.xy, [[5.0, 6.0], [7.0, 8.0]])
+    assert np.allclose(tr.sigma_x, [0.5, 1.0]) and not tr.has_orientation
+
+
+def test_geojson_properties_with_nan_stay_valid_json(tmp_path: Path) -> None:
+    tr = _traj(3)
+    p = tmp_path / "t.geojson"
+    write_geojson(p, tr, properties={"score": np.array([0.5, np.nan, 1.0])})
+    data = json.loads(p.read_text())
+    assert [f["properties"]["score"] for f in data["features"][1:]] == [0.5, None, 1.0]
