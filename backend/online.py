@@ -9,10 +9,12 @@ with a Huber kernel in a second update. A redescending kernel is not used online
 linearisation point a correct fix can sit 20 sigma away and a Cauchy kernel would ignore it.
 
 Heading bootstrap: the first frame's heading is unknown (a weak prior around 0). Until the dead-reckoned
-path is longer than ``BOOTSTRAP_PATH_M``, each update re-initialises the whole (short) history with the
-batch initialiser (closed-form Procrustes fit of the dead reckoning onto the absolute data seen so far)
-and restarts the incremental solver from it, so a wrong start heading cannot trap iSAM2. Causal: only
-measurements already received are used.
+path is longer than ``BOOTSTRAP_PATH_M`` (or ``BOOTSTRAP_MAX_FRAMES`` frames have passed), each frame
+solves the whole short history with the batch smoother (backend.batch: closed-form initialisation, staged
+robust kernels, inlier refit) and restarts iSAM2 from its solution with the fixes it kept, so a wrong
+start heading or an early wrong fix cannot trap the incremental solver. Causal: only measurements
+already received are used. After a gated fix that enters beyond the Huber threshold, ``EXTRA_ITERATIONS``
+more iSAM2 steps let the reweighting converge (no partial jump).
 """
 
 from __future__ import annotations
