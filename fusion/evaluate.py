@@ -411,6 +411,16 @@ def _pairs(xyz: np.ndarray, delta: float, unit: str) -> np.ndarray:
     raise SkyfixError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
 
 
+def _inv_se3(T: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) rigid transforms -> their inverses, [R^T | -R^T t] (exact, no general matrix inverse)."""
+    out = np.zeros_like(T)
+    rt = np.transpose(T[:, :3, :3], (0, 2, 1))
+    out[:, :3, :3] = rt
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", rt, T[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def _rot_angle(r: np.ndarray) -> np.ndarray:
     """(N, 3, 3) -> (N,) rotation angles (rad) from the axis-angle form (stable near 0 and pi)."""
     # angle = atan2(|axis * sin|, cos): |vee(R - R^T)| / 2 = sin, (trace - 1) / 2 = cos
@@ -445,9 +455,9 @@ def rpe(est: Trajectory, ref: Trajectory, delta: float = 1, unit: str = "frames"
     i, j = pairs[:, 0], pairs[:, 1]
     mode = "pose" if (est.has_orientation and ref.has_orientation) else "displacement"
     if mode == "pose":
-        rel_p = np.linalg.inv(P[i]) @ P[j]
-        rel_q = np.linalg.inv(Q[i]) @ Q[j]
-        E = np.linalg.inv(rel_q) @ rel_p
+        rel_p = _inv_se3(P[i]) @ P[j]
+        rel_q = _inv_se3(Q[i]) @ Q[j]
+        E = _inv_se3(rel_q) @ rel_p
         te = np.linalg.norm(E[:, :3, 3], axis=1)
         re = _rot_angle(E[:, :3, :3])
         same = np.all(rel_p == rel_q, axis=(1, 2))  # identical relative motion: exactly zero, not rounding
