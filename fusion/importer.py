@@ -122,7 +122,8 @@ def _camera_mount(camera: dict[str, Any], width: int, height: int, video: Path) 
     else:
         if any(v is None for v in pin):
             missing = [k for k, v in zip(("fx", "fy", "cx", "cy"), pin, strict=True) if v is None]
-            raise InputError(None, "give hfov_deg or all of fx, fy, cx, cy", field=f"camera.{missing[0]}")
+            raise InputError(None, "the camera needs hfov_deg (skyfix import --hfov) or all of fx, fy, cx, cy "
+                             "(pixels)", field=f"camera.{missing[0]}")
         fx, fy, cx, cy = (float(v) for v in pin)  # type: ignore[arg-type]
         if not (fx > 0 and fy > 0):
             raise InputError(None, "fx and fy must be positive pixels", field="camera.fx")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.evaluate import ErrorStats, recall
+from fusion.evaluate import ErrorStats, EvaluationResult, recall
 from fusion.io.csvtable import atomic_write_text
 
 THRESHOLDS_M = (0.5, 1.0, 2.0, 5.0)
@@ -461,37 +461,49 @@ def _headline(m: SequenceMetrics, ate_json: dict[str, object] | None) -> dict[st
     return out
 
 
+def _evaluate_estimates(s: FrameSeries, ests: list, seq: object, notes: list[str], label: str, *,
+                        align: str = "none", max_dt_s: float = 0.05, est_path: str = "") -> EvaluationResult | None:
+    """ATE / RPE of ``ests`` (Estimate records) against the series' reference (at frame times), or None
+    without either; a failure (degenerate case) becomes a note instead of losing the run's outputs."""
+    from fusion.evaluate import evaluate
+    from fusion.io.trajectory import Trajectory, trajectory_from_estimates
+
+    if not ests or s.truth_xy is None:
+        return None
+    ok = np.all(np.isfinite(s.truth_xy), axis=1)
+    crs = seq.working.name  # type: ignore[attr-defined]
+    ref_tr = Trajectory(s.t[ok], s.truth_xy[ok], crs=crs, source="reference.csv")
+    est_tr = trajectory_from_estimates(ests, crs)
+    try:
+        return evaluate(est_tr, ref_tr, align=align, max_dt_s=max_dt_s, dims=2, est_path=est_path or label,
+                        ref_path="reference.csv (interpolated at frame times)")
+    except Exception as e:  # noqa: BLE001 - a degenerate evaluation must not lose the run's other outputs
+        notes.append(f"{_LABELS.get(label, label)}: trajectory evaluation failed: {e}")
+        return None
+
+
 def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> dict[str, object]:
     """Evaluate one run (``skyfix smooth`` / ``filter``) against the sequence's reference: write
     ``metrics.json``, ``report.md`` and the plots into ``out``; return the headline figures (each
     {'value', 'unit'}) for the run summary. ``summary`` is the pipeline's RunSummary (statuses,
     estimates, mode); ``cfg`` the run's Config (``cfg.evaluate.align``, ``max_dt_s``)."""
-    from fusion.evaluate import evaluate
-    from fusion.io.trajectory import Trajectory, trajectory_from_estimates
-
     out = Path(out)
     mode = str(getattr(summary, "mode", ""))
     online = mode.startswith("filter") or "online" in mode
     ests = list(getattr(summary, "estimates", []) or [])
     s = series_from_run(seq, statuses=list(getattr(summary, "statuses", []) or []),
                         offline=None if online else ests, online=ests if online else None)
-    notes = []
+    notes: list[str] = []
     ate_json = None
     evaluation: dict[str, object] | None = None
-    if ests and s.truth_xy is not None:
-        ok = np.all(np.isfinite(s.truth_xy), axis=1)
-        ref_tr = Trajectory(s.t[ok], s.truth_xy[ok], crs=seq.working.name, source="reference.csv")  # type: ignore[attr-defined]
-        est_tr = trajectory_from_estimates(ests, seq.working.name)  # type: ignore[attr-defined]
-        ev_cfg = getattr(cfg, "evaluate", None)
-        align = getattr(ev_cfg, "align", "none")
-        max_dt = float(getattr(ev_cfg, "max_dt_s", 0.05))
-        try:
-            res = evaluate(est_tr, ref_tr, align=align, max_dt_s=max_dt, dims=2, est_path=str(out / "trajectory.csv"),
-                           ref_path="reference.csv (interpolated at frame times)")
-            evaluation = res.to_json()
-            ate_json = res.ate.to_json()
-        except Exception as e:  # noqa: BLE001 - a degenerate evaluation must not lose the run's other outputs
-            notes.append(f"trajectory evaluation failed: {e}")
+    ev_cfg = getattr(cfg, "evaluate", None)
+    res = _evaluate_estimates(s, ests, seq, notes, "fused_online" if online else "fused_offline",
+                              align=str(getattr(ev_cfg, "align", "none")),
+                              max_dt_s=float(getattr(ev_cfg, "max_dt_s", 0.05)), est_path=str(out / "trajectory.csv"))
+    if res is not None:
+        evaluation = res.to_json()
+        ate_json = res.ate.to_json()
+    if s.truth_xy is not None:
         notes.append("the reference is interpolated linearly at frame times")
     m = sequence_metrics(s)
     extra: dict[str, object] = {"run": {"mode": mode, "folder": str(out)}}
@@ -500,7 +512,7 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
     head = _headline(m, ate_json)
     extra["headline"] = head
     sections = []
-    if evaluation is not None:
+    if res is not None:
         sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
     _plots_for(out, s, seq, notes)
     write_report(out, s, title=f"skyfix {mode}: {s.name}", extra_json=extra, notes=notes, extra_sections=sections)
@@ -568,7 +580,14 @@ def write_demo_report(out: str | Path, seq_dir: str | Path, offline: object, onl
                         online=list(getattr(online, "estimates", []) or []) or None)
     notes = ["the reference is interpolated linearly at frame times"] if s.truth_xy is not None else []
     text = demo_table_text(s)
+    sections = ["## Summary\n\n```\n" + text + "\n```"]
+    evaluation: dict[str, object] = {}
+    for label, run in (("fused_offline", offline), ("fused_online", online)):
+        ev = _evaluate_estimates(s, list(getattr(run, "estimates", []) or []), seq, notes, label)
+        if ev is not None:
+            evaluation[label] = ev.to_json()
+            sections.append(f"## Trajectory error, {_LABELS[label]}\n\n```\n{ev.to_text()}\n```")
     _plots_for(out, s, seq, notes)
-    mpath, rpath = write_report(out, s, title=f"skyfix demo: {s.name}", notes=notes,
-                                extra_sections=["## Summary\n\n```\n" + text + "\n```"])
+    mpath, rpath = write_report(out, s, title=f"skyfix demo: {s.name}", notes=notes, extra_sections=sections,
+                                extra_json={"evaluation": evaluation} if evaluation else None)
     return DemoReport(rpath, text, json.loads(mpath.read_text()))

@@ -66,3 +66,7 @@ def test_write_demo_report_compares_offline_and_online(tmp_path: Path) -> None:
     assert abs(errs["fused_offline"]["mean"]["value"] - 0.2) < 1e-9
     assert abs(errs["fused_online"]["mean"]["value"] - 1.5) < 1e-9
     assert "localised by fusion: 12/12" in rep.table_text
+    ev = rep.metrics["evaluation"]
+    assert abs(ev["fused_online"]["ate"]["rmse"]["value"] - 1.5) < 1e-9 and ev["fused_online"]["n_poses"] == 12
+    md = rep.path.read_text()
+    assert "## Trajectory error, fused offline" in md and "alignment none, 12 associated poses" in md
