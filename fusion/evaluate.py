@@ -534,6 +534,9 @@ def evaluate(est: Trajectory, ref: Trajectory, *, align: str = "none", max_dt_s:
     if est.crs and ref.crs and est.crs != ref.crs:
         notes.append(f"the estimate is in {est.crs} and the reference in {ref.crs}; compared as given")
     a = ate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, interpolate=interpolate, max_gap_s=max_gap_s)
+    if a.association.by_index and len(est) != len(ref):
+        notes.append(f"paired by index (a file without timestamps): the first {a.n_poses} poses of "
+                     f"{len(est)} (estimate) and {len(ref)} (reference)")
     r: RpeResult | None = None
     skipped = ""
     try:

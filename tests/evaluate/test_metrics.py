@@ -179,3 +179,11 @@ def test_interpolation_skips_gaps_and_the_outside() -> None:
     kitti = Trajectory(np.arange(3.0), np.zeros((3, 3)), t_is_index=True)
     with pytest.raises(SkyfixError, match="KITTI"):
         ate(kitti, ref, interpolate=True)
+
+
+def test_index_pairing_of_unequal_lengths_is_noted() -> None:
+    tr = _drive(10)
+    idx = Trajectory(np.arange(8.0), tr.xyz[:8], tr.quat_wxyz[:8], t_is_index=True)
+    res = evaluate(idx, tr)
+    assert res.ate.n_poses == 8 and res.ate.rmse == 0.0
+    assert any("first 8 poses" in n for n in res.notes) and "note: paired by index" in res.to_text()
