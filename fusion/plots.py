@@ -79,6 +79,12 @@ def _track_bounds(s: FrameSeries, margin_m: float) -> tuple[float, float, float,
     return float(x0), float(y0), float(x1), float(y1)
 
 
+def _map_figsize(bounds: tuple[float, float, float, float]) -> tuple[float, float]:
+    """A figure size (inches) whose aspect follows the map extent, 8 inches wide, 3 to 12 tall."""
+    w, h = bounds[2] - bounds[0], bounds[3] - bounds[1]
+    return 8.0, max(3.0, min(12.0, 8.0 * h / max(w, 1e-9) + 1.0))
+
+
 def _draw_ortho(ax: object, ortho: Orthophoto, bounds: tuple[float, float, float, float]) -> None:
     """The orthophoto's pixels inside ``bounds`` (map metres), placed by its georeference."""
     g = ortho.georef
@@ -102,8 +108,7 @@ def plot_trajectories(s: FrameSeries, path: str | Path, ortho: Orthophoto | None
     """Reference, GPS, visual fixes and fused tracks (metres, working CRS) over the orthophoto, cropped
     to the tracks' bounds plus ``margin_m``."""
     bounds = _track_bounds(s, margin_m)
-    w, h = bounds[2] - bounds[0], bounds[3] - bounds[1]
-    fig = Figure(figsize=(8, max(3.0, min(12.0, 8 * h / max(w, 1e-9)))))
+    fig = Figure(figsize=_map_figsize(bounds))
     ax = fig.add_subplot(1, 1, 1)
     if ortho is not None:
         _draw_ortho(ax, ortho, bounds)
@@ -161,7 +166,7 @@ def plot_fix_status(s: FrameSeries, path: str | Path, ortho: Orthophoto | None =
     if where is None:
         raise ValueError(f"{s.name}: no positions to place the frames")
     bounds = _track_bounds(s, margin_m)
-    fig = Figure(figsize=(8, 6))
+    fig = Figure(figsize=_map_figsize(bounds))
     ax = fig.add_subplot(1, 1, 1)
     if ortho is not None:
         _draw_ortho(ax, ortho, bounds)
