@@ -137,6 +137,15 @@ def _camera_mount(camera: dict[str, Any], width: int, height: int, video: Path) 
                        lever)  # type: ignore[arg-type]
 
 
+def _scaled_mount(mount: CameraMount, size: tuple[int, int]) -> CameraMount:
+    """The mount with intrinsics for the image resized to ``size`` (width, height) pixels."""
+    k = mount.intrinsics
+    sx, sy = size[0] / k.width, size[1] / k.height
+    intr = Intrinsics(size[0], size[1], k.fx * sx, k.fy * sy, (k.cx + 0.5) * sx - 0.5, (k.cy + 0.5) * sy - 0.5,
+                      k.distortion)
+    return CameraMount(intr, mount.height_m, mount.pitch_deg, mount.roll_deg, mount.lever_arm_m)
+
+
 def _copy_aerial(aerial: Path, dest: Path) -> None:
     read_orthophoto(aerial)  # validates the georeference before anything is copied
     ext = aerial.suffix.lower()
@@ -151,13 +160,16 @@ def _copy_aerial(aerial: Path, dest: Path) -> None:
 
 def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: float, camera: dict[str, Any],
                  time_offset_s: float = 0.0, start_time: float | str | datetime | None = None,
-                 name: str | None = None, crs: str | None = None, image_ext: str = ".jpg") -> Path:
+                 name: str | None = None, crs: str | None = None, image_ext: str = ".jpg",
+                 max_width: int | None = None) -> Path:
     """Write the sequence folder ``out`` from a video, a GPX/NMEA track and an orthophoto; returns ``out``.
 
     ``rate_hz``: frames per second to keep (at most the video's rate); ``camera``: ``height_m`` and
     ``hfov_deg`` or ``fx, fy, cx, cy`` (pixels), optional ``width``/``height`` (checked against the
     video), ``distortion``, ``pitch_deg``, ``roll_deg``, ``lever_arm_m``; ``crs``: the working CRS
-    written to sequence.yaml (default: the UTM zone of the first GPS fix)."""
+    written to sequence.yaml (default: the UTM zone of the first GPS fix); ``max_width``: frames wider
+    than this many pixels are downscaled (aspect kept, INTER_AREA) and the intrinsics scaled with them
+    (pixel-centre convention), so that 4K action-camera video does not become 4K sequences."""
     import cv2
 
     video, track, aerial, out = Path(video), Path(track), Path(aerial), Path(out)
@@ -182,6 +194,13 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
         if not (fps > 0 and math.isfinite(fps)):
             raise InputError(video, f"the video reports {fps} frames per second; expected a positive rate")
         mount = _camera_mount(camera, width, height, video)
+        out_size = (width, height)
+        if max_width is not None:
+            if int(max_width) < 16:
+                raise InputError(None, f"expected at least 16 pixels, got {max_width}", field="max_width")
+            if width > max_width:
+                out_size = (int(max_width), max(1, int(round(height * max_width / width))))
+                mount = _scaled_mount(mount, out_size)
         step = max(1.0, fps / rate_hz)  # video frames per kept frame
         t_lo, t_hi = float(trk.t[0]), float(trk.t[-1])
         with staged_folder(out) as tmp:
@@ -204,6 +223,8 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
                         if img.shape[1] != width or img.shape[0] != height:
                             raise InputError(video, f"frame {i} is {img.shape[1]}x{img.shape[0]}, "
                                              f"the video says {width}x{height}")
+                        if out_size != (width, height):
+                            img = cv2.resize(img, out_size, interpolation=cv2.INTER_AREA)
                         rel = f"images/{i:06d}{image_ext}"
                         write_image(tmp, rel, img)
                         ids.append(i)

@@ -133,3 +133,15 @@ def test_bad_inputs_name_what_is_wrong(tmp_path: Path, inputs: tuple[Path, Path,
         import_video(video, gpx, aerial, tmp_path / "a", rate_hz=0, camera=CAM)
     assert not (tmp_path / "a").exists()  # nothing half-written
     assert not list(tmp_path.glob(".a.partial-*"))
+
+
+def test_max_width_downscales_frames_and_intrinsics(tmp_path: Path, inputs: tuple[Path, Path, Path]) -> None:
+    video, gpx, aerial = inputs
+    out = import_video(video, gpx, aerial, tmp_path / "seq", rate_hz=1.0, camera=CAM, max_width=32)
+    seq = load_sequence(out)
+    intr = seq.camera.intrinsics
+    assert (intr.width, intr.height) == (32, 24)
+    # the same 90 deg field of view and the centre of the smaller image
+    assert abs(intr.fx - 16.0) < 1e-12 and abs(intr.cx - 15.5) < 1e-12 and abs(intr.cy - 11.5) < 1e-12
+    img = seq.read_image(1)
+    assert img.shape == (24, 32, 3) and abs(float(img.mean()) - 8 * seq.frames.frame[1]) < 3.0
