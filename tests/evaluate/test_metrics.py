@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fusion.core.errors import SkyfixError
 from fusion.evaluate import align, associate, ate, evaluate, recall, rpe
@@ -187,3 +189,19 @@ def test_index_pairing_of_unequal_lengths_is_noted() -> None:
     res = evaluate(idx, tr)
     assert res.ate.n_poses == 8 and res.ate.rmse == 0.0
     assert any("first 8 poses" in n for n in res.notes) and "note: paired by index" in res.to_text()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(0.2, 5.0), kind=st.sampled_from(["se3", "sim3"]))
+def test_alignment_recovers_any_similarity(seed: int, scale: float, kind: str) -> None:
+    rng = np.random.default_rng(seed)
+    p = rng.normal(0, 20, (12, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.linalg.det(q))  # a proper rotation
+    t = rng.normal(0, 1000, 3)
+    s = scale if kind == "sim3" else 1.0
+    ref = s * p @ R.T + t
+    al = align(p, ref, kind)
+    assert np.max(np.abs(al.apply(p) - ref)) < 1e-6
+    # the estimate maps onto the reference: the recovered R, t, s are the ones applied
+    assert np.allclose(al.R, R, atol=1e-9) and abs(al.scale - s) < 1e-9
