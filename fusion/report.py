@@ -458,7 +458,8 @@ def _headline(m: SequenceMetrics, ate_json: dict[str, object] | None) -> dict[st
         out["gps_error_median"] = _q(m.errors["gps"].median, "m")
     if m.n_frames:
         out["frames_with_fix"] = _q(100.0 * m.n_with_fix / m.n_frames, "%")
-    return out
+    # a summary line formats each value as a number: leave out what is undefined
+    return {k: v for k, v in out.items() if isinstance(v, dict) and v.get("value") is not None}
 
 
 def _evaluate_estimates(s: FrameSeries, ests: list, seq: object, notes: list[str], label: str, *,
@@ -528,7 +529,11 @@ def _plots_for(out: Path, s: FrameSeries, seq: object, notes: list[str]) -> list
             ortho = seq.read_aerial()  # type: ignore[attr-defined]
     except Exception as e:  # noqa: BLE001 - plots without the orthophoto are still worth having
         notes.append(f"orthophoto not drawn: {e}")
-    return write_plots(out, s, ortho)
+    try:
+        return write_plots(out, s, ortho)
+    except ValueError as e:  # e.g. no finite position at all: the tables are still written
+        notes.append(f"plots not drawn: {e}")
+        return []
 
 
 @dataclass

@@ -70,3 +70,23 @@ def test_write_demo_report_compares_offline_and_online(tmp_path: Path) -> None:
     assert abs(ev["fused_online"]["ate"]["rmse"]["value"] - 1.5) < 1e-9 and ev["fused_online"]["n_poses"] == 12
     md = rep.path.read_text()
     assert "## Trajectory error, fused offline" in md and "alignment none, 12 associated poses" in md
+
+
+def test_evaluate_run_without_estimates_or_positions_still_writes_tables(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from fusion.core.config import Config
+    from fusion.io.run import FrameStatus
+    from fusion.io.sequence import load_sequence
+    from fusion.report import evaluate_run
+
+    t, _, _ = tiny_sequence(tmp_path / "seq", n=6)
+    seq = load_sequence(tmp_path / "seq")
+    st = [FrameStatus(int(f), float(tt), "few-inliers") for f, tt in zip(seq.frames.frame, t, strict=True)]
+    run = tmp_path / "run"
+    head = evaluate_run(run, seq, SimpleNamespace(mode="localize", statuses=st, estimates=[]), Config())
+    assert all(v["value"] is not None for v in head.values())  # printable by the run summary
+    assert "ate_rmse" not in head and head["frames_with_fix"]["value"] == 0.0
+    js = json.loads((run / "metrics.json").read_text())
+    assert js["sequences"][0]["fix_status"] == {"few-inliers": 6}
+    assert (run / "report.md").exists() and (run / "trajectories.png").exists()
