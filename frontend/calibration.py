@@ -8,22 +8,27 @@ Stages (one small class each, built from :class:`~fusion.core.config.Calibration
 
 - ``fixed``: the configured angles, else sequence.yaml's ``camera.pitch_deg`` / ``roll_deg``.
 - ``horizon``: a geometric estimator with no learned model (the report used GeoCalib; skyfix does not).
-  Line segments (OpenCV's LSD) are explained by a Manhattan world aligned with the ground: segments
-  along the road, across it, and vertical (facade edges, poles). For a hypothesis (pitch, roll, yaw of
-  the road relative to the camera) the three vanishing directions in the camera frame are
-  ``R_cam_from_body @ (cos a, sin a, 0)``, ``R_cam_from_body @ (-sin a, cos a, 0)`` and
-  ``R_cam_from_body @ (0, 0, 1)``; the first two lie on the ground's vanishing line, the horizon, and the
-  third is the ground normal. A segment supports a direction when the line from its midpoint towards
-  that vanishing point is parallel to it (residual: the sine of the angle, in normalised image
-  coordinates, so vanishing points at infinity need no special case). A coarse grid over the three
-  angles picks the hypothesis with the most length-weighted support, a finer grid refines it, and a
-  robust least-squares fit over the inliers gives the angles and their covariance. The road's yaw is
-  searched in [-45, 45) deg only: along- and across-road directions are interchangeable for pitch and
-  roll.
+  Line segments (OpenCV's LSD) are explained by an "Atlanta world" on flat ground: vertical segments
+  (facade edges, poles, trunks) and ``road_directions`` pairs of horizontal directions (along and
+  across a road; a junction or a building at another angle adds a pair). For a hypothesis (pitch,
+  roll, yaws a_k of the pairs relative to the camera) the vanishing directions in the camera frame are
+  ``R_cam_from_body @ (cos a_k, sin a_k, 0)``, ``R_cam_from_body @ (-sin a_k, cos a_k, 0)`` and
+  ``R_cam_from_body @ (0, 0, 1)``: the horizontal ones lie on the ground's vanishing line, the horizon,
+  the vertical one is the ground normal. A segment supports a direction when the line from its midpoint
+  towards that vanishing point is parallel to it (residual: the sine of the angle, in undistorted
+  normalised image coordinates, so vanishing points at infinity need no special case). A coarse grid
+  over (pitch, roll), with the yaws picked greedily per hypothesis, finds the most length-weighted
+  support (each segment counted once), a finer grid refines it, and a robust (Cauchy) Gauss-Newton fit
+  over the inliers gives the angles and their covariance. Yaws are searched in [-45, 45) deg only:
+  along and across are interchangeable for pitch and roll.
   Lane lines and road-parallel facade edges pin the forward vanishing point (pitch, strongly: 1 deg of
   pitch moves it by f * 0.0175 px); verticals pin the normal (roll, and pitch); crossing lines and a
-  visible horizon add roll. With ``prev`` the angles are smoothed by one causal scalar Kalman step
-  each (pitch drifts slowly, roll jitters: separate process noises).
+  visible horizon add roll. With ``prev`` the search narrows around it and the angles are smoothed by
+  one causal scalar Kalman step each (pitch drifts slowly, roll jitters: separate process noises).
+- ``ground-flow``: the ground plane's normal from the homography of ground features between the previous
+  frame and this one (needs motion and ground texture; a fallback, weaker than ``horizon`` on the
+  simulator's frames).
+- ``fused``: both on every frame, averaged where they agree.
 - ``auto``: ``fixed`` where the config or the sequence states the pitch, else ``horizon``.
 
 Every stage applies the roll gate: a frame with |roll| > ``max_abs_roll_deg`` gets status
@@ -335,7 +340,7 @@ def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tu
     Returns the parameters and their covariance."""
     x = x0.astype(np.float64).copy()
     n = len(x)
-    w = np.sqrt(seg.weight)
+    w = np.sqrt(seg.weight)  # length-weighted least squares (as the support score)
     eps = 1e-6
 
     def resid(xx: np.ndarray) -> np.ndarray:
@@ -623,7 +628,7 @@ Calibrator = FixedCalibrator | HorizonCalibrator | GroundFlowCalibrator | FusedC
 def _auto(cfg: CalibrationConfig, camera: CameraMount) -> Calibrator:
     if cfg.pitch_deg is not None or camera.pitch_deg is not None:
         return FixedCalibrator(cfg, camera)
-    return FusedCalibrator(cfg, camera)
+    return HorizonCalibrator(cfg, camera)
 
 
 CALIBRATORS: dict[str, Callable[[CalibrationConfig, CameraMount], Calibrator]] = {

@@ -39,7 +39,7 @@ class CalibrationConfig(Section):
     at least ``flow_min_inliers``, a baseline of at least ``flow_min_baseline`` camera heights,
     ``flow_bootstrap`` resamples for the uncertainty), ``fused`` (both on every frame, averaged where they
     agree within 3 sigma + ``fuse_slack_deg``), ``auto`` (fixed where the config or the sequence gives
-    the pitch, else fused). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
+    the pitch, else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
     segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than
@@ -69,8 +69,8 @@ class CalibrationConfig(Section):
     pitch_process_deg: float = Field(0.5, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)
     flow_features: int = Field(1500, ge=50)
-    flow_ransac_px: float = Field(1.5, gt=0)
-    flow_min_inliers: int = Field(30, ge=8)
+    flow_ransac_px: float = Field(3.0, gt=0)
+    flow_min_inliers: int = Field(20, ge=8)
     flow_bootstrap: int = Field(16, ge=0)
     flow_min_baseline: float = Field(0.3, gt=0)
     fuse_slack_deg: float = Field(0.3, ge=0)
