@@ -199,6 +199,10 @@ class SolveReport:
     time_s: dict[str, float] = field(default_factory=dict)
 
 
+#: relative error decrease at which an intermediate LM stage stops (the last stage uses gtsam's 1e-5)
+STAGE_RELATIVE_TOL = 1e-3
+
+
 class BatchSmoother:
     """Offline smoother: ``build(...)`` the graph, then ``optimize()`` -> one Estimate per frame."""
 
@@ -243,9 +247,11 @@ class BatchSmoother:
             raise RuntimeError("call build() first")
         return self.builder.initial_values()
 
-    def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values) -> gtsam.Values:
+    def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values, final: bool = False) -> gtsam.Values:
         p = gtsam.LevenbergMarquardtParams()
         p.setMaxIterations(self.cfg.max_iterations)
+        if not final:  # intermediate stages only have to get close: the next stage starts from them
+            p.setRelativeErrorTol(STAGE_RELATIVE_TOL)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, init, p)
         res = opt.optimize()
         self.report.iterations.append(int(opt.iterations()))
@@ -312,21 +318,32 @@ class BatchSmoother:
                         out.add(slot)
             n_in = len(b.fix_slots) - len(out)
             g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
-            values = self._lm(g, values)
+            values = self._lm(g, values, final=True)
         self.report.n_fix_inliers = n_in
         self.fix_outlier_slots = out if cfg.refit_inliers and b.fix_slots else set()
         self.report.time_s["optimize"] = time.perf_counter() - tt
         self.graph, self.result = g, values
         tc = time.perf_counter()
-        marg = gtsam.Marginals(g, values) if covariances else None
-        est = []
-        for i, (fid, t) in enumerate(zip(b.frame_ids, b.frame_t, strict=True)):
-            key = fx.frame_key(i)
-            pose = values.atPose2(key)
-            cov = fx.world_covariance(pose, marg.marginalCovariance(key)) if marg is not None else np.eye(3)
-            est.append(Estimate(frame=int(fid), t=float(t), x=pose.x() + b.origin[0], y=pose.y() + b.origin[1],
-                                yaw=float(wrap_angle(pose.theta())), cov=cov))
+        n = b.n_frames
+        covs = np.tile(np.eye(3), (n, 1, 1))
+        poses = [values.atPose2(fx.frame_key(i)) for i in range(n)]
+        if covariances:
+            marg = gtsam.Marginals(g, values)
+            for i in range(n - 1, -1, -1):  # from the end: nearer the Bayes tree's root, half the cost per call
+                covs[i] = marg.marginalCovariance(fx.frame_key(i))
+            th = np.array([p.theta() for p in poses])
+            J = np.zeros((n, 3, 3))
+            J[:, 0, 0] = J[:, 1, 1] = np.cos(th)
+            J[:, 0, 1], J[:, 1, 0] = -np.sin(th), np.sin(th)
+            J[:, 2, 2] = 1.0
+            covs = J @ covs @ J.transpose(0, 2, 1)  # body -> world, as backend.factors.world_covariance
+            covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         self.report.time_s["covariance"] = time.perf_counter() - tc
+        te = time.perf_counter()
+        est = [Estimate(frame=int(fid), t=float(t), x=p.x() + b.origin[0], y=p.y() + b.origin[1],
+                        yaw=float(wrap_angle(p.theta())), cov=c)
+               for fid, t, p, c in zip(b.frame_ids, b.frame_t, poses, covs, strict=True)]
+        self.report.time_s["estimates"] = time.perf_counter() - te
         return est
 
 

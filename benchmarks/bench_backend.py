@@ -48,7 +48,7 @@ def one_batch(n: int) -> dict[str, float]:
     err = seq.errors_m(np.array([[e.x, e.y] for e in est]))
     r = bs.report
     return {"n": n, "total_s": total, "cpu_s": cpu, "build_s": r.time_s["build"], "optimize_s": r.time_s["optimize"],
-            "covariance_s": r.time_s["covariance"], "iterations": float(sum(r.iterations)),
+            "covariance_s": r.time_s["covariance"], "estimates_s": r.time_s["estimates"], "iterations": float(sum(r.iterations)),
             "peak_rss_mib": peak_rss_mib(), "rss_after_data_mib": rss_data, "median_err_m": float(np.median(err))}
 
 
@@ -81,6 +81,7 @@ def main() -> None:
         rec.add(f"batch {tag} frames: total CPU time (process)", row["cpu_s"], "s")
         rec.add(f"batch {tag} frames: LM stages", row["optimize_s"], "s", iterations=int(row["iterations"]))
         rec.add(f"batch {tag} frames: marginal covariances", row["covariance_s"], "s")
+        rec.add(f"batch {tag} frames: Estimate records (fusion.core validation)", row["estimates_s"], "s")
         rec.add(f"batch {tag} frames: peak RSS", row["peak_rss_mib"], "MiB",
                 **({"goal": "< 2048 MiB"} if n == 50_000 else {}))
         rec.add(f"batch {tag} frames: median error", row["median_err_m"], "m")

@@ -184,3 +184,15 @@ def test_bad_input_names_the_field():
 
 def test_keys_do_not_collide():
     assert len({fx.frame_key(0), fx.gps_key(0), fx.bias_key(0)}) == 3
+
+
+def test_gps_between_frames_is_related_by_the_odometry_not_snapped():
+    # near noise-free GPS at 1 Hz on its own clock, frames at 1.6 Hz, 8 m/s: snapping a fix to the nearest
+    # frame would be up to ~2.5 m wrong; the node at the fix's time tied by the odometry is exact
+    s = make_sequence(np.random.default_rng(14), n_frames=100, gps_bias_sigma_m=1e-3, gps_white_sigma_m=0.01,
+                      gps_burst_prob=0.0, fix_fraction=0.0, odo_frac=1e-4, odo_floor_m=1e-4, odo_yaw_sigma_rad=1e-5)
+    cfg = BackendConfig(gps_bias=False)
+    err = errors_m(s, smooth(s.frame_ids, s.frame_t, s.gps, [], s.odometry, cfg))
+    assert np.max(err) < 0.05
+    offsets = np.array([np.min(np.abs(s.frame_t - g.t)) for g in s.gps])
+    assert np.median(offsets) > 0.1  # the fixes really are off the frame times
