@@ -191,16 +191,17 @@ def plot_fix_status(s: FrameSeries, path: str | Path, ortho: Orthophoto | None =
     return _save(fig, path, dpi)
 
 
-def write_plots(out_dir: str | Path, s: FrameSeries, ortho: Orthophoto | None = None) -> list[Path]:
-    """Every plot the data allows, into ``out_dir`` (errors.png, trajectories.png, sigma.png,
-    fix_status.png); returns the paths written."""
+def write_plots(out_dir: str | Path, s: FrameSeries, ortho: Orthophoto | None = None, *,
+                dpi: int = 110) -> list[Path]:
+    """Every plot the data allows, into ``out_dir`` (trajectories.png, errors.png,
+    sigma_fused_offline.png / sigma_fused_online.png, fix_status.png); returns the paths written."""
     out = Path(out_dir)
-    paths = [plot_trajectories(s, out / "trajectories.png", ortho)]
+    paths = [plot_trajectories(s, out / "trajectories.png", ortho, dpi=dpi)]
     if s.truth_xy is not None:
-        paths.append(plot_errors(s, out / "errors.png"))
+        paths.append(plot_errors(s, out / "errors.png", dpi=dpi))
     for src, sig in (("fused_offline", s.fused_offline_sigma_xy), ("fused_online", s.fused_online_sigma_xy)):
         if s.xy(src) is not None and sig is not None:
-            paths.append(plot_sigma(s, out / f"sigma_{src}.png", source=src))
+            paths.append(plot_sigma(s, out / f"sigma_{src}.png", source=src, dpi=dpi))
     if s.fix_status is not None:
-        paths.append(plot_fix_status(s, out / "fix_status.png", ortho))
+        paths.append(plot_fix_status(s, out / "fix_status.png", ortho, dpi=dpi))
     return paths

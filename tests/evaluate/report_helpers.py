@@ -28,7 +28,8 @@ def check_png(path: Path) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and img.shape[0] > 100 and img.shape[1] > 100
     # not blank: many distinct colours and real contrast
-    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20 and img.std() > 10
+    packed = (img[:, :, 0].astype(np.uint32) << 16) | (img[:, :, 1].astype(np.uint32) << 8) | img[:, :, 2]
+    assert len(np.unique(packed)) > 20 and img.std() > 10
     return img
 
 

@@ -17,7 +17,7 @@ def test_plots_render_valid_pngs(tmp_path: Path) -> None:
     s = make_series("set1", 40, 1)
     s.fused_offline_sigma_xy = np.full((40, 2), 0.3)
     # write_plots draws each of plot_trajectories, plot_errors, plot_sigma and plot_fix_status once
-    paths = write_plots(tmp_path / "all", s)
+    paths = write_plots(tmp_path / "all", s, dpi=60)
     assert {p.name for p in paths} == {"trajectories.png", "errors.png", "sigma_fused_offline.png", "fix_status.png"}
     for p in paths:
         check_png(p)
@@ -31,18 +31,18 @@ def test_trajectory_plot_places_the_orthophoto_by_its_georeference(tmp_path: Pat
     # a track crossing the orthophoto's centre from south-west to north-east
     truth = np.column_stack([cx - 30 + np.arange(n) * 2.0, cy - 30 + np.arange(n) * 2.0])
     s = FrameSeries("q", np.arange(n), np.arange(n) * 1.0, truth, truth + 1.0)
-    img = check_png(plot_trajectories(s, tmp_path / "t.png", quadrant_ortho(cx, cy), margin_m=10))
+    img = check_png(plot_trajectories(s, tmp_path / "t.png", quadrant_ortho(cx, cy), margin_m=10, dpi=60))
 
     def centroid(bgr: tuple[int, int, int]) -> np.ndarray:
         m = np.all(np.abs(img.astype(int) - bgr) < 8, axis=2)
-        assert m.sum() > 500, bgr
+        assert m.sum() > 300, bgr
         return np.argwhere(m).mean(axis=0)  # (row, col)
 
     red, green, blue = centroid((0, 0, 255)), centroid((0, 255, 0)), centroid((255, 0, 0))
-    assert red[1] < green[1] - 50  # west is left
-    assert red[0] < blue[0] - 50  # north is up
+    assert red[1] < green[1] - 30  # west is left
+    assert red[0] < blue[0] - 30  # north is up
     # without the orthophoto none of its colours appear
-    plain = check_png(plot_trajectories(s, tmp_path / "p.png"))
+    plain = check_png(plot_trajectories(s, tmp_path / "p.png", dpi=60))
     assert np.count_nonzero(np.all(np.abs(plain.astype(int) - (0, 255, 0)) < 8, axis=2)) == 0
 
 
