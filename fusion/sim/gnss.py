@@ -7,9 +7,9 @@ The error of fix k (metres, east/north) is ``bias_k + white_k + multipath_k``:
   realisation is scaled to the RMS magnitude ``bias_rms_m`` drawn for this sequence (the "urban
   canyon level" of the recording); its time structure is untouched. The level rises with the
   world's building density along the drive (urban stretches are worse, open sky better).
-- ``white``: independent Gaussian noise per fix and axis.
+- ``white``: independent Gaussian noise per fix and axis (small: receivers smooth their output).
 - ``multipath``: bursts (Poisson, ``per_min`` per minute, more in urban stretches) of 3-10 s in which
-  the error swings by 5-9 m in one direction, ramping in and out.
+  the error is pushed out by 5-9 m (roughly along the bias), ramping in and out.
 
 ``sigma_h`` (the receiver's own 68 % radius) follows a smoothed version of its bias and white noise
 with a multiplicative error and a lag, and barely reacts to multipath (optimistic in bursts), so it is
@@ -66,18 +66,21 @@ def simulate_gnss_error(t_s: np.ndarray, urban: np.ndarray, rng: np.random.Gener
     duration = float(t_s[-1] - t_s[0]) if n > 1 else 0.0
     rate = per_min / 60.0 * (0.5 + np.clip(urban, 0, 1).mean())
     n_b = rng.poisson(rate * duration)
-    if duration > 30:
+    if duration > 30 and per_min > 0:
         n_b = max(n_b, 1)  # every sequence of more than half a minute shows at least one burst
     for _ in range(n_b):
         tc = float(rng.uniform(t_s[0] + 3, max(t_s[-1] - 3, t_s[0] + 3.01)))
         dur = float(rng.uniform(3.0, 10.0))
         mag = float(rng.uniform(*burst_m))
-        ang = float(rng.uniform(-np.pi, np.pi))
-        # a smooth bump: flat top over the middle, cosine ramps of 1 s at both ends
+        # a smooth bump: flat top over the middle, cosine ramps at both ends
         x = np.abs(t_s - tc) / (dur / 2)
         env = np.where(x < 1, np.where(x < 0.6, 1.0, 0.5 * (1 + np.cos(np.pi * (x - 0.6) / 0.4))), 0.0)
-        # the burst adds to whatever error is there, so that the total error swings by `mag`
-        mp += env[:, None] * mag * np.array([np.cos(ang), np.sin(ang)])
+        # the burst pushes the error out by `mag` metres (5-9 m), roughly along the bias (reflected
+        # signals lengthen the ranges to the same satellites, so the error grows rather than turns)
+        kc = int(np.argmin(np.abs(t_s - tc)))
+        b_c = b[kc] + mp[kc]
+        ang = float(np.arctan2(b_c[1], b_c[0]) + rng.uniform(-0.8, 0.8))
+        mp += env[:, None] * mag * np.array([np.cos(ang), np.sin(ang)])[None, :]
         burst |= env > 0.5
     # the receiver's own figure: smoothed, lagging, multiplicatively wrong, nearly blind to multipath
     e_seen = np.hypot(*(b + white).T) + 0.2 * np.hypot(*mp.T)

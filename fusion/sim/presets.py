@@ -42,7 +42,7 @@ class SimPreset:
     gps_rate_hz: float = 1.0
     gps_bias_rms_m: tuple[float, float] = (3.0, 4.5)
     gps_bias_tau_s: float = 90.0
-    gps_white_m: float = 0.8
+    gps_white_m: float = 0.4
     multipath_per_min: float = 1.0
     multipath_m: tuple[float, float] = (5.0, 9.0)
     route_style: str = "random"
@@ -86,7 +86,7 @@ PRESETS: dict[str, SimPreset] = {
     # like the report's sets: 1.6 Hz, 50-220 frames, 960x540 at 90 deg hfov, helmet at 2 m
     "set-like": SimPreset("set-like", n_frames=(50, 220), frame_rate_hz=1.6, width=960, height=540,
                           hfov_deg=90.0, distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), speed_mps=4.5,
-                          drop_prob=0.02, gps_bias_rms_m=(3.2, 5.2)),
+                          drop_prob=0.02, gps_bias_rms_m=(3.0, 4.8)),
     # a car camera at 10 Hz
     "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,

@@ -132,7 +132,7 @@ class FrameRenderer:
     def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, h: float) -> np.ndarray:
         p = o3[None, :2] + d[:, :2].astype(np.float64) * t[:, None].astype(np.float64)
         r = t.astype(np.float64)
-        fp = r / self.f_px * np.sqrt(np.maximum(r / h, 1.0))
+        fp = r / self.f_px * np.maximum(r / h, 1.0) ** 0.75  # between the across (r/f) and along (r^2/fh) footprints
         lev = np.clip(np.log(np.maximum(fp, 1e-6) / self.gsd0) / np.log(4.0), 0.0, 2.0)
         out = np.zeros((len(t), 3), np.float32)
         for k, painter in enumerate(self.painters):
@@ -332,11 +332,17 @@ def render_ground_frame(world: World, intrinsics: Intrinsics, x: float, y: float
                                                                effects, rng)
 
 
-def aerial_georef(world: World, gsd_m: float, margin_m: float = 45.0) -> RasterGeoref:
-    """The aerial's north-up grid: the drive's bounds plus ``margin_m``, snapped to the painter's tiles."""
-    # the drive's corridor (side streets and stubs are within ~40 m of it)
-    x0, y0 = world.drive.xy.min(0) - margin_m
-    x1, y1 = world.drive.xy.max(0) + margin_m
+def aerial_georef(world: World, gsd_m: float, margin_m: float = 45.0,
+                  bounds_map: tuple[float, float, float, float] | None = None) -> RasterGeoref:
+    """The aerial's north-up grid: the drive's bounds plus ``margin_m`` (or ``bounds_map`` = (xmin,
+    ymin, xmax, ymax) in the working CRS), snapped outwards to the painter's 512-pixel tiles."""
+    if bounds_map is None:
+        # the drive's corridor (side streets and stubs are within ~40 m of it)
+        x0, y0 = world.drive.xy.min(0) - margin_m
+        x1, y1 = world.drive.xy.max(0) + margin_m
+    else:
+        x0, y0 = bounds_map[0] - world.origin_xy[0], bounds_map[1] - world.origin_xy[1]
+        x1, y1 = bounds_map[2] - world.origin_xy[0], bounds_map[3] - world.origin_xy[1]
     T = 512 * gsd_m
     i0, j0 = int(np.floor(x0 / T)), int(np.floor(y0 / T))
     i1, j1 = int(np.floor(x1 / T)), int(np.floor(y1 / T))
@@ -346,11 +352,14 @@ def aerial_georef(world: World, gsd_m: float, margin_m: float = 45.0) -> RasterG
 
 
 def render_aerial(world: World, gsd_m: float = 0.05, *, blur_px: float = 0.8, jpeg_quality: int = 70,
-                  style: Style | None = None, margin_m: float = 45.0) -> Orthophoto:
+                  style: Style | None = None, margin_m: float = 45.0,
+                  bounds_map: tuple[float, float, float, float] | None = None) -> Orthophoto:
     """The orthophoto of ``world``: the aerial rendition at ``gsd_m`` m/px, north-up, in ``world.crs``,
-    blurred (Gaussian sigma ``blur_px``) and JPEG-compressed at ``jpeg_quality`` (0: no compression)."""
+    blurred (Gaussian sigma ``blur_px``) and JPEG-compressed at ``jpeg_quality`` (0: no compression).
+    It covers the drive plus ``margin_m``, or just ``bounds_map`` (xmin, ymin, xmax, ymax; working CRS,
+    snapped outwards to 512-pixel tiles) for a quick window."""
     st = style or aerial_style(world)
-    geo = aerial_georef(world, gsd_m, margin_m)
+    geo = aerial_georef(world, gsd_m, margin_m, bounds_map)
     painter = GroundPainter(world, st, gsd_m, 512, cache_tiles=4)
     T = painter.tile_m
     xl = geo.transform[0] - world.origin_xy[0]
