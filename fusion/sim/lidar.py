@@ -31,7 +31,7 @@ class LidarCaster:
         self.n_el = beams
         A, E = np.meshgrid(az, el, indexing="ij")  # azimuth-major: ray k = i_az * beams + i_el
         self.az = A.ravel()
-        self.dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], 1).ravel().reshape(-1, 3)
+        self.dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
         boxes = list(world.buildings) + list(world.cars)
         boxes += [Box(t.cx, t.cy, 0.0, 2 * t.trunk_r, 2 * t.trunk_r, 0.0, t.crown_z - t.crown_r * 0.5, "trunk",
                       (0, 0, 0)) for t in world.trees]
