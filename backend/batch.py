@@ -4,10 +4,11 @@ Stages (each starts from the previous solution):
 
 1. Huber on the visual fixes (convex: it converges from a GPS-level start even when the fixes are
    20 sigma away from it) and ``backend.gps_kernel`` on GPS.
-2. ``backend.fix_kernel`` (Cauchy by default) on the fixes: a wrong fix stops pulling. It is non-convex:
-   when fewer than half of the fixes end within ``fix_gate_sigma``, it starts again from the solution
-   without any fix (GPS + odometry) and keeps the lower robust cost (stage 1 may have been dragged by
-   a majority of wrong fixes).
+2. Only when fewer than half of the fixes lie within ``fix_gate_sigma`` of that solution (it may have been
+   dragged by a majority of wrong fixes): ``backend.fix_kernel`` (Cauchy by default), non-convex, started
+   from stage 1 and from the solution without any fix (GPS + odometry); the lower robust cost wins. On
+   set-like data (a few % to 20 % wrong fixes) running it always changed no median error by more than
+   1 cm, and it costs half the batch time, so it is kept for the case that needs it.
 3. With ``refit_inliers``: the fixes whose residual is within ``fix_gate_sigma`` (Mahalanobis, their
    own covariance) and have another such fix within ``fix_support_s`` enter Gaussian, the others
    are dropped (a lone fitted fix is more likely a wrong one the non-convex stage settled on); only
@@ -199,8 +200,10 @@ class SolveReport:
     time_s: dict[str, float] = field(default_factory=dict)
 
 
-#: relative error decrease at which an intermediate LM stage stops (the last stage uses gtsam's 1e-5)
+#: relative error decrease at which an intermediate LM stage stops, and the last one (gtsam's default: 1e-5;
+#: at 50k frames 1e-4 saves two iterations, 0.6 s each, for position changes below 1 mm)
 STAGE_RELATIVE_TOL = 1e-3
+FINAL_RELATIVE_TOL = 1e-4
 
 
 class BatchSmoother:
@@ -250,8 +253,8 @@ class BatchSmoother:
     def _lm(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values, final: bool = False) -> gtsam.Values:
         p = gtsam.LevenbergMarquardtParams()
         p.setMaxIterations(self.cfg.max_iterations)
-        if not final:  # intermediate stages only have to get close: the next stage starts from them
-            p.setRelativeErrorTol(STAGE_RELATIVE_TOL)
+        # intermediate stages only have to get close: the next stage starts from them
+        p.setRelativeErrorTol(FINAL_RELATIVE_TOL if final else STAGE_RELATIVE_TOL)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, init, p)
         res = opt.optimize()
         self.report.iterations.append(int(opt.iterations()))
@@ -286,17 +289,15 @@ class BatchSmoother:
         g = b.graph("huber", cfg.gps_kernel)
         values = self._lm(g, values)
         without: gtsam.Values | None = None
-        if cfg.fix_kernel != "huber" and b.fix_slots:
-            # two starts for the redescending kernel: the Huber solution (right when the fixes agree with
-            # each other) and the solution without fixes (right when most of them are wrong); keep the
-            # one with the lower robust cost
+        if cfg.fix_kernel != "huber" and b.fix_slots and self._inlier_fraction(values) < 0.5:
+            # most fixes disagree with the Huber solution: it may have been dragged by a majority of wrong
+            # fixes. The redescending kernel, from there and from the solution without fixes; keep the
+            # lower robust cost
             g = b.graph(cfg.fix_kernel, cfg.gps_kernel)
-            values = self._lm(g, values)
-            if self._inlier_fraction(values) < 0.5:  # most fixes disagree: try the start without them
-                without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
-                from_without = self._lm(g, without)
-                if g.error(from_without) < g.error(values):
-                    values = from_without
+            from_huber = self._lm(g, values)
+            without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
+            from_without = self._lm(g, without)
+            values = from_huber if g.error(from_huber) <= g.error(from_without) else from_without
         n_in = len(b.fix_slots)
         out: set[int] = set()
         if cfg.refit_inliers and b.fix_slots:

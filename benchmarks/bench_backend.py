@@ -52,11 +52,13 @@ def one_batch(n: int) -> dict[str, float]:
             "peak_rss_mib": peak_rss_mib(), "rss_after_data_mib": rss_data, "median_err_m": float(np.median(err))}
 
 
-def online_latency(n: int, estimator: str) -> tuple[np.ndarray, float]:
+def online_latency(n: int, estimator: str, lag_s: float | None = None) -> tuple[np.ndarray, float]:
     from backend import filter_online
+    from fusion.core.config import OnlineConfig
 
     seq = _sequence(n, seed=1)
-    est, lat = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, None, estimator)
+    est, lat = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, None, estimator,
+                             OnlineConfig(lag_s=lag_s))
     return lat, float(np.median(seq.errors_m(np.array([[e.x, e.y] for e in est]))))
 
 
@@ -92,9 +94,12 @@ def main() -> None:
     cs = np.array([r["cpu_s"] for r in rows])
     rec.add("batch CPU time growth exponent", float(np.polyfit(np.log(ns), np.log(cs), 1)[0]), "")
     n_on = 500 if args.quick else 3000
-    for estimator in ("isam2", "ekf"):
-        lat, med = online_latency(n_on, estimator)
+    for estimator, lag in (("isam2", None), ("isam2", 10.0), ("ekf", None)):
+        lat, med = online_latency(n_on, estimator, lag)
+        if lag is not None:
+            estimator = f"isam2 fixed-lag {lag:g} s"
         rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms")
+        rec.add(f"online {estimator}: latency per frame, median", 1e3 * np.median(lat), "ms")
         rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms")
         rec.add(f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10:].mean(), "ms")
         rec.add(f"online {estimator}: median error", med, "m")

@@ -225,7 +225,8 @@ class BackendConfig(Section):
     fix's noise is ``gps_white_sigma_m`` when set, else ``max(sqrt(sigma^2 - bias_sigma^2), 0.3 sigma)``
     from the fix's own ``sigma_m``. A fix within ``gps_time_tol_s`` of a frame is applied to that frame;
     any other fix to a node at its own time, tied to the nearer neighbouring frame by the odometry.
-    Visual fixes: the batch solve runs Huber first (convex), then ``fix_kernel``, then refits with the
+    Visual fixes: the batch solve runs Huber first (convex), then ``fix_kernel`` only when most fixes
+    disagree with that solution, then refits with the
     fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``; an
     inlier needs another inlier within ``fix_support_s`` (0: no such rule), since wrong fixes disagree
     with each other while good ones agree along the odometry.
