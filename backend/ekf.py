@@ -32,6 +32,7 @@ from backend.batch import check_frames, initial_poses
 from backend.graph import gps_white_sigma
 from backend.online import BOOTSTRAP_MAX_FRAMES, BOOTSTRAP_PATH_M
 from fusion.core.config import BackendConfig, OnlineConfig
+from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
 
 INITIAL_POSITION_SIGMA_M = 100.0
@@ -57,6 +58,8 @@ class EkfFilter:
         self.n_fixes_rejected = 0
         self.n_fixes_late = 0
         self.n_gps_rejected = 0
+        self.n_odometry_unmatched = 0
+        self._frame: int | None = None
 
     # -- inputs --------------------------------------------------------------------------------------
 
@@ -76,12 +79,20 @@ class EkfFilter:
         """Predict to the frame, apply its GPS and fixes; returns the filtered estimate (world frame)."""
         if self.origin is None:
             self.origin = np.zeros(2)
+        if self._frame is not None and self._history and t <= self._history[-1][1] or (
+                self._last_t is not None and t <= self._last_t):
+            raise InputError(None, f"frame {frame}: time {t!r} s does not increase", field="t")
+        if odometry is not None and not (self._frame is not None and odometry.frame_i == self._frame
+                                         and odometry.frame_j == int(frame)):
+            self.n_odometry_unmatched += 1  # not from the previous frame to this one: the motion prior instead
+            odometry = None
         gps_now = sorted([g for g in self._pending_gps if g.t <= t + self.cfg.gps_time_tol_s], key=lambda g: g.t)
         self._pending_gps = [g for g in self._pending_gps if g.t > t + self.cfg.gps_time_tol_s]
         fixes_now = [f for f in self._pending_fixes if f.frame == frame]
         self.n_fixes_late += sum(1 for f in self._pending_fixes if f.frame != frame)
         self._pending_fixes = []
         self._history.append((int(frame), float(t), odometry, gps_now, fixes_now))
+        self._frame = int(frame)
         if odometry is not None:
             self._path_m += math.hypot(odometry.dx, odometry.dy)
         if self._bootstrapping:
@@ -209,7 +220,6 @@ class EkfFilter:
             if not self._robust_update(f.xy - self.origin, H, x[:2].copy(), np.asarray(f.cov), self.online.fix_gate_sigma):
                 self.n_fixes_rejected += 1
         self._last_t = t
-        self._frame = frame
 
     def _estimate(self, frame: int, t: float) -> Estimate:
         kf = self.kf

@@ -63,6 +63,7 @@ class OnlineSmoother:
         self._path_m = 0.0
         self._bootstrapping = True
         self.n_fixes_rejected = 0
+        self.n_odometry_unmatched = 0
         self._solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother | None = None
         self._new_solver()
 
@@ -83,10 +84,15 @@ class OnlineSmoother:
 
     def add_frame(self, frame: int, t: float, odometry: OdometryDelta | None) -> Estimate:
         """Add a frame at time ``t`` (s) with the odometry from the previous frame (None: no odometry);
-        returns its estimate given everything received so far (world frame, covariance 3x3 x, y, yaw)."""
+        returns its estimate given everything received so far (world frame, covariance 3x3 x, y, yaw).
+        Odometry between other frames than (previous, this) is not used (counted in n_odometry_unmatched)."""
         if self.builder is None:
             self.builder = GraphBuilder(self.cfg, self._origin if self._origin is not None else np.zeros(2))
         b = self.builder
+        if odometry is not None and not (b.n_frames and odometry.frame_i == b.frame_ids[-1]
+                                         and odometry.frame_j == int(frame)):
+            self.n_odometry_unmatched += 1  # not from the previous frame to this one: the motion prior instead
+            odometry = None
         guess = None
         if b.n_frames == 0:
             xy = self._first_position(t, frame)

@@ -9,7 +9,7 @@ from backend_synth import errors_m, mahalanobis_2d
 from backend import EkfFilter, OnlineSmoother, filter_online
 from backend.synthetic import make_sequence
 from fusion.core.config import BackendConfig, OnlineConfig
-from fusion.core.errors import SkyfixError
+from fusion.core.errors import InputError, SkyfixError
 
 ESTIMATORS = ["isam2", "ekf"]
 
@@ -100,3 +100,22 @@ def test_unknown_estimator_lists_the_supported():
     s = make_sequence(np.random.default_rng(0), n_frames=3)
     with pytest.raises(SkyfixError, match="isam2"):
         filter_online(s.frame_ids, s.frame_t, s.gps, s.fixes, s.odometry, None, "ukf")
+
+
+@pytest.mark.parametrize("cls", [OnlineSmoother, EkfFilter])
+def test_odometry_of_another_frame_pair_is_not_applied(cls):
+    s = make_sequence(np.random.default_rng(40), n_frames=20)
+    m = cls(BackendConfig())
+    chain = {o.frame_j: o for o in s.odometry}
+    for i in range(len(s.frame_ids)):
+        for g in s.gps:
+            if s.frame_t[i - 1 if i else 0] < g.t <= s.frame_t[i] or (i == 0 and g.t <= s.frame_t[0]):
+                m.add_gps(g)
+        odo = chain.get(int(s.frame_ids[i]))
+        if i == 10:  # a delta from two frames back (the front end skipped one)
+            odo = type(odo)(frame_i=int(s.frame_ids[8]), frame_j=int(s.frame_ids[10]), dx=1.0, dy=0.0, dyaw=0.0,
+                            cov=np.eye(3) * 0.01)
+        m.add_frame(int(s.frame_ids[i]), float(s.frame_t[i]), odo)
+    assert m.n_odometry_unmatched == 1
+    with pytest.raises(InputError, match="'t'"):
+        m.add_frame(99999, float(s.frame_t[-1]), None)
