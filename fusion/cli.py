@@ -86,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--est-format", default="auto")
     p.add_argument("--ref-format", default="auto")
     p.add_argument("--crs", default=None, help="working CRS for lat/lon files (default: from the sequence/UTM)")
+    p.add_argument("--dims", type=int, choices=[2, 3], default=2, help="2-D (default) or 3-D errors")
+    p.add_argument("--interpolate", action="store_true",
+                   help="interpolate the reference at the estimate's times instead of nearest-time pairing")
+    p.add_argument("--max-gap", type=float, default=1.0, help="with --interpolate: largest reference gap (s)")
+    p.add_argument("--rpe-delta", type=float, default=1.0, help="RPE step (default 1)")
+    p.add_argument("--rpe-unit", choices=["frames", "m"], default="frames", help="RPE step unit")
     p.add_argument("--json", action="store_true", help="print every figure as JSON")
 
     p = _cmd(sub, "fuse", "the back end alone, on measurements you already have")
@@ -106,6 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--rate", type=float, default=2.0, help="frames per second to sample (default 2)")
     p.add_argument("--hfov", type=float, default=None, help="horizontal field of view, degrees")
+    p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
+                   help="pinhole intrinsics in pixels of the video frames (instead of --hfov)")
+    p.add_argument("--max-width", type=int, default=None, help="downscale wider frames to this width (px)")
+    p.add_argument("--start-time", default=None,
+                   help="video start on the track's clock (s, or ISO 8601); default: the track's first time")
     p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
     p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
 
@@ -207,7 +218,9 @@ def _dispatch(args: argparse.Namespace) -> int:
         from fusion.evaluate import evaluate_files
 
         res = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
-                             est_format=args.est_format, ref_format=args.ref_format, crs=args.crs)
+                             est_format=args.est_format, ref_format=args.ref_format, crs=args.crs,
+                             dims=args.dims, rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit,
+                             interpolate=args.interpolate, max_gap_s=args.max_gap)
         if args.json:
             import json
 
@@ -219,10 +232,22 @@ def _dispatch(args: argparse.Namespace) -> int:
         from fusion.importer import import_video
 
         cam: dict[str, Any] = {"height_m": args.height}
+        if args.hfov is not None and args.intrinsics is not None:
+            raise SkyfixError("give either --hfov or --intrinsics, not both")
         if args.hfov is not None:
             cam["hfov_deg"] = args.hfov
+        elif args.intrinsics is not None:
+            cam.update(zip(("fx", "fy", "cx", "cy"), args.intrinsics, strict=True))
+        else:
+            raise SkyfixError("the camera needs --hfov DEG or --intrinsics FX FY CX CY")
+        start: float | str | None = args.start_time
+        if start is not None:
+            try:
+                start = float(start)
+            except ValueError:
+                pass
         p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
-                         time_offset_s=args.time_offset)
+                         time_offset_s=args.time_offset, start_time=start, max_width=args.max_width)
         print(f"wrote sequence {p}")
         return 0
     if c == "bench":

@@ -140,7 +140,6 @@ class _FrontEnd:
 
     def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True) -> None:
         from frontend.calibration import make_calibrator
-
         from frontend.odometry import make_odometry
 
         self.seq = seq
@@ -405,10 +404,48 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     return summary
 
 
+def predict_prior(prev: Estimate | None, delta: OdometryDelta | None, gps: list[GpsFix], gi: int, t: float,
+                  dt_s: float) -> Estimate | None:
+    """A causal prior for frame time ``t``: the previous estimate moved by the odometry (its
+    covariance propagated, plus a random-walk term over ``dt_s``); without odometry the previous
+    estimate with a velocity-sized inflation; without a previous estimate the last GPS fix
+    (``gps[gi - 1]``, time <= t). Frame -1: a prediction, not a frame's estimate."""
+    if prev is None:
+        if gi == 0:
+            return None
+        g = gps[gi - 1]
+        s = g.sigma_m + 1.5 * max(0.0, t - g.t)
+        return Estimate(-1, t, g.x, g.y, 0.0, np.diag([s * s, s * s, math.pi**2]))
+    c, sn = math.cos(prev.yaw), math.sin(prev.yaw)
+    P = np.asarray(prev.cov)
+    if delta is None:
+        q = (3.0 * dt_s) ** 2
+        return Estimate(-1, t, prev.x, prev.y, prev.yaw, P + np.diag([q, q, math.radians(20) ** 2]))
+    dx, dy = delta.dx, delta.dy
+    x = prev.x + c * dx - sn * dy
+    y = prev.y + sn * dx + c * dy
+    J = np.array([[1.0, 0.0, -sn * dx - c * dy], [0.0, 1.0, c * dx - sn * dy], [0.0, 0.0, 1.0]])
+    R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    cov = J @ P @ J.T + R @ np.asarray(delta.cov) @ R.T
+    return Estimate(-1, t, x, y, float(prev.yaw + delta.dyaw), 0.5 * (cov + cov.T))
+
+
+def make_online_estimator(cfg: Config) -> Any:
+    """The causal estimator the config names (``online.estimator``: isam2 or ekf)."""
+    from backend import EkfFilter, OnlineSmoother
+
+    return {"isam2": OnlineSmoother, "ekf": EkfFilter}[cfg.online.estimator](cfg.backend, cfg.online)
+
+
 def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
                     overrides: dict[str, Any] | None = None, progress: bool = True) -> RunSummary:
-    """Online: one causal pass; each frame's estimate uses only what arrived up to its time."""
-    from backend import make_online
+    """Online: one causal pass; each frame's estimate uses only what arrived up to its time.
+
+    Per frame: GPS fixes up to its time enter the estimator; calibration and odometry run; the
+    prior (the previous estimate moved by the odometry) cuts the aerial window; a visual fix, if
+    any, enters; the frame's estimate is read. Latency is the wall time of all of that."""
+    from frontend.calibration import Attitude
+    from frontend.odometry import OdometryFrame
 
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
@@ -416,15 +453,14 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     _prepare_out(out, cfg)
     gps = seq.gps.fixes(cfg.gps)
     fe = _FrontEnd(seq, cfg)
-    from frontend.odometry import OdometryFrame
-
-    est = make_online(cfg.backend, cfg.online)
+    est = make_online_estimator(cfg)
     gi = 0
     statuses: list[FrameStatus] = []
     deltas: list[OdometryDelta] = []
     estimates: list[Estimate] = []
     latency = np.zeros(len(seq))
     prev_att = None
+    prev_est: Estimate | None = None
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
@@ -437,8 +473,6 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 att = fe.attitude(img, prev_att)
                 prev_att = att if np.isfinite(att.pitch_rad) else prev_att
             else:
-                from frontend.calibration import Attitude
-
                 att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), st, "none")
             res = fe.odometry.push(OdometryFrame(frame=f, t=t, index=i, image=img, scan=scan,
                                                  pitch_rad=att.pitch_rad if np.isfinite(att.pitch_rad) else None,
@@ -446,12 +480,15 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             delta = res.delta if (res is not None and res.ok) else None
             if delta is not None:
                 deltas.append(delta)
-            pred = est.add_frame(f, t, delta)
-            fs = _localize_one(seq, fe, cfg, i, att, pred if gi or pred is not None else None, gps, None)
+            dt = t - float(seq.frames.t[i - 1]) if i else 0.0
+            prior = predict_prior(prev_est, delta, gps, gi, t, dt)
+            fs = _localize_one(seq, fe, cfg, i, att, prior, gps[:gi], None) if prior is not None else \
+                FrameStatus(f, t, "no-prior")
             if fs.fix is not None:
                 est.add_fix(fs.fix)
-            e = est.estimate()
+            e = est.add_frame(f, t, delta)
             latency[i] = time.perf_counter() - t_start
+            prev_est = e
             statuses.append(fs)
             estimates.append(e)
             advance(1)
