@@ -46,9 +46,14 @@ class CalibrationConfig(Section):
     ``max_width_px`` are downscaled first; a segment supports a vanishing point when its direction is
     within ``inlier_deg``; up to ``road_directions`` horizontal direction pairs (roads, junctions,
     buildings at other angles) share the horizon with the vertical; with the previous frame's estimate
-    the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it. Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle
-    against the previous frame's estimate, with the per-frame process noise ``pitch_process_deg`` and
-    ``roll_process_deg`` (pitch drifts slowly, roll jitters)."""
+    the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it.
+
+    Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
+    frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
+    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.12 the
+    median |error| / sigma of ``horizon`` on sim set-like (seeds 1-3, 40 frames each) is 0.72 for pitch
+    and 0.56 for roll (0.67 when calibrated), the tails heavier than Gaussian (76-85 % of the frames
+    within 2 sigma)."""
 
     method: Literal["fixed", "horizon", "ground-flow", "fused", "auto"] = "auto"
     pitch_deg: float | None = None
@@ -62,7 +67,7 @@ class CalibrationConfig(Section):
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(1.0, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
-    min_sigma_deg: float = Field(0.05, gt=0)
+    min_sigma_deg: float = Field(0.12, gt=0)
     road_directions: int = Field(2, ge=1, le=4)
     prior_window_deg: float = Field(6.0, gt=0)
     smooth: bool = True
