@@ -77,6 +77,10 @@ def split_odometry(ids: np.ndarray, odometry: list[OdometryDelta]
     return chain, extra
 
 
+#: longest time span (s) fitted as one rigid piece by the initialiser
+INIT_CHUNK_S = 60.0
+
+
 def _procrustes(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
     """Rotation angle and translation minimising sum w |R p + t - q|^2 (2-D, no scale)."""
     wn = w / w.sum()
@@ -122,19 +126,26 @@ def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | No
             anchor_xy[i].append(np.array([f.x - origin[0], f.y - origin[1]]))
             anchor_s[i].append(float(np.sqrt(max(np.linalg.eigvalsh(f.cov).max(), 1e-6))))
     # dead reckoning per stretch
+    # (fitted in chunks of at most INIT_CHUNK_S: over a long stretch the dead reckoning drifts, and one
+    # rigid fit of all of it leaves LM more iterations; the dead reckoning itself runs on across chunks)
     stretches: list[list[int]] = []
+    continued: list[bool] = []  # does the chunk continue the previous one's dead reckoning?
     dr: list[gtsam.Pose2] = []
     for i in range(n):
         o = chain[i]
         if i == 0 or o is None:
             stretches.append([i])
+            continued.append(False)
             dr.append(gtsam.Pose2())
         else:
+            if t[i] - t[stretches[-1][0]] > INIT_CHUNK_S:
+                stretches.append([])
+                continued.append(True)
             stretches[-1].append(i)
             dr.append(dr[-1].compose(fx.odometry_pose(o)))
     out: list[gtsam.Pose2 | None] = [None] * n
     placed: list[tuple[float, np.ndarray] | None] = []
-    for idx in stretches:
+    for si, idx in enumerate(stretches):
         p, q, s = [], [], []
         for i in idx:
             for a, sg in zip(anchor_xy[i], anchor_s[i], strict=True):
@@ -154,6 +165,9 @@ def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | No
                 R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
                 r = np.linalg.norm(P @ R.T + tr - Q, axis=1) / S
                 w = w0 * np.minimum(1.0, 2.0 / np.maximum(r, 1e-9))
+        elif continued[si]:  # too short to see a heading: follow the previous chunk's dead reckoning
+            placed.append(None)
+            continue
         else:  # too short to see a heading: keep 0, place by a robust centre
             th = 0.0
             tr = np.median(Q - P, axis=0) if len(Q) > 2 else (w0 @ (Q - P)) / w0.sum()
@@ -175,12 +189,14 @@ def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | No
                 continue
             ref = None
             if _ == 0 and idx[0] > 0 and out[idx[0] - 1] is not None:
-                ref, at = out[idx[0] - 1], idx[0]
+                ref = out[idx[0] - 1]
+                at = idx[0] - 1 if continued[si] else idx[0]  # continue the odometry, or stand still
             elif _ == 1 and idx[-1] + 1 < n and out[idx[-1] + 1] is not None:
-                ref, at = out[idx[-1] + 1], idx[-1]
+                ref = out[idx[-1] + 1]
+                at = idx[-1] + 1 if continued[si + 1] else idx[-1]
             if ref is None:
                 continue
-            base = dr[at]  # align dr[at] onto ref
+            base = dr[at]  # align dr[at] onto ref (ref is the pose of frame ``at`` or of its neighbour)
             T = ref.compose(base.inverse())
             for i in idx:
                 out[i] = T.compose(dr[i])
