@@ -14,5 +14,12 @@ from backend.online import OnlineSmoother, filter_online
 
 ONLINE_ESTIMATORS = ("isam2", "ekf")
 
-__all__ = ["ONLINE_ESTIMATORS", "BatchSmoother", "EkfFilter", "GraphBuilder", "OnlineSmoother", "filter_online",
-           "smooth"]
+__all__ = [
+    "ONLINE_ESTIMATORS",
+    "BatchSmoother",
+    "EkfFilter",
+    "GraphBuilder",
+    "OnlineSmoother",
+    "filter_online",
+    "smooth",
+]

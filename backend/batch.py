@@ -42,24 +42,31 @@ def check_frames(frame_ids: np.ndarray, frame_t: np.ndarray) -> tuple[np.ndarray
     ids = np.asarray(frame_ids)
     t = np.asarray(frame_t, dtype=np.float64)
     if ids.ndim != 1 or t.ndim != 1 or ids.shape != t.shape:
-        raise InputError(None, f"frame_ids {ids.shape} and frame_t {t.shape} must be 1-D of one length",
-                         field="frame_t")
+        raise InputError(
+            None, f"frame_ids {ids.shape} and frame_t {t.shape} must be 1-D of one length", field="frame_t"
+        )
     if ids.size == 0:
         raise InputError(None, "no frames", field="frame_ids")
     if not np.all(np.isfinite(t)):
-        raise InputError(None, f"frame_t has non-finite entries at {np.flatnonzero(~np.isfinite(t))[:5]}",
-                         field="frame_t")
+        raise InputError(
+            None, f"frame_t has non-finite entries at {np.flatnonzero(~np.isfinite(t))[:5]}", field="frame_t"
+        )
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise InputError(None, f"frame_t must increase strictly; frame {ids[bad[0] + 1]} at {t[bad[0] + 1]!r} s "
-                         f"follows {t[bad[0]]!r} s", field="frame_t")
+        raise InputError(
+            None,
+            f"frame_t must increase strictly; frame {ids[bad[0] + 1]} at {t[bad[0] + 1]!r} s "
+            f"follows {t[bad[0]]!r} s",
+            field="frame_t",
+        )
     if np.unique(ids).size != ids.size:
         raise InputError(None, "frame_ids are not unique", field="frame_ids")
     return ids.astype(np.int64), t
 
 
-def split_odometry(ids: np.ndarray, odometry: list[OdometryDelta]
-                   ) -> tuple[list[OdometryDelta | None], list[OdometryDelta]]:
+def split_odometry(
+    ids: np.ndarray, odometry: list[OdometryDelta]
+) -> tuple[list[OdometryDelta | None], list[OdometryDelta]]:
     """(per frame index i: the odometry from frame i-1 to i or None, the records between other pairs)."""
     index = {int(f): i for i, f in enumerate(ids)}
     chain: list[OdometryDelta | None] = [None] * len(ids)
@@ -67,8 +74,11 @@ def split_odometry(ids: np.ndarray, odometry: list[OdometryDelta]
     for o in odometry:
         for name, fid in (("frame_i", o.frame_i), ("frame_j", o.frame_j)):
             if fid not in index:
-                raise InputError(None, f"odometry {o.frame_i}->{o.frame_j}: frame {fid} is not among the frames",
-                                 field=name)
+                raise InputError(
+                    None,
+                    f"odometry {o.frame_i}->{o.frame_j}: frame {fid} is not among the frames",
+                    field=name,
+                )
         i, j = index[o.frame_i], index[o.frame_j]
         if j == i + 1 and chain[j] is None:
             chain[j] = o
@@ -93,8 +103,15 @@ def _procrustes(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.
     return th, qc - R @ pc
 
 
-def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None], gps: list[GpsFix],
-                  fixes: list[AbsoluteFix], origin: np.ndarray, no_odo_sigma_m: float) -> list[gtsam.Pose2]:
+def initial_poses(
+    ids: np.ndarray,
+    t: np.ndarray,
+    chain: list[OdometryDelta | None],
+    gps: list[GpsFix],
+    fixes: list[AbsoluteFix],
+    origin: np.ndarray,
+    no_odo_sigma_m: float,
+) -> list[gtsam.Pose2]:
     """Initial Pose2 per frame (local frame = world - origin): dead reckoning per connected stretch, fitted
     onto the absolute data (module docstring)."""
     n = len(ids)
@@ -121,10 +138,10 @@ def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | No
                         anchor_s[i].append(float(gs[j]))
     index = {int(f): i for i, f in enumerate(ids)}
     for f in fixes:
-        i = index.get(int(f.frame))
-        if i is not None:
-            anchor_xy[i].append(np.array([f.x - origin[0], f.y - origin[1]]))
-            anchor_s[i].append(float(np.sqrt(max(np.linalg.eigvalsh(f.cov).max(), 1e-6))))
+        fi = index.get(int(f.frame))
+        if fi is not None:
+            anchor_xy[fi].append(np.array([f.x - origin[0], f.y - origin[1]]))
+            anchor_s[fi].append(float(np.sqrt(max(np.linalg.eigvalsh(f.cov).max(), 1e-6))))
     # dead reckoning per stretch
     # (fitted in chunks of at most INIT_CHUNK_S: over a long stretch the dead reckoning drifts, and one
     # rigid fit of all of it leaves LM more iterations; the dead reckoning itself runs on across chunks)
@@ -174,13 +191,16 @@ def initial_poses(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | No
         placed.append((th, tr))
     # stretches without anchors follow their previous (or next) neighbour through the zero-motion prior
     for si, idx in enumerate(stretches):
-        if placed[si] is None:
+        pl = placed[si]
+        if pl is None:
             continue
-        th, tr = placed[si]
+        th, tr = pl
         c, s_ = math.cos(th), math.sin(th)
         for i in idx:
             x, y = dr[i].x(), dr[i].y()
-            out[i] = gtsam.Pose2(c * x - s_ * y + tr[0], s_ * x + c * y + tr[1], float(wrap_angle(dr[i].theta() + th)))
+            out[i] = gtsam.Pose2(
+                c * x - s_ * y + tr[0], s_ * x + c * y + tr[1], float(wrap_angle(dr[i].theta() + th))
+            )
     for _ in range(2):  # forward then backward fill
         rng_ = range(len(stretches)) if _ == 0 else range(len(stretches) - 1, -1, -1)
         for si in rng_:
@@ -234,8 +254,15 @@ class BatchSmoother:
         self.fix_outlier_slots: set[int] = set()
         self._gps_sigma = 0.0
 
-    def build(self, frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
-              odometry: list[OdometryDelta], origin_xy: np.ndarray | None = None) -> GraphBuilder:
+    def build(
+        self,
+        frame_ids: np.ndarray,
+        frame_t: np.ndarray,
+        gps: list[GpsFix],
+        fixes: list[AbsoluteFix],
+        odometry: list[OdometryDelta],
+        origin_xy: np.ndarray | None = None,
+    ) -> GraphBuilder:
         """Validate the inputs, compute initial values and record every factor. Returns the builder.
         ``origin_xy``: the local frame's origin (default: the first GPS fix or visual fix, rounded)."""
         t0 = time.perf_counter()
@@ -256,7 +283,9 @@ class BatchSmoother:
             b.add_fix(f)
         self.builder = b
         self._gps_sigma = float(np.median([g.sigma_m for g in gps])) if gps else 0.0
-        self.report = SolveReport(n_fixes=len(fixes), n_gps_used=len(b.gps_slots), n_gps_skipped=b.n_gps_skipped)
+        self.report = SolveReport(
+            n_fixes=len(fixes), n_gps_used=len(b.gps_slots), n_gps_skipped=b.n_gps_skipped
+        )
         self.report.time_s["build"] = time.perf_counter() - t0
         return b
 
@@ -280,8 +309,11 @@ class BatchSmoother:
     def _inlier_fraction(self, values: gtsam.Values) -> float:
         b = self.builder
         assert b is not None
-        n_in = sum(1 for s in b.fix_slots
-                   if b.specs[s].mahalanobis(values.atPose2(b.specs[s].key)) <= self.cfg.fix_gate_sigma)  # type: ignore[union-attr]
+        n_in = 0
+        for slot in b.fix_slots:
+            spec = b.specs[slot]
+            assert isinstance(spec, FixSpec)
+            n_in += int(spec.mahalanobis(values.atPose2(spec.key)) <= self.cfg.fix_gate_sigma)
         return n_in / max(len(b.fix_slots), 1)
 
     def _near_without(self, spec: FixSpec, without: gtsam.Values | None) -> bool:
@@ -290,7 +322,9 @@ class BatchSmoother:
             return True
         p = without.atPose2(spec.key)
         r = np.array([p.x() + spec.origin[0] - spec.fix.x, p.y() + spec.origin[1] - spec.fix.y])
-        return float(np.linalg.norm(r)) <= 2.0 * math.sqrt(self._gps_sigma**2 + np.linalg.eigvalsh(spec.fix.cov).max())
+        return float(np.linalg.norm(r)) <= 2.0 * math.sqrt(
+            self._gps_sigma**2 + np.linalg.eigvalsh(spec.fix.cov).max()
+        )
 
     def optimize(self, initial: gtsam.Values | None = None, covariances: bool = True) -> list[Estimate]:
         """Run the stages (module docstring) from ``initial`` (default: the built initial values).
@@ -328,7 +362,9 @@ class BatchSmoother:
                     if slot in out:
                         continue
                     tf = b.specs[slot].fix.t  # type: ignore[union-attr]
-                    lo, hi = np.searchsorted(t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left")
+                    lo, hi = np.searchsorted(
+                        t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left"
+                    )
                     hi = np.searchsorted(t_in, tf + cfg.fix_support_s, side="right")
                     lone_ok = len(b.fix_slots) < 3 and self._near_without(b.specs[slot], without)  # type: ignore[arg-type]
                     if hi - lo < 2 and not lone_ok:
@@ -346,7 +382,9 @@ class BatchSmoother:
         poses = [values.atPose2(fx.frame_key(i)) for i in range(n)]
         if covariances:
             marg = gtsam.Marginals(g, values)
-            for i in range(n - 1, -1, -1):  # from the end: nearer the Bayes tree's root, half the cost per call
+            for i in range(
+                n - 1, -1, -1
+            ):  # from the end: nearer the Bayes tree's root, half the cost per call
                 covs[i] = marg.marginalCovariance(fx.frame_key(i))
             th = np.array([p.theta() for p in poses])
             J = np.zeros((n, 3, 3))
@@ -357,15 +395,29 @@ class BatchSmoother:
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         self.report.time_s["covariance"] = time.perf_counter() - tc
         te = time.perf_counter()
-        est = [Estimate(frame=int(fid), t=float(t), x=p.x() + b.origin[0], y=p.y() + b.origin[1],
-                        yaw=float(wrap_angle(p.theta())), cov=c)
-               for fid, t, p, c in zip(b.frame_ids, b.frame_t, poses, covs, strict=True)]
+        est = [
+            Estimate(
+                frame=int(fid),
+                t=float(t),
+                x=p.x() + b.origin[0],
+                y=p.y() + b.origin[1],
+                yaw=float(wrap_angle(p.theta())),
+                cov=c,
+            )
+            for fid, t, p, c in zip(b.frame_ids, b.frame_t, poses, covs, strict=True)
+        ]
         self.report.time_s["estimates"] = time.perf_counter() - te
         return est
 
 
-def smooth(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
-           odometry: list[OdometryDelta], cfg: BackendConfig | None = None) -> list[Estimate]:
+def smooth(
+    frame_ids: np.ndarray,
+    frame_t: np.ndarray,
+    gps: list[GpsFix],
+    fixes: list[AbsoluteFix],
+    odometry: list[OdometryDelta],
+    cfg: BackendConfig | None = None,
+) -> list[Estimate]:
     """Offline smoothing of a whole trajectory (batch LM; see the module docstring).
 
     ``frame_ids`` (N,) int, ``frame_t`` (N,) s, strictly increasing; GPS and visual fixes in the working CRS

@@ -39,13 +39,20 @@ INITIAL_POSITION_SIGMA_M = 100.0
 
 
 class EkfFilter:
-    """Causal EKF with the interface of :class:`backend.online.OnlineSmoother` (add_gps, add_fix, add_frame)."""
+    """Causal EKF with the interface of :class:`backend.online.OnlineSmoother`
+    (add_gps, add_fix, add_frame)."""
 
-    def __init__(self, cfg: BackendConfig | None = None, online: OnlineConfig | None = None,
-                 origin_xy: np.ndarray | tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: BackendConfig | None = None,
+        online: OnlineConfig | None = None,
+        origin_xy: np.ndarray | tuple[float, float] | None = None,
+    ) -> None:
         self.cfg = cfg or BackendConfig()
         self.online = online or OnlineConfig()
-        self.origin = None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
+        self.origin: np.ndarray | None = (
+            None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
+        )
         self.dim = 5 if self.cfg.gps_bias else 3
         self.kf: ExtendedKalmanFilter | None = None
         self._pending_gps: list[GpsFix] = []
@@ -79,14 +86,23 @@ class EkfFilter:
         """Predict to the frame, apply its GPS and fixes; returns the filtered estimate (world frame)."""
         if self.origin is None:
             self.origin = np.zeros(2)
-        if self._frame is not None and self._history and t <= self._history[-1][1] or (
-                self._last_t is not None and t <= self._last_t):
+        if (
+            self._frame is not None
+            and self._history
+            and t <= self._history[-1][1]
+            or (self._last_t is not None and t <= self._last_t)
+        ):
             raise InputError(None, f"frame {frame}: time {t!r} s does not increase", field="t")
-        if odometry is not None and not (self._frame is not None and odometry.frame_i == self._frame
-                                         and odometry.frame_j == int(frame)):
-            self.n_odometry_unmatched += 1  # not from the previous frame to this one: the motion prior instead
+        if odometry is not None and not (
+            self._frame is not None and odometry.frame_i == self._frame and odometry.frame_j == int(frame)
+        ):
+            self.n_odometry_unmatched += (
+                1  # not from the previous frame to this one: the motion prior instead
+            )
             odometry = None
-        gps_now = sorted([g for g in self._pending_gps if g.t <= t + self.cfg.gps_time_tol_s], key=lambda g: g.t)
+        gps_now = sorted(
+            [g for g in self._pending_gps if g.t <= t + self.cfg.gps_time_tol_s], key=lambda g: g.t
+        )
         self._pending_gps = [g for g in self._pending_gps if g.t > t + self.cfg.gps_time_tol_s]
         fixes_now = [f for f in self._pending_fixes if f.frame == frame]
         self.n_fixes_late += sum(1 for f in self._pending_fixes if f.frame != frame)
@@ -158,7 +174,9 @@ class EkfFilter:
         kf.P = F @ kf.P @ F.T + Q
         kf.x = xn.reshape(-1, 1)
 
-    def _robust_update(self, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray, gate: float) -> bool:
+    def _robust_update(
+        self, z: np.ndarray, H: np.ndarray, hx: np.ndarray, R: np.ndarray, gate: float
+    ) -> bool:
         kf = self.kf
         assert kf is not None
         r = z - hx
@@ -173,8 +191,15 @@ class EkfFilter:
         kf.x[2, 0] = float(wrap_angle(kf.x[2, 0]))
         return True
 
-    def _step(self, frame: int, t: float, odometry: OdometryDelta | None, gps: list[GpsFix],
-              fixes: list[AbsoluteFix], start: gtsam.Pose2 | None = None) -> None:
+    def _step(
+        self,
+        frame: int,
+        t: float,
+        odometry: OdometryDelta | None,
+        gps: list[GpsFix],
+        fixes: list[AbsoluteFix],
+        start: gtsam.Pose2 | None = None,
+    ) -> None:
         assert self.origin is not None
         if self.kf is None:
             self._init(start or gtsam.Pose2())
@@ -217,7 +242,9 @@ class EkfFilter:
             x = kf.x[:, 0]
             H = np.zeros((2, self.dim))
             H[0, 0] = H[1, 1] = 1.0
-            if not self._robust_update(f.xy - self.origin, H, x[:2].copy(), np.asarray(f.cov), self.online.fix_gate_sigma):
+            if not self._robust_update(
+                f.xy - self.origin, H, x[:2].copy(), np.asarray(f.cov), self.online.fix_gate_sigma
+            ):
                 self.n_fixes_rejected += 1
         self._last_t = t
 
@@ -226,5 +253,11 @@ class EkfFilter:
         assert kf is not None and self.origin is not None
         x = kf.x[:, 0]
         P = kf.P[:3, :3]
-        return Estimate(frame=int(frame), t=float(t), x=float(x[0] + self.origin[0]), y=float(x[1] + self.origin[1]),
-                        yaw=float(wrap_angle(x[2])), cov=0.5 * (P + P.T))
+        return Estimate(
+            frame=int(frame),
+            t=float(t),
+            x=float(x[0] + self.origin[0]),
+            y=float(x[1] + self.origin[1]),
+            yaw=float(wrap_angle(x[2])),
+            cov=0.5 * (P + P.T),
+        )

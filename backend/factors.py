@@ -148,7 +148,9 @@ def odometry_pose(delta: OdometryDelta) -> gtsam.Pose2:
     return gtsam.Pose2(delta.dx, delta.dy, delta.dyaw)
 
 
-def between_factor(key_i: int, key_j: int, rel: gtsam.Pose2, cov_xy_theta: np.ndarray) -> gtsam.BetweenFactorPose2:
+def between_factor(
+    key_i: int, key_j: int, rel: gtsam.Pose2, cov_xy_theta: np.ndarray
+) -> gtsam.BetweenFactorPose2:
     """X_i^-1 X_j = rel, with a 3x3 covariance in the body frame of i, order (x, y, theta)."""
     return gtsam.BetweenFactorPose2(key_i, key_j, rel, pose2_covariance(cov_xy_theta))
 
@@ -158,22 +160,32 @@ def motion_prior_cov(sigma_m: float, sigma_yaw_rad: float) -> np.ndarray:
     return np.diag([sigma_m**2, sigma_m**2, sigma_yaw_rad**2])
 
 
-def fix_factor(key: int, fix: AbsoluteFix, origin_xy: np.ndarray, kernel: str, k: float
-               ) -> gtsam.PoseTranslationPrior2D:
+def fix_factor(
+    key: int, fix: AbsoluteFix, origin_xy: np.ndarray, kernel: str, k: float
+) -> gtsam.PoseTranslationPrior2D:
     """A visual fix as a position prior on a frame: error t_X - (xy - origin), world 2x2 covariance."""
     z = np.array([fix.x - origin_xy[0], fix.y - origin_xy[1]])
     return gtsam.PoseTranslationPrior2D(key, z, robust(position_covariance(fix.cov), kernel, k))
 
 
-def gps_position_factor(key: int, z_local: np.ndarray, sigma_m: float, kernel: str, k: float
-                        ) -> gtsam.PoseTranslationPrior2D:
+def gps_position_factor(
+    key: int, z_local: np.ndarray, sigma_m: float, kernel: str, k: float
+) -> gtsam.PoseTranslationPrior2D:
     """A GPS position (local frame, m) with isotropic ``sigma_m``, without a bias state."""
     model = gtsam.noiseModel.Isotropic.Sigma(2, sigma_m)
     return gtsam.PoseTranslationPrior2D(key, np.asarray(z_local, dtype=np.float64), robust(model, kernel, k))
 
 
-def gps_biased_factor(bias_k: int, key: int, z_local: np.ndarray, anchor_local: np.ndarray, yaw_hint_rad: float,
-                      sigma_m: float, kernel: str, k: float) -> gtsam.BetweenFactorPose2:
+def gps_biased_factor(
+    bias_k: int,
+    key: int,
+    z_local: np.ndarray,
+    anchor_local: np.ndarray,
+    yaw_hint_rad: float,
+    sigma_m: float,
+    kernel: str,
+    k: float,
+) -> gtsam.BetweenFactorPose2:
     """z = t_X + bias + white noise, through ``between(C_b, X)`` (module docstring). ``yaw_hint_rad``
     is the node's current heading guess: the measured rotation is free (sigma 1e3) but keeping it near
     the node's heading keeps Pose2's log map from rescaling the translation residual."""
@@ -183,21 +195,27 @@ def gps_biased_factor(bias_k: int, key: int, z_local: np.ndarray, anchor_local: 
 
 def bias_prior_factor(bias_k: int, anchor_local: np.ndarray, sigma_m: float) -> gtsam.PriorFactorPose2:
     """Zero-mean prior of sigma ``sigma_m`` on the bias of a node anchored at ``anchor_local``."""
-    return gtsam.PriorFactorPose2(bias_k, gtsam.Pose2(float(anchor_local[0]), float(anchor_local[1]), 0.0),
-                                  bias_model(sigma_m))
+    return gtsam.PriorFactorPose2(
+        bias_k, gtsam.Pose2(float(anchor_local[0]), float(anchor_local[1]), 0.0), bias_model(sigma_m)
+    )
 
 
-def bias_link_factor(bias_a: int, bias_b: int, anchor_a: np.ndarray, anchor_b: np.ndarray, sigma_m: float
-                     ) -> gtsam.BetweenFactorPose2:
+def bias_link_factor(
+    bias_a: int, bias_b: int, anchor_a: np.ndarray, anchor_b: np.ndarray, sigma_m: float
+) -> gtsam.BetweenFactorPose2:
     """bias_b - bias_a ~ N(0, sigma_m^2) per axis, between two anchored bias nodes."""
     d = np.asarray(anchor_b, dtype=np.float64) - np.asarray(anchor_a, dtype=np.float64)
-    return gtsam.BetweenFactorPose2(bias_a, bias_b, gtsam.Pose2(float(d[0]), float(d[1]), 0.0), bias_model(sigma_m))
+    return gtsam.BetweenFactorPose2(
+        bias_a, bias_b, gtsam.Pose2(float(d[0]), float(d[1]), 0.0), bias_model(sigma_m)
+    )
 
 
 def heading_prior_factor(key: int, guess: gtsam.Pose2, sigma_rad: float) -> gtsam.PriorFactorPose2:
     """A weak heading prior with a loose position prior (FIRST_POSITION_SIGMA_M) around ``guess``: makes a
     single frame, a stationary vehicle or a graph without absolute data solvable."""
-    return gtsam.PriorFactorPose2(key, guess, pose2_sigmas(FIRST_POSITION_SIGMA_M, FIRST_POSITION_SIGMA_M, sigma_rad))
+    return gtsam.PriorFactorPose2(
+        key, guess, pose2_sigmas(FIRST_POSITION_SIGMA_M, FIRST_POSITION_SIGMA_M, sigma_rad)
+    )
 
 
 # ---------------------------------------------------------------------------------------------------

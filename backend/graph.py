@@ -101,8 +101,9 @@ class GpsSpec:
         if self.bias_key is None:
             return fx.gps_position_factor(self.key, self.z_local, self.sigma_m, gps_kernel, k)
         assert self.anchor is not None
-        return fx.gps_biased_factor(self.bias_key, self.key, self.z_local, self.anchor, self.yaw_hint_rad,
-                                    self.sigma_m, gps_kernel, k)
+        return fx.gps_biased_factor(
+            self.bias_key, self.key, self.z_local, self.anchor, self.yaw_hint_rad, self.sigma_m, gps_kernel, k
+        )
 
 
 @dataclass
@@ -197,29 +198,43 @@ class GraphBuilder:
 
     # -- frames --------------------------------------------------------------------------------------
 
-    def add_frame(self, frame_id: int, t: float, odometry: OdometryDelta | None,
-                  guess: gtsam.Pose2 | None = None) -> int:
+    def add_frame(
+        self, frame_id: int, t: float, odometry: OdometryDelta | None, guess: gtsam.Pose2 | None = None
+    ) -> int:
         """Append a frame (time ``t`` s) with the odometry from the previous frame (None: weak motion prior).
-        ``guess``: initial pose in the local frame; None predicts it from the previous frame. Returns its index."""
+        ``guess``: initial pose in the local frame; None predicts it from the previous frame.
+        Returns its index."""
         frame_id = int(frame_id)
         if frame_id in self.index_of:
             raise InputError(None, f"frame {frame_id} appears twice", field="frame")
         if not math.isfinite(t):
             raise InputError(None, f"frame {frame_id}: time is not finite ({t})", field="t")
         if self.frame_t and t <= self.frame_t[-1]:
-            raise InputError(None, f"frame {frame_id}: time {t!r} s does not increase (previous frame "
-                             f"{self.frame_ids[-1]} at {self.frame_t[-1]!r} s)", field="t")
+            raise InputError(
+                None,
+                f"frame {frame_id}: time {t!r} s does not increase (previous frame "
+                f"{self.frame_ids[-1]} at {self.frame_t[-1]!r} s)",
+                field="t",
+            )
         i = len(self.frame_ids)
         rel_cov: tuple[gtsam.Pose2, np.ndarray] | None = None
         if i > 0:
             if odometry is not None:
                 if odometry.frame_i != self.frame_ids[-1] or odometry.frame_j != frame_id:
-                    raise InputError(None, f"odometry {odometry.frame_i}->{odometry.frame_j} given for the frame "
-                                     f"pair {self.frame_ids[-1]}->{frame_id}", field="frame_i")
+                    raise InputError(
+                        None,
+                        f"odometry {odometry.frame_i}->{odometry.frame_j} given for the frame "
+                        f"pair {self.frame_ids[-1]}->{frame_id}",
+                        field="frame_i",
+                    )
                 rel_cov = (fx.odometry_pose(odometry), np.asarray(odometry.cov, dtype=np.float64))
             else:
-                rel_cov = (gtsam.Pose2(), fx.motion_prior_cov(self.cfg.no_odometry_sigma_m,
-                                                              math.radians(self.cfg.no_odometry_sigma_yaw_deg)))
+                rel_cov = (
+                    gtsam.Pose2(),
+                    fx.motion_prior_cov(
+                        self.cfg.no_odometry_sigma_m, math.radians(self.cfg.no_odometry_sigma_yaw_deg)
+                    ),
+                )
             if guess is None:
                 guess = self.guess[-1].compose(rel_cov[0])
         elif guess is None:
@@ -242,14 +257,24 @@ class GraphBuilder:
         """An odometry record between non-consecutive frames (both already added): an extra between factor."""
         for name, fid in (("frame_i", odometry.frame_i), ("frame_j", odometry.frame_j)):
             if fid not in self.index_of:
-                raise InputError(None, f"odometry {odometry.frame_i}->{odometry.frame_j}: frame {fid} is not "
-                                 "among the frames", field=name)
+                raise InputError(
+                    None,
+                    f"odometry {odometry.frame_i}->{odometry.frame_j}: frame {fid} is not among the frames",
+                    field=name,
+                )
         i, j = self.index_of[odometry.frame_i], self.index_of[odometry.frame_j]
         if j <= i:
-            raise InputError(None, f"odometry {odometry.frame_i}->{odometry.frame_j} goes back in time",
-                             field="frame_j")
-        return self._add_spec(BetweenSpec(fx.frame_key(i), fx.frame_key(j), fx.odometry_pose(odometry),
-                                          np.asarray(odometry.cov, dtype=np.float64)))
+            raise InputError(
+                None, f"odometry {odometry.frame_i}->{odometry.frame_j} goes back in time", field="frame_j"
+            )
+        return self._add_spec(
+            BetweenSpec(
+                fx.frame_key(i),
+                fx.frame_key(j),
+                fx.odometry_pose(odometry),
+                np.asarray(odometry.cov, dtype=np.float64),
+            )
+        )
 
     # -- GPS -----------------------------------------------------------------------------------------
 
@@ -298,8 +323,11 @@ class GraphBuilder:
         last = self._last_block
         if last is not None and b < last.index:  # out of time order: use the nearest earlier block
             earlier = [blk for idx, blk in self._blocks.items() if idx <= b]
-            return max(earlier, key=lambda blk: blk.index) if earlier else min(self._blocks.values(),
-                                                                                 key=lambda blk: blk.index)
+            return (
+                max(earlier, key=lambda blk: blk.index)
+                if earlier
+                else min(self._blocks.values(), key=lambda blk: blk.index)
+            )
         s = self.cfg.gps_bias_sigma_m
         key = fx.bias_key(b)
         anchor = np.array(z_local, dtype=np.float64)
@@ -307,7 +335,9 @@ class GraphBuilder:
         blk = _Block(index=b, key=key, anchor=anchor, t_first=t, prior_slot=-1)
         if last is not None:
             phi = fx.gauss_markov_phi(t - last.t_first, self.cfg.gps_bias_tau_s)
-            self._add_spec(BiasLinkSpec(last.key, key, last.anchor, anchor, fx.gauss_markov_link_sigma(s, phi)))
+            self._add_spec(
+                BiasLinkSpec(last.key, key, last.anchor, anchor, fx.gauss_markov_link_sigma(s, phi))
+            )
             last.phi_right = phi
             blk.phi_left = phi
             p_last = fx.gauss_markov_node_precision(s, last.phi_left, last.phi_right)
@@ -322,10 +352,13 @@ class GraphBuilder:
     # -- visual fixes --------------------------------------------------------------------------------
 
     def add_fix(self, fix: AbsoluteFix, kernel: str | None = None) -> int:
-        """Add a visual fix on its frame (which must exist). ``kernel`` None: chosen when the graph is made."""
+        """Add a visual fix on its frame (which must exist).
+        ``kernel`` None: chosen when the graph is made."""
         i = self.index_of.get(int(fix.frame))
         if i is None:
-            raise InputError(None, f"visual fix for frame {fix.frame}, which is not among the frames", field="frame")
+            raise InputError(
+                None, f"visual fix for frame {fix.frame}, which is not among the frames", field="frame"
+            )
         slot = self._add_spec(FixSpec(fx.frame_key(i), fix, self.origin, kernel))
         self.fix_slots.append(slot)
         return slot
@@ -335,8 +368,11 @@ class GraphBuilder:
     def make_factor(self, slot: int, fix_kernel: str, gps_kernel: str) -> gtsam.NonlinearFactor:
         return self.specs[slot].make(fix_kernel, gps_kernel, self.cfg.kernel_k)
 
-    def graph(self, fix_kernel: str, gps_kernel: str, exclude: set[int] | None = None) -> gtsam.NonlinearFactorGraph:
-        """All factors, visual fixes with ``fix_kernel`` and GPS with ``gps_kernel``; slots in ``exclude`` left out."""
+    def graph(
+        self, fix_kernel: str, gps_kernel: str, exclude: set[int] | None = None
+    ) -> gtsam.NonlinearFactorGraph:
+        """All factors, visual fixes with ``fix_kernel`` and GPS with ``gps_kernel``;
+        slots in ``exclude`` left out."""
         g = gtsam.NonlinearFactorGraph()
         k = self.cfg.kernel_k
         ex = exclude or set()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -48,8 +49,12 @@ class OnlineSmoother:
     Positions in the working CRS (m); ``origin_xy`` (any point near the trajectory) keeps gtsam's numbers
     small; None takes the first GPS or visual fix seen."""
 
-    def __init__(self, cfg: BackendConfig | None = None, online: OnlineConfig | None = None,
-                 origin_xy: np.ndarray | tuple[float, float] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: BackendConfig | None = None,
+        online: OnlineConfig | None = None,
+        origin_xy: np.ndarray | tuple[float, float] | None = None,
+    ) -> None:
         self.cfg = cfg or BackendConfig()
         self.online = online or OnlineConfig()
         self._origin = None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
@@ -64,7 +69,7 @@ class OnlineSmoother:
         self._bootstrapping = True
         self.n_fixes_rejected = 0
         self.n_odometry_unmatched = 0
-        self._solver: gtsam.ISAM2 | gtsam.IncrementalFixedLagSmoother | None = None
+        self._solver: Any = None  # gtsam.ISAM2, or gtsam.IncrementalFixedLagSmoother with online.lag_s
         self._new_solver()
 
     # -- inputs --------------------------------------------------------------------------------------
@@ -89,9 +94,12 @@ class OnlineSmoother:
         if self.builder is None:
             self.builder = GraphBuilder(self.cfg, self._origin if self._origin is not None else np.zeros(2))
         b = self.builder
-        if odometry is not None and not (b.n_frames and odometry.frame_i == b.frame_ids[-1]
-                                         and odometry.frame_j == int(frame)):
-            self.n_odometry_unmatched += 1  # not from the previous frame to this one: the motion prior instead
+        if odometry is not None and not (
+            b.n_frames and odometry.frame_i == b.frame_ids[-1] and odometry.frame_j == int(frame)
+        ):
+            self.n_odometry_unmatched += (
+                1  # not from the previous frame to this one: the motion prior instead
+            )
             odometry = None
         guess = None
         if b.n_frames == 0:
@@ -110,7 +118,7 @@ class OnlineSmoother:
                 keep.append(g)
         self._pending_gps = keep
         if self._bootstrapping:
-            keep_f = []
+            keep_f: list[AbsoluteFix] = []
             for f in self._pending_fixes:
                 (self._all_fixes if int(f.frame) in b.index_of else keep_f).append(f)
             self._pending_fixes = keep_f
@@ -164,8 +172,14 @@ class OnlineSmoother:
         key = fx.frame_key(i)
         pose = self._solver.calculateEstimatePose2(key)
         cov = fx.world_covariance(pose, self._solver.marginalCovariance(key))
-        return Estimate(frame=b.frame_ids[i], t=b.frame_t[i], x=pose.x() + b.origin[0], y=pose.y() + b.origin[1],
-                        yaw=float(wrap_angle(pose.theta())), cov=cov)
+        return Estimate(
+            frame=b.frame_ids[i],
+            t=b.frame_t[i],
+            x=pose.x() + b.origin[0],
+            y=pose.y() + b.origin[1],
+            yaw=float(wrap_angle(pose.theta())),
+            cov=cov,
+        )
 
     def estimate(self, frame: int) -> Estimate:
         """Current (smoothed, given all received) estimate of a frame still in the solver."""
@@ -207,8 +221,9 @@ class OnlineSmoother:
             return b.frame_t[sym.index()]
         return b.frame_t[-1]
 
-    def _update(self, slots: list[int] | None = None, replaced: list[int] | None = None,
-                keys: list[int] | None = None) -> None:
+    def _update(
+        self, slots: list[int] | None = None, replaced: list[int] | None = None, keys: list[int] | None = None
+    ) -> None:
         b = self.builder
         assert b is not None and self._solver is not None
         if slots is None:
@@ -232,7 +247,9 @@ class OnlineSmoother:
             res = self._solver.update(graph, values, remove)
         else:
             stamps = {k: self._key_time(k) for k in keys}
-            for fi in range(graph.size()):  # nodes touched by a new factor stay in the window (bias and GPS nodes)
+            for fi in range(
+                graph.size()
+            ):  # nodes touched by a new factor stay in the window (bias and GPS nodes)
                 for k in graph.at(fi).keys():
                     if chr(gtsam.Symbol(k).chr()) != "x":
                         stamps[k] = b.frame_t[-1]
@@ -270,17 +287,25 @@ class OnlineSmoother:
         self._update()
 
 
-def _events(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix]
-            ) -> tuple[list[GpsFix], dict[int, list[AbsoluteFix]]]:
+def _events(
+    frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix]
+) -> tuple[list[GpsFix], dict[int, list[AbsoluteFix]]]:
     by_frame: dict[int, list[AbsoluteFix]] = {}
     for f in fixes:
         by_frame.setdefault(int(f.frame), []).append(f)
     return sorted(gps, key=lambda g: g.t), by_frame
 
 
-def filter_online(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
-                  odometry: list[OdometryDelta], cfg: BackendConfig | None = None, estimator: str = "isam2",
-                  online: OnlineConfig | None = None) -> tuple[list[Estimate], np.ndarray]:
+def filter_online(
+    frame_ids: np.ndarray,
+    frame_t: np.ndarray,
+    gps: list[GpsFix],
+    fixes: list[AbsoluteFix],
+    odometry: list[OdometryDelta],
+    cfg: BackendConfig | None = None,
+    estimator: str = "isam2",
+    online: OnlineConfig | None = None,
+) -> tuple[list[Estimate], np.ndarray]:
     """Causal estimation: frames in time order; each frame's estimate uses only the GPS fixes with
     time <= the frame's time, the visual fixes of that frame and earlier ones, and the odometry up to it.
 
@@ -290,7 +315,9 @@ def filter_online(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix],
     from backend.ekf import EkfFilter  # local: the EKF module imports this one's helpers
 
     ids, t = check_frames(frame_ids, frame_t)
-    chain, _extra = split_odometry(ids, odometry)  # odometry between non-consecutive frames is not used online
+    chain, _extra = split_odometry(
+        ids, odometry
+    )  # odometry between non-consecutive frames is not used online
     factories: dict[str, Callable[[], OnlineSmoother | EkfFilter]] = {
         "isam2": lambda: OnlineSmoother(cfg, online),
         "ekf": lambda: EkfFilter(cfg, online),

@@ -78,7 +78,9 @@ class SyntheticSequence:
         return np.linalg.norm(z - self.gps_truth_xy, axis=1)
 
 
-def _dense_truth(p: SynthParams, rng: np.random.Generator, t_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _dense_truth(
+    p: SynthParams, rng: np.random.Generator, t_rel: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Integrate a unicycle on the dense grid t_rel (s): returns xy (M, 2) local m and yaw (M,) rad."""
     dt = np.diff(t_rel, prepend=t_rel[0])
     n = t_rel.size
@@ -101,7 +103,11 @@ def _dense_truth(p: SynthParams, rng: np.random.Generator, t_rel: np.ndarray) ->
         for i in range(n):
             a = np.exp(-dt[i] / 8.0)
             wk = a * wk + np.sqrt(1 - a * a) * p.turn_rate_sigma_rad_s * rng.standard_normal()
-            vk = p.speed_mps + a * (vk - p.speed_mps) + np.sqrt(1 - a * a) * 0.25 * p.speed_mps * rng.standard_normal()
+            vk = (
+                p.speed_mps
+                + a * (vk - p.speed_mps)
+                + np.sqrt(1 - a * a) * 0.25 * p.speed_mps * rng.standard_normal()
+            )
             w[i] = wk
             v[i] = max(vk, 0.3 * p.speed_mps)
     else:
@@ -111,7 +117,9 @@ def _dense_truth(p: SynthParams, rng: np.random.Generator, t_rel: np.ndarray) ->
     return xy, yaw
 
 
-def _interp_pose(t_rel: np.ndarray, xy: np.ndarray, yaw: np.ndarray, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _interp_pose(
+    t_rel: np.ndarray, xy: np.ndarray, yaw: np.ndarray, tq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     x = np.interp(tq, t_rel, xy[:, 0])
     y = np.interp(tq, t_rel, xy[:, 1])
     th = np.interp(tq, t_rel, np.unwrap(yaw))
@@ -125,7 +133,9 @@ def _random_cov2(rng: np.random.Generator, lo: float, hi: float) -> np.ndarray:
     return R @ np.diag(s**2) @ R.T
 
 
-def make_sequence(rng: np.random.Generator, params: SynthParams | None = None, **overrides: object) -> SyntheticSequence:
+def make_sequence(
+    rng: np.random.Generator, params: SynthParams | None = None, **overrides: object
+) -> SyntheticSequence:
     """A synthetic sequence: truth, GPS, visual fixes and odometry (see the module docstring).
 
     ``overrides`` replace fields of ``params`` (``make_sequence(rng, n_frames=60, kind="uturn")``)."""
@@ -182,8 +192,11 @@ def make_sequence(rng: np.random.Generator, params: SynthParams | None = None, *
             e = rng.uniform(*p.wrong_m) * np.array([np.cos(a), np.sin(a)])
             wrong.add(int(frame_ids[i]))
         z = truth_xy[i] + e
-        fixes.append(AbsoluteFix(frame=int(frame_ids[i]), t=float(p.t0_s + t_rel[i]), x=float(z[0]), y=float(z[1]),
-                                 cov=cov))
+        fixes.append(
+            AbsoluteFix(
+                frame=int(frame_ids[i]), t=float(p.t0_s + t_rel[i]), x=float(z[0]), y=float(z[1]), cov=cov
+            )
+        )
 
     # odometry between consecutive frames, in the body frame of the first
     odo: list[OdometryDelta] = []
@@ -200,16 +213,38 @@ def make_sequence(rng: np.random.Generator, params: SynthParams | None = None, *
             syaw = p.odo_yaw_sigma_rad + 0.02 * abs(dyaw)
             cov = np.diag([sxy**2, sxy**2, syaw**2])
             n = rng.standard_normal(3) * np.array([sxy, sxy, syaw])
-            odo.append(OdometryDelta(frame_i=int(frame_ids[i]), frame_j=int(frame_ids[i + 1]), dx=dx + n[0],
-                                     dy=dy + n[1], dyaw=dyaw + n[2], cov=cov, source="sim"))
+            odo.append(
+                OdometryDelta(
+                    frame_i=int(frame_ids[i]),
+                    frame_j=int(frame_ids[i + 1]),
+                    dx=dx + n[0],
+                    dy=dy + n[1],
+                    dyaw=dyaw + n[2],
+                    cov=cov,
+                    source="sim",
+                )
+            )
 
-    return SyntheticSequence(params=p, frame_ids=frame_ids, frame_t=p.t0_s + t_rel, truth_xy=truth_xy,
-                             truth_yaw=truth_yaw, gps=gps, fixes=fixes, odometry=odo, wrong_fix_frames=wrong,
-                             gps_truth_xy=np.array(gps_truth).reshape(-1, 2))
+    return SyntheticSequence(
+        params=p,
+        frame_ids=frame_ids,
+        frame_t=p.t0_s + t_rel,
+        truth_xy=truth_xy,
+        truth_yaw=truth_yaw,
+        gps=gps,
+        fixes=fixes,
+        odometry=odo,
+        wrong_fix_frames=wrong,
+        gps_truth_xy=np.array(gps_truth).reshape(-1, 2),
+    )
 
 
-def replace_fixes_with_wrong(seq: SyntheticSequence, rng: np.random.Generator, fraction: float,
-                             wrong_m: tuple[float, float] = (5.0, 30.0)) -> SyntheticSequence:
+def replace_fixes_with_wrong(
+    seq: SyntheticSequence,
+    rng: np.random.Generator,
+    fraction: float,
+    wrong_m: tuple[float, float] = (5.0, 30.0),
+) -> SyntheticSequence:
     """A copy of ``seq`` where ``fraction`` of the visual fixes are moved 5-30 m in a random direction
     (their covariance kept: the front end believes them)."""
     fixes = list(seq.fixes)
@@ -220,6 +255,8 @@ def replace_fixes_with_wrong(seq: SyntheticSequence, rng: np.random.Generator, f
         f = fixes[int(i)]
         a = rng.uniform(-np.pi, np.pi)
         e = rng.uniform(*wrong_m) * np.array([np.cos(a), np.sin(a)])
-        fixes[int(i)] = AbsoluteFix(frame=f.frame, t=f.t, x=f.x + e[0], y=f.y + e[1], cov=f.cov, quality=f.quality)
+        fixes[int(i)] = AbsoluteFix(
+            frame=f.frame, t=f.t, x=f.x + e[0], y=f.y + e[1], cov=f.cov, quality=f.quality
+        )
         wrong.add(f.frame)
     return replace(seq, fixes=fixes, wrong_fix_frames=wrong)

@@ -47,9 +47,19 @@ def one_batch(n: int) -> dict[str, float]:
     cpu = time.process_time() - c0
     err = seq.errors_m(np.array([[e.x, e.y] for e in est]))
     r = bs.report
-    return {"n": n, "total_s": total, "cpu_s": cpu, "build_s": r.time_s["build"], "optimize_s": r.time_s["optimize"],
-            "covariance_s": r.time_s["covariance"], "estimates_s": r.time_s["estimates"], "iterations": float(sum(r.iterations)),
-            "peak_rss_mib": peak_rss_mib(), "rss_after_data_mib": rss_data, "median_err_m": float(np.median(err))}
+    return {
+        "n": n,
+        "total_s": total,
+        "cpu_s": cpu,
+        "build_s": r.time_s["build"],
+        "optimize_s": r.time_s["optimize"],
+        "covariance_s": r.time_s["covariance"],
+        "estimates_s": r.time_s["estimates"],
+        "iterations": float(sum(r.iterations)),
+        "peak_rss_mib": peak_rss_mib(),
+        "rss_after_data_mib": rss_data,
+        "median_err_m": float(np.median(err)),
+    }
 
 
 def online_latency(n: int, estimator: str, lag_s: float | None = None) -> tuple[np.ndarray, float]:
@@ -57,8 +67,16 @@ def online_latency(n: int, estimator: str, lag_s: float | None = None) -> tuple[
     from fusion.core.config import OnlineConfig
 
     seq = _sequence(n, seed=1)
-    est, lat = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, None, estimator,
-                             OnlineConfig(lag_s=lag_s))
+    est, lat = filter_online(
+        seq.frame_ids,
+        seq.frame_t,
+        seq.gps,
+        seq.fixes,
+        seq.odometry,
+        None,
+        estimator,
+        OnlineConfig(lag_s=lag_s),
+    )
     return lat, float(np.median(seq.errors_m(np.array([[e.x, e.y] for e in est]))))
 
 
@@ -74,7 +92,9 @@ def main() -> None:
     sizes = [1000, 2000, 5000] if args.quick else [1000, 10_000, 50_000]
     rows = []
     for n in sizes:
-        out = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, __file__, "--one", str(n)], capture_output=True, text=True, check=True
+        )
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
         tag = f"{n // 1000}k" if n >= 1000 else str(n)
@@ -84,13 +104,22 @@ def main() -> None:
         rec.add(f"batch {tag} frames: LM stages", row["optimize_s"], "s", iterations=int(row["iterations"]))
         rec.add(f"batch {tag} frames: marginal covariances", row["covariance_s"], "s")
         rec.add(f"batch {tag} frames: Estimate records (fusion.core validation)", row["estimates_s"], "s")
-        rec.add(f"batch {tag} frames: peak RSS", row["peak_rss_mib"], "MiB",
-                **({"goal": "< 2048 MiB"} if n == 50_000 else {}))
+        rec.add(
+            f"batch {tag} frames: peak RSS",
+            row["peak_rss_mib"],
+            "MiB",
+            **({"goal": "< 2048 MiB"} if n == 50_000 else {}),
+        )
         rec.add(f"batch {tag} frames: median error", row["median_err_m"], "m")
     ns = np.array([r["n"] for r in rows], dtype=float)
     ts = np.array([r["total_s"] for r in rows])
     slope = float(np.polyfit(np.log(ns), np.log(ts), 1)[0])
-    rec.add("batch wall time growth exponent (fit of log t on log N)", slope, "", sizes=",".join(str(int(n)) for n in ns))
+    rec.add(
+        "batch wall time growth exponent (fit of log t on log N)",
+        slope,
+        "",
+        sizes=",".join(str(int(n)) for n in ns),
+    )
     cs = np.array([r["cpu_s"] for r in rows])
     rec.add("batch CPU time growth exponent", float(np.polyfit(np.log(ns), np.log(cs), 1)[0]), "")
     n_on = 500 if args.quick else 3000
@@ -101,7 +130,9 @@ def main() -> None:
         rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms")
         rec.add(f"online {estimator}: latency per frame, median", 1e3 * np.median(lat), "ms")
         rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms")
-        rec.add(f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10:].mean(), "ms")
+        rec.add(
+            f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10 :].mean(), "ms"
+        )
         rec.add(f"online {estimator}: median error", med, "m")
     rec.finish()
 

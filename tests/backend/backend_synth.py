@@ -21,4 +21,6 @@ def errors_m(seq: SyntheticSequence, est: list[Estimate]) -> np.ndarray:
 def mahalanobis_2d(seq: SyntheticSequence, est: list[Estimate]) -> np.ndarray:
     """Per frame, the 2-D error in sigmas of the estimate's own xy covariance."""
     r = positions(est) - seq.truth_xy
-    return np.array([float(np.sqrt(v @ np.linalg.solve(e.cov[:2, :2], v))) for v, e in zip(r, est, strict=True)])
+    return np.array(
+        [float(np.sqrt(v @ np.linalg.solve(e.cov[:2, :2], v))) for v, e in zip(r, est, strict=True)]
+    )

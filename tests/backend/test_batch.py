@@ -18,11 +18,19 @@ SEEDS = [0, 1, 2]
 
 
 def _run(seq, gps=True, fixes=True, odometry=True, cfg=None):
-    return smooth(seq.frame_ids, seq.frame_t, seq.gps if gps else [], seq.fixes if fixes else [],
-                  seq.odometry if odometry else [], cfg or BackendConfig())
+    return smooth(
+        seq.frame_ids,
+        seq.frame_t,
+        seq.gps if gps else [],
+        seq.fixes if fixes else [],
+        seq.odometry if odometry else [],
+        cfg or BackendConfig(),
+    )
 
 
-@pytest.fixture(scope="module", params=[(0, 150), (1, 220), (2, 60), (3, 150)], ids=lambda p: f"seed{p[0]}-n{p[1]}")
+@pytest.fixture(
+    scope="module", params=[(0, 150), (1, 220), (2, 60), (3, 150)], ids=lambda p: f"seed{p[0]}-n{p[1]}"
+)
 def seq(request):
     seed, n = request.param
     for k in range(20):  # the first draw of this seed whose GPS is in the set-like range (mean error 3-7 m)
@@ -65,13 +73,25 @@ def test_gps_bias_states_let_a_few_fixes_correct_the_gps_around_them():
     # no odometry, a burst of good fixes in the middle: only the bias model carries them to other frames
     errs = {True: [], False: []}
     for seed in range(3):
-        s = make_sequence(np.random.default_rng(200 + seed), n_frames=120, fix_fraction=0.0, with_odometry=False,
-                          gps_burst_prob=0.0)
+        s = make_sequence(
+            np.random.default_rng(200 + seed),
+            n_frames=120,
+            fix_fraction=0.0,
+            with_odometry=False,
+            gps_burst_prob=0.0,
+        )
         mid = slice(55, 65)
         fixes = []
         for i in range(mid.start, mid.stop, 2):
-            fixes.append(AbsoluteFix(frame=int(s.frame_ids[i]), t=float(s.frame_t[i]), x=float(s.truth_xy[i, 0]),
-                                     y=float(s.truth_xy[i, 1]), cov=np.eye(2) * 0.2**2))
+            fixes.append(
+                AbsoluteFix(
+                    frame=int(s.frame_ids[i]),
+                    t=float(s.frame_t[i]),
+                    x=float(s.truth_xy[i, 0]),
+                    y=float(s.truth_xy[i, 1]),
+                    cov=np.eye(2) * 0.2**2,
+                )
+            )
         near = np.r_[35:55, 65:85]  # frames without fixes, up to ~20 s from them
         for bias in (True, False):
             est = smooth(s.frame_ids, s.frame_t, s.gps, fixes, [], BackendConfig(gps_bias=bias))
@@ -95,6 +115,7 @@ def test_converges_from_a_wrong_initial_heading(seq):
 
 
 # -- degenerate cases ---------------------------------------------------------------------------------
+
 
 def test_single_frame():
     s = make_sequence(np.random.default_rng(5), n_frames=1, fix_fraction=1.0, wrong_fraction=0.0)
@@ -168,6 +189,7 @@ def test_all_fixes_wrong_stays_near_gps_plus_odometry():
 
 # -- bad input ----------------------------------------------------------------------------------------
 
+
 def test_bad_input_names_the_field():
     s = make_sequence(np.random.default_rng(13), n_frames=10)
     t = s.frame_t.copy()
@@ -189,8 +211,17 @@ def test_keys_do_not_collide():
 def test_gps_between_frames_is_related_by_the_odometry_not_snapped():
     # near noise-free GPS at 1 Hz on its own clock, frames at 1.6 Hz, 8 m/s: snapping a fix to the nearest
     # frame would be up to ~2.5 m wrong; the node at the fix's time tied by the odometry is exact
-    s = make_sequence(np.random.default_rng(14), n_frames=100, gps_bias_sigma_m=1e-3, gps_white_sigma_m=0.01,
-                      gps_burst_prob=0.0, fix_fraction=0.0, odo_frac=1e-4, odo_floor_m=1e-4, odo_yaw_sigma_rad=1e-5)
+    s = make_sequence(
+        np.random.default_rng(14),
+        n_frames=100,
+        gps_bias_sigma_m=1e-3,
+        gps_white_sigma_m=0.01,
+        gps_burst_prob=0.0,
+        fix_fraction=0.0,
+        odo_frac=1e-4,
+        odo_floor_m=1e-4,
+        odo_yaw_sigma_rad=1e-5,
+    )
     cfg = BackendConfig(gps_bias=False)
     err = errors_m(s, smooth(s.frame_ids, s.frame_t, s.gps, [], s.odometry, cfg))
     assert np.max(err) < 0.05

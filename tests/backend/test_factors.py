@@ -17,7 +17,9 @@ def test_pose2_sigmas_are_in_gtsam_order_x_y_theta():
 def test_world_covariance_rotates_a_body_marginal():
     # a node at heading 90 deg, tightly held sideways (body y): in the world that is the x axis
     g = gtsam.NonlinearFactorGraph()
-    g.add(gtsam.PriorFactorPose2(fx.frame_key(0), gtsam.Pose2(3, 4, np.pi / 2), fx.pose2_sigmas(1.0, 0.1, 0.01)))
+    g.add(
+        gtsam.PriorFactorPose2(fx.frame_key(0), gtsam.Pose2(3, 4, np.pi / 2), fx.pose2_sigmas(1.0, 0.1, 0.01))
+    )
     v = gtsam.Values()
     v.insert(fx.frame_key(0), gtsam.Pose2(3, 4, np.pi / 2))
     body = gtsam.Marginals(g, v).marginalCovariance(fx.frame_key(0))
@@ -36,7 +38,9 @@ def _gm_precision_from_factors(t: np.ndarray, s: float, tau: float) -> np.ndarra
         L[j, j - 1] -= w
         L[j - 1, j] -= w
     for j in range(n):
-        L[j, j] += fx.gauss_markov_node_precision(s, phis[j - 1] if j > 0 else None, phis[j] if j < n - 1 else None)
+        L[j, j] += fx.gauss_markov_node_precision(
+            s, phis[j - 1] if j > 0 else None, phis[j] if j < n - 1 else None
+        )
     return L
 
 
@@ -46,7 +50,9 @@ def test_gauss_markov_factors_are_the_exact_prior(seed):
     t = np.cumsum(rng.uniform(0.5, 40.0, size=12))
     s, tau = 3.0, 60.0
     cov = s**2 * np.exp(-np.abs(t[:, None] - t[None, :]) / tau)  # the GM process's covariance
-    np.testing.assert_allclose(_gm_precision_from_factors(t, s, tau), np.linalg.inv(cov), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        _gm_precision_from_factors(t, s, tau), np.linalg.inv(cov), rtol=1e-9, atol=1e-12
+    )
 
 
 def test_node_precision_is_positive_for_any_phi():

@@ -25,8 +25,16 @@ def _setlike(seed: int, n: int = 150):
 def _run(s, estimator, online=None, **kw):
     args = dict(gps=s.gps, fixes=s.fixes, odometry=s.odometry)
     args.update(kw)
-    return filter_online(s.frame_ids, s.frame_t, args["gps"], args["fixes"], args["odometry"], BackendConfig(),
-                         estimator, online)
+    return filter_online(
+        s.frame_ids,
+        s.frame_t,
+        args["gps"],
+        args["fixes"],
+        args["odometry"],
+        BackendConfig(),
+        estimator,
+        online,
+    )
 
 
 @pytest.mark.parametrize("estimator", ESTIMATORS)
@@ -61,8 +69,9 @@ def test_causal_future_measurements_do_not_change_the_past(estimator):
 
 @pytest.mark.parametrize("estimator", ESTIMATORS)
 def test_online_sigmas_are_roughly_honest(estimator):
-    inside = np.concatenate([mahalanobis_2d(s, _run(s, estimator)[0]) <= 1.5
-                             for s in (_setlike(10 + i) for i in range(4))])
+    inside = np.concatenate(
+        [mahalanobis_2d(s, _run(s, estimator)[0]) <= 1.5 for s in (_setlike(10 + i) for i in range(4))]
+    )
     assert 0.5 <= inside.mean() <= 0.9
 
 
@@ -72,7 +81,9 @@ def test_no_jump_when_a_fix_enters_after_a_gap(cls):
     moves = []
     for seed in range(3):
         s = _setlike(20 + seed, 130)
-        keep = [f for f in s.fixes if not (60 <= (f.frame - 100) // 2 < 100) and f.frame not in s.wrong_fix_frames]
+        keep = [
+            f for f in s.fixes if not (60 <= (f.frame - 100) // 2 < 100) and f.frame not in s.wrong_fix_frames
+        ]
         gap_end = next(f for f in keep if (f.frame - 100) // 2 >= 100)
         i_end = int(np.flatnonzero(s.frame_ids == gap_end.frame)[0])
         chain = {o.frame_j: o for o in s.odometry}
@@ -113,8 +124,14 @@ def test_odometry_of_another_frame_pair_is_not_applied(cls):
                 m.add_gps(g)
         odo = chain.get(int(s.frame_ids[i]))
         if i == 10:  # a delta from two frames back (the front end skipped one)
-            odo = type(odo)(frame_i=int(s.frame_ids[8]), frame_j=int(s.frame_ids[10]), dx=1.0, dy=0.0, dyaw=0.0,
-                            cov=np.eye(3) * 0.01)
+            odo = type(odo)(
+                frame_i=int(s.frame_ids[8]),
+                frame_j=int(s.frame_ids[10]),
+                dx=1.0,
+                dy=0.0,
+                dyaw=0.0,
+                cov=np.eye(3) * 0.01,
+            )
         m.add_frame(int(s.frame_ids[i]), float(s.frame_t[i]), odo)
     assert m.n_odometry_unmatched == 1
     with pytest.raises(InputError, match="'t'"):

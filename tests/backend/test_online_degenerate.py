@@ -19,12 +19,19 @@ def _run(s, estimator):
 
 
 @pytest.mark.parametrize("estimator", ESTIMATORS)
-@pytest.mark.parametrize("case", ["one-frame", "no-gps", "no-fixes", "no-odometry", "gps-gap", "stationary", "uturn"])
+@pytest.mark.parametrize(
+    "case", ["one-frame", "no-gps", "no-fixes", "no-odometry", "gps-gap", "stationary", "uturn"]
+)
 def test_online_degenerate_cases(estimator, case):
-    kw = {"one-frame": dict(n_frames=1, fix_fraction=1.0, wrong_fraction=0.0), "no-gps": dict(with_gps=False),
-          "no-fixes": dict(fix_fraction=0.0), "no-odometry": dict(with_odometry=False),
-          "gps-gap": dict(gps_gap_s=(30.0, 60.0), n_frames=160), "stationary": dict(kind="stationary", n_frames=80),
-          "uturn": dict(kind="uturn", n_frames=120)}[case]
+    kw = {
+        "one-frame": dict(n_frames=1, fix_fraction=1.0, wrong_fraction=0.0),
+        "no-gps": dict(with_gps=False),
+        "no-fixes": dict(fix_fraction=0.0),
+        "no-odometry": dict(with_odometry=False),
+        "gps-gap": dict(gps_gap_s=(30.0, 60.0), n_frames=160),
+        "stationary": dict(kind="stationary", n_frames=80),
+        "uturn": dict(kind="uturn", n_frames=120),
+    }[case]
     s = make_sequence(np.random.default_rng(30), **kw)
     est, lat = _run(s, estimator)
     err = errors_m(s, est)
