@@ -57,6 +57,7 @@ class AerialBase:
     georef: RasterGeoref
     source: str = ""
     cache: dict[str, object] = field(default_factory=dict)
+    valid_u8: np.ndarray | None = None  # ``valid`` as 0/1 uint8, for warping
 
     @classmethod
     def from_orthophoto(cls, ortho: Orthophoto, gsd_m: float) -> AerialBase:
@@ -77,7 +78,8 @@ class AerialBase:
             # exact pixel size of the resized grid (the extent is kept)
             georef = RasterGeoref((x0, g.width * a / w, 0.0, y0, 0.0, g.height * e / h), w, h, g.crs)
         gray = _gray_f32(image)
-        return cls(image, gray, gradients(gray), valid, georef, ortho.source)
+        return cls(image, gray, gradients(gray), valid, georef, ortho.source,
+                   valid_u8=np.ascontiguousarray(valid, dtype=np.uint8))
 
 
 @dataclass(frozen=True)
@@ -180,7 +182,8 @@ class AerialWindower:
         # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px)
         L = A[:, :2]
         grad = np.dstack([L[0, 0] * gb[..., 0] + L[1, 0] * gb[..., 1], L[0, 1] * gb[..., 0] + L[1, 1] * gb[..., 1]])
-        valid = cv2.warpAffine(b.valid.astype(np.uint8), A, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        vu8 = b.valid_u8 if b.valid_u8 is not None else b.valid.astype(np.uint8)
+        valid = cv2.warpAffine(vu8, A, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
         prior_px = georef.px_from_map(np.asarray(prior_xy, dtype=np.float64)[None])[0]
         return AerialWindow(image, gray, grad.astype(np.float32), valid, georef, float(heading_rad),

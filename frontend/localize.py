@@ -16,7 +16,8 @@ import cv2
 import numpy as np
 
 from frontend.aerial import AerialWindow, AerialWindower
-from frontend.ipm import Bev, PinholeIpm
+from frontend.ipm import Bev
+from frontend.ipm_report import make_ipm
 from frontend.matchers import DenseAlignment, Matches, make_matcher
 from frontend.registration import Registrar, Registration
 from fusion.core.camera import CameraMount
@@ -51,7 +52,9 @@ class FrameLocalizer:
     def __init__(self, cfg: Config, camera: CameraMount, ortho: Orthophoto, *, debug_images: bool = False) -> None:
         self.cfg = cfg
         self.camera = camera
-        self.ipm = PinholeIpm(cfg.ipm, camera.intrinsics, camera.height_m)
+        ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
+            update={"far_m": cfg.ipm.localize_far_m})
+        self.ipm = make_ipm(ipm_cfg, camera.intrinsics, camera.height_m)
         self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
         self.matcher = make_matcher(cfg.matcher)
         self.registrar = Registrar(cfg.registration)
@@ -126,6 +129,8 @@ class FrameLocalizer:
             reg = self.registrar.register(res, bev, win, prior_xy, prior_cov)
             tc = time.perf_counter()
             tm["match"] += (tb - ta) * 1e3
+            for k, v in getattr(self.matcher, "timings_ms", {}).items():
+                tm[f"match.{k}"] = tm.get(f"match.{k}", 0.0) + v
             tm["register"] += (tc - tb) * 1e3
             if best is None or _rank(reg) > _rank(best[0]):
                 best = (reg, win, res)

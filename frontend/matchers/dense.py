@@ -19,6 +19,8 @@ road where dashes alias.
 
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 
@@ -122,11 +124,104 @@ class DenseMatcher:
         out[~keep] = 0.0
         return out, keep.astype(np.float32)
 
+    def window_field(self, window) -> np.ndarray:  # noqa: ANN001
+        """HxWx2 doubled-angle field of the window. With an ``AerialBase`` the field of the whole orthophoto
+        is computed once (cached on the base) and each window warps it: the doubled angle turns by -2 alpha
+        where alpha is the base axes' rotation relative to the window's."""
+        valid = eroded(window.valid, 2) > 0
+        base = window.base
+        if base is None:
+            return doubled_angle(window.grad, valid, self.cfg.dense_noise_k)
+        key = f"dense:field:{self.cfg.dense_noise_k}"
+        if key not in base.cache:
+            base.cache[key] = doubled_angle(base.grad, eroded(base.valid, 2) > 0, self.cfg.dense_noise_k)
+        field_b = base.cache[key]
+        A = np.asarray(window.base_from_window, dtype=np.float64)
+        h, w = window.valid.shape
+        fw = cv2.warpAffine(field_b, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        alpha = float(np.arctan2(A[1, 0], A[0, 0]))
+        c2, s2 = np.cos(-2 * alpha), np.sin(-2 * alpha)
+        out = np.empty_like(fw)
+        out[..., 0] = c2 * fw[..., 0] - s2 * fw[..., 1]
+        out[..., 1] = s2 * fw[..., 0] + c2 * fw[..., 1]
+        out[~valid] = 0.0
+        return out
+
+    def _refine_ecc(self, f0: np.ndarray, vb: np.ndarray, o: np.ndarray, wf: np.ndarray, wvalid: np.ndarray,
+                    phi0: float, cam0: np.ndarray, F: int, step_c: float
+                    ) -> tuple[np.ndarray, float, np.ndarray, float, int] | None:
+        """ECC (Euclidean) of the edge-strength images from the coarse pose; returns (camera point in window
+        px, rotation, 2x2 covariance px^2 from the Gauss-Newton information, sigma of the rotation, support)
+        or None when ECC fails or wanders off the coarse cell."""
+        T = np.sqrt((f0 * f0).sum(axis=2)).astype(np.float32)
+        c, s = np.cos(phi0), np.sin(phi0)
+        R = np.array([[c, -s], [s, c]])
+        # only the window region under the BEV at the coarse pose (plus the search margin) takes part
+        h0, w0 = vb.shape
+        corners = np.array([[0, 0], [w0 - 1, 0], [w0 - 1, h0 - 1], [0, h0 - 1]], np.float64)
+        fp = (corners - o) @ R.T + cam0
+        H, W = wvalid.shape
+        pad = 3 * F + 8
+        x0, y0 = max(int(fp[:, 0].min()) - pad, 0), max(int(fp[:, 1].min()) - pad, 0)
+        x1, y1 = min(int(fp[:, 0].max()) + pad + 1, W), min(int(fp[:, 1].max()) + pad + 1, H)
+        if x1 - x0 < 16 or y1 - y0 < 16:
+            return None
+        sub = wf[y0:y1, x0:x1]
+        Iw = np.sqrt((sub * sub).sum(axis=2)).astype(np.float32)
+        Im = eroded(wvalid[y0:y1, x0:x1], 2)
+        Tm = vb.astype(np.uint8)
+        cam0 = cam0 - [x0, y0]
+        W0 = np.hstack([R, (cam0 - R @ o)[:, None]]).astype(np.float32)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(self.cfg.dense_ecc_iters), 1e-6)
+        try:
+            _, Wm = cv2.findTransformECCWithMask(T, Iw, Tm, Im, W0, cv2.MOTION_EUCLIDEAN, crit, 5)
+        except cv2.error:
+            return None
+        Wm = Wm.astype(np.float64)
+        phi = float(np.arctan2(Wm[1, 0], Wm[0, 0]))
+        cam = Wm[:, :2] @ o + Wm[:, 2]
+        if np.linalg.norm(cam - cam0) > 2.0 * F or abs(phi - phi0) > 2.0 * step_c:
+            return None
+        cam = cam + [x0, y0]
+        # Gauss-Newton information of the normalised correlation at the solution, over (cam_u, cam_v, phi)
+        Ib = cv2.GaussianBlur(Iw, (5, 5), 0)
+        Tb = cv2.GaussianBlur(T, (5, 5), 0)
+        h0, w0 = T.shape
+        warped = cv2.warpAffine(Ib, Wm, (w0, h0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        wm = cv2.warpAffine(Im, Wm, (w0, h0), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+        m = wm & vb
+        n = int(m.sum())
+        if n < 100:
+            return None
+        gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)[m]
+        gy = cv2.Sobel(warped, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)[m]
+        c, s = np.cos(phi), np.sin(phi)
+        R = np.array([[c, -s], [s, c]])
+        dR = np.array([[-s, -c], [c, -s]])
+        gw = np.stack([gx, gy], axis=1) @ R.T  # gradient in window pixels
+        vv, uu = np.nonzero(m)
+        d = (np.stack([uu, vv], axis=1) - o) @ dR.T
+        J = np.stack([gw[:, 0], gw[:, 1], (gw * d).sum(axis=1)], axis=1)
+        t, iv_ = Tb[m].astype(np.float64), warped[m].astype(np.float64)
+        st, si = t.std() + 1e-9, iv_.std() + 1e-9
+        tn, inn = (t - t.mean()) / st, (iv_ - iv_.mean()) / si
+        rho = float(np.mean(tn * inn))
+        sig2 = float(np.mean((tn - rho * inn) ** 2))
+        info = (rho / si) ** 2 * (J.T @ J) / max(sig2, 1e-6)
+        try:
+            cov3 = np.linalg.inv(info) * 9.0 * self.cfg.dense_cov_scale  # ~3x3 px correlation cells
+        except np.linalg.LinAlgError:
+            return None
+        return cam, phi, cov3[:2, :2], float(np.sqrt(max(cov3[2, 2], 0.0))), n
+
     def match(self, bev, window) -> DenseAlignment | None:  # noqa: ANN001
         """The BEV's pose in the window, or None when the BEV has no support (nothing valid)."""
         cfg = self.cfg
         F = int(cfg.dense_coarse_factor)
-        wf = doubled_angle(window.grad, eroded(window.valid, 2) > 0, cfg.dense_noise_k)
+        tick = time.perf_counter()
+        self.timings_ms: dict[str, float] = {}
+        wf = self.window_field(window)
         H, W = wf.shape[:2]
         Hp, Wp = int(np.ceil(H / F) * F), int(np.ceil(W / F) * F)
         wf = _pad_to(wf, Hp, Wp)
@@ -155,6 +250,8 @@ class DenseMatcher:
         oc_bev = (o - (F - 1) / 2.0) / F
         oc_can = (o_c - (F - 1) / 2.0) / F
 
+        self.timings_ms["features"] = (time.perf_counter() - tick) * 1e3
+        tick = time.perf_counter()
         # --- coarse: every angle at 1/F resolution ---------------------------------------------------
         surfaces = []
         for phi in angles:
@@ -200,7 +297,23 @@ class DenseMatcher:
         if 0 < ia < len(angles) - 1:
             phi_c += _parabola(S[ia - 1, iv, iu], S[ia, iv, iu], S[ia + 1, iv, iu])[0] * step_c
 
-        # --- refinement: the angle at half resolution (if coarse is 4x or more), the position at full ---------
+        self.timings_ms["coarse"] = (time.perf_counter() - tick) * 1e3
+        tick = time.perf_counter()
+        cam_c = np.array([iu * F, iv * F], dtype=np.float64) + o_c
+        if cfg.dense_refine == "ecc":
+            out = self._refine_ecc(f0, vb, o, wf, window.valid, phi_c, cam_c, F, step_c)
+            self.timings_ms["fine"] = (time.perf_counter() - tick) * 1e3
+            if out is not None:
+                cam, phi, cov_fit, sig_phi, n_support = out
+                self.last_ratio = float(alias_prob)
+                return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov_fit + cov_spread, sig_phi, p1,
+                                      float(peak_ratio), (float(o[0]), float(o[1])), n_support, alias_prob, S)
+            # ECC did not converge near the coarse peak: the coarse cell, with its own (coarse) uncertainty
+            cov_c = np.eye(2) * (F * F / 12.0 + (np.linalg.norm(cam_c - o_c) * step_c) ** 2 / 12.0)
+            self.last_ratio = float(alias_prob)
+            return DenseAlignment((float(cam_c[0]), float(cam_c[1])), phi_c, cov_c + cov_spread, step_c, p1,
+                                  float(peak_ratio), (float(o[0]), float(o[1])), int(vb.sum()), alias_prob, S)
+        # --- refinement by NCC: the angle by two parabola stages, then the position at full resolution ---------
         def level(L: int, tl_full: np.ndarray, rad_full: int):  # noqa: ANN202
             """A correlator at resolution 1/L around the template top-left ``tl_full`` (full-res px)."""
             fL, mL = (f0, m0) if L == 1 else (_down(_pad_to(f0, hc, wc), L), _down(_pad_to(m0, hc, wc), L))
@@ -258,6 +371,7 @@ class DenseMatcher:
             huv = 0.25 * (r[jv + 1, ju + 1] - r[jv + 1, ju - 1] - r[jv - 1, ju + 1] + r[jv - 1, ju - 1])
         cam = np.array([u0 + ju + du, v0 + jv + dv]) + o_c
 
+        self.timings_ms["fine"] = (time.perf_counter() - tick) * 1e3
         # --- covariance: curvature at the peak (information ~ -H * N_eff * snr) + aliasing spread ---
         Hs = -np.array([[huu, huv], [huv, hvv]])
         snr = max(score, 1e-3) / max(1.0 - score, 1e-3)

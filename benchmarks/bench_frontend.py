@@ -1,0 +1,164 @@
+"""Front-end registration benchmark: fix rate, fix error and ms per frame per stage, for each matcher.
+
+Runs the per-frame localizer (``frontend.localize.FrameLocalizer``) on simulated sequences (the
+``set-like`` preset of ``fusion.sim`` by default, several seeds) with the prior taken from the noisy GPS
+track exactly as the pipeline builds it (position interpolated at the frame time with the GPS sigma,
+heading from the track), and the true pitch/roll (``--attitude calibrated`` uses the calibrator).
+Errors are the distance from the fix to the true camera ground point (truth.csv), metres.
+
+As a baseline in the same run: plain SIFT matching of the whole report-style aerial window (no
+prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the heading).
+
+    .venv/bin/python benchmarks/bench_frontend.py --seeds 0 1 2 --matchers dense sift xfeat
+    .venv/bin/python benchmarks/bench_frontend.py --seq /tmp/seq_a /tmp/seq_b   # existing folders
+
+Prints figures with units; wall-clock times depend on the machine (2 shared CPU cores here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fusion.core.config import load_config
+from fusion.io.sequence import load_sequence
+from fusion.pipeline import gps_at, heading_from_track
+
+XFEAT = Path(__file__).resolve().parents[2] / "shared" / "data" / "xfeat_onnx" / "xfeat_mnn_480x640.onnx"
+
+
+def _sequences(args: argparse.Namespace) -> list[Path]:
+    if args.seq:
+        return [Path(p) for p in args.seq]
+    from fusion.sim import simulate
+
+    out = []
+    for s in args.seeds:
+        p = Path(args.cache) / f"{args.preset}-seed{s}"
+        if not (p / "truth.csv").exists():
+            print(f"simulating {args.preset} seed {s} -> {p}")
+            simulate(p, preset=args.preset, seed=s)
+        out.append(p)
+    return out
+
+
+def _overrides(name: str, extra: dict) -> dict:
+    m: dict = {"name": name}
+    if name == "xfeat":
+        m["model_path"] = str(XFEAT)
+    if name == "sift-whole":
+        m = {"name": "sift"}
+    ov = {"matcher": m}
+    if name == "sift-whole":
+        ov["aerial"] = {"policy": "report"}
+    for k, v in extra.items():
+        ov.setdefault(k, {}).update(v)
+    return ov
+
+
+def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int = 1, extra: dict | None = None,
+        verbose: bool = False) -> dict:
+    from fusion.sim import load_truth
+    from frontend.localize import FrameLocalizer
+
+    cfg = load_config(overrides=_overrides(matcher, extra or {}))
+    errs, statuses, stage_ms, total_ms = [], {}, {}, []
+    nees = []
+    n = 0
+    for root in seqs:
+        seq = load_sequence(root)
+        truth = load_truth(root)
+        gps = seq.gps.fixes(cfg.gps)
+        t0 = time.perf_counter()
+        loc = FrameLocalizer(cfg, seq.camera, seq.read_aerial())
+        setup_ms = (time.perf_counter() - t0) * 1e3
+        cal = None
+        if attitude == "calibrated":
+            from frontend.calibration import make_calibrator
+
+            cal = make_calibrator(cfg.calibration, seq.camera)
+        prev = None
+        for i in range(0, len(seq), stride):
+            f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
+            k = int(np.flatnonzero(truth.frame == f)[0])
+            img = seq.read_image(i)
+            if cal is not None:
+                att = cal.estimate(img, prev=prev)
+                prev = att
+            else:
+                class _Att:  # the true attitude
+                    pitch_rad, roll_rad, status = float(truth.pitch_rad[k]), float(truth.roll_rad[k]), "ok"
+
+                att = _Att()
+            prior = gps_at(gps, t)
+            if prior is None:
+                continue
+            yaw, syaw = heading_from_track(gps, t)
+            r = loc.localize(f, t, img, prior[0], prior[1], yaw, syaw, attitude=att)
+            n += 1
+            statuses[r.status] = statuses.get(r.status, 0) + 1
+            for s, v in r.timings_ms.items():
+                stage_ms.setdefault(s, []).append(v)
+            total_ms.append(r.timings_ms.get("total", np.nan))
+            txy = np.array([truth.x[k], truth.y[k]])
+            if r.fix is not None:
+                e = r.fix.xy - txy
+                errs.append(float(np.linalg.norm(e)))
+                nees.append(float(e @ np.linalg.solve(r.fix.cov, e)))
+            if verbose:
+                msg = f"{root.name} frame {f}: {r.status}"
+                if r.fix is not None:
+                    msg += f" err {errs[-1]:.2f} m sigma {np.sqrt(np.linalg.eigvalsh(r.fix.cov)).round(2)} m"
+                elif r.registration is not None:
+                    reg = r.registration
+                    if reg.xy_m is not None:
+                        msg += f" (would be {np.linalg.norm(reg.xy_m - txy):.2f} m)"
+                    msg += f" {reg.detail}"
+                print(msg)
+        if verbose:
+            print(f"{root.name}: localizer set-up {setup_ms:.0f} ms")
+    e = np.array(errs)
+    return {"matcher": matcher, "frames": n, "fixes": len(e), "fix_rate": len(e) / max(n, 1),
+            "median_m": float(np.median(e)) if len(e) else float("nan"),
+            "p95_m": float(np.percentile(e, 95)) if len(e) else float("nan"),
+            "over3m": float((e > 3).mean()) if len(e) else float("nan"),
+            "nees_median": float(np.median(nees)) if nees else float("nan"),
+            "statuses": statuses, "stage_ms": {s: float(np.median(v)) for s, v in stage_ms.items()},
+            "ms_per_frame": float(np.mean(total_ms)) if total_ms else float("nan")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seq", nargs="*", help="existing sequence folders with truth.csv (else simulate)")
+    ap.add_argument("--preset", default="set-like")
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    ap.add_argument("--cache", default="/tmp/skyfix-bench-frontend")
+    ap.add_argument("--matchers", nargs="*", default=["dense", "sift", "xfeat", "sift-whole"])
+    ap.add_argument("--attitude", choices=["truth", "calibrated"], default="truth")
+    ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    seqs = _sequences(args)
+    rows = []
+    for m in args.matchers:
+        if m == "xfeat" and not XFEAT.exists():
+            print(f"xfeat: skipped, {XFEAT} not found")
+            continue
+        res = run(seqs, m, attitude=args.attitude, stride=args.stride, verbose=args.verbose)
+        rows.append(res)
+        st = ", ".join(f"{k} {v}" for k, v in sorted(res["statuses"].items(), key=lambda kv: -kv[1]))
+        stages = ", ".join(f"{k} {v:.1f} ms" for k, v in res["stage_ms"].items() if k != "total")
+        print(f"\n[{m}] {len(seqs)} sequences ({args.preset}, attitude {args.attitude}), {res['frames']} frames")
+        print(f"  fix rate {100 * res['fix_rate']:.1f} % ({res['fixes']} fixes); error median {res['median_m']:.3f} m, "
+              f"p95 {res['p95_m']:.3f} m, > 3 m: {100 * res['over3m']:.1f} % of fixes; "
+              f"median NEES {res['nees_median']:.2f} (2 expected for a consistent 2-D covariance)")
+        print(f"  statuses: {st}")
+        print(f"  per stage (median): {stages}; mean {res['ms_per_frame']:.1f} ms per frame = "
+              f"{1e3 / res['ms_per_frame']:.1f} frames per second (localizer only, image already decoded)")
+
+
+if __name__ == "__main__":
+    main()
