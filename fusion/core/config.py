@@ -98,11 +98,16 @@ class IpmConfig(Section):
     near_m: float = Field(2.0, ge=0)
     far_m: float = Field(22.0, gt=0)
     half_width_m: float = Field(10.0, gt=0)
+    # the visual localizer's BEV reaches further than the odometry's: a deeper view sees more than one
+    # dash period (9 m) and more non-repeating structure (measured on set-like: fewer aliased fixes)
+    localize_far_m: float | None = Field(30.0, gt=0)
 
     @model_validator(mode="after")
     def _range(self) -> IpmConfig:
         if self.far_m <= self.near_m:
             raise ValueError(f"ipm.far_m ({self.far_m}) must exceed ipm.near_m ({self.near_m})")
+        if self.localize_far_m is not None and self.localize_far_m <= self.near_m:
+            raise ValueError(f"ipm.localize_far_m ({self.localize_far_m}) must exceed ipm.near_m ({self.near_m})")
         return self
 
 
@@ -140,8 +145,10 @@ class MatcherConfig(Section):
     # NCC denominator: the window's energy under the BEV (local) or its mean energy (global: aerial-only
     # clutter such as parked cars does not lower the score of the true position)
     dense_norm: Literal["local", "global"] = "global"
-    dense_kappa: float = Field(100.0, gt=0)  # log-likelihood per unit of NCC
+    dense_kappa: float = Field(50.0, gt=0)  # log-likelihood per unit of NCC (set-like: 100+ overconfident)
     dense_use_prior: bool = True  # the prior (position, heading) chooses among near-equal modes
+    dense_refine: Literal["ecc", "ncc"] = "ecc"  # sub-pixel refinement after the coarse search
+    dense_ecc_iters: int = Field(50, ge=1)
 
 
 class RegistrationConfig(Section):
@@ -161,7 +168,7 @@ class RegistrationConfig(Section):
     # dense matcher gates
     min_score: float = Field(0.25, ge=-1, le=1)  # peak NCC
     min_peak_ratio: float = Field(1.0, ge=1)  # best peak / best peak elsewhere
-    max_alias_prob: float = Field(0.05, ge=0, le=1)  # posterior mass of the other modes (dense)
+    max_alias_prob: float = Field(0.1, ge=0, le=1)  # posterior mass of the other modes (dense)
     max_fix_sigma_m: float = Field(2.0, gt=0)  # a fix less certain than this is not worth emitting
 
 
