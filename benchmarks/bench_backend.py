@@ -80,6 +80,71 @@ def online_latency(n: int, estimator: str, lag_s: float | None = None) -> tuple[
     return lat, float(np.median(seq.errors_m(np.array([[e.x, e.y] for e in est]))))
 
 
+def accuracy(rec: Recorder, seeds: range) -> None:
+    """Set-like sequences (150 frames at 1.6 Hz, GPS mean error 3-7 m, fixes on 60 % of the frames, 3 %
+    wrong): medians over the seeds of per-sequence figures, errors without alignment over all frames."""
+    from backend import filter_online, smooth
+    from backend.synthetic import make_sequence, replace_fixes_with_wrong
+    from fusion.core.config import BackendConfig
+
+    rows: dict[str, list[float]] = {}
+
+    def put(name: str, v: float) -> None:
+        rows.setdefault(name, []).append(float(v))
+
+    inside: list[np.ndarray] = []
+    for seed in seeds:
+        seq = next(
+            s
+            for k in range(20)
+            if 3.0
+            <= (s := make_sequence(np.random.default_rng([seed, k]), n_frames=150)).gps_error_m().mean()
+            <= 7.0
+        )
+        cfg = BackendConfig()
+
+        def err(est, sq=seq):
+            return sq.errors_m(np.array([[e.x, e.y] for e in est]))
+
+        put("GPS fixes: mean error", seq.gps_error_m().mean())
+        put(
+            "batch GPS only: median", np.median(err(smooth(seq.frame_ids, seq.frame_t, seq.gps, [], [], cfg)))
+        )
+        put(
+            "batch GPS+odometry: median",
+            np.median(err(smooth(seq.frame_ids, seq.frame_t, seq.gps, [], seq.odometry, cfg))),
+        )
+        full = smooth(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, cfg)
+        e = err(full)
+        put("batch GPS+odometry+fixes: median", np.median(e))
+        put("batch GPS+odometry+fixes: p95", np.percentile(e, 95))
+        r = np.array([[x.x, x.y] for x in full]) - seq.truth_xy
+        inside.append(
+            np.array(
+                [np.sqrt(v @ np.linalg.solve(x.cov[:2, :2], v)) <= 1.5 for v, x in zip(r, full, strict=True)]
+            )
+        )
+        bad = replace_fixes_with_wrong(seq, np.random.default_rng(99), 0.2)
+        eb = bad.errors_m(
+            np.array(
+                [
+                    [x.x, x.y]
+                    for x in smooth(bad.frame_ids, bad.frame_t, bad.gps, bad.fixes, bad.odometry, cfg)
+                ]
+            )
+        )
+        put("batch, 20 % of fixes wrong: median / clean median", np.median(eb) / np.median(e))
+        for est_name in ("isam2", "ekf"):
+            o, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, cfg, est_name)
+            put(f"online {est_name}: median", np.median(err(o)))
+    n = len(list(seeds))
+    for name, vals in rows.items():
+        unit = "" if "/" in name else "m"
+        rec.add(f"set-like: {name}", float(np.median(vals)), unit, max=round(max(vals), 3), seeds=n)
+    frac = float(np.mean(np.concatenate(inside)))
+    rec.add("set-like: batch frames within 1.5 sigma (2-D; Gaussian 0.675)", frac, "", seeds=n)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small sizes (1k, 2k, 5k frames; 500 online)")
@@ -89,6 +154,7 @@ def main() -> None:
         print(json.dumps(one_batch(args.one)))
         return
     rec = Recorder("backend")
+    accuracy(rec, range(3) if args.quick else range(10))
     sizes = [1000, 2000, 5000] if args.quick else [1000, 10_000, 50_000]
     rows = []
     for n in sizes:
