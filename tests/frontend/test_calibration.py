@@ -81,6 +81,19 @@ def test_horizon_accuracy_on_rendered_frames(street_frames) -> None:
     assert err.max() < 1.5
 
 
+@pytest.mark.parametrize("max_width_px", [960, 400], ids=["full", "downscaled"])
+def test_horizon_with_lens_distortion(max_width_px: int) -> None:
+    intr = Intrinsics.from_hfov(640, 360, 80.0, distortion=(-0.05, 0.01, 0.0, 0.0, 0.0))
+    img = StreetRenderer(Street(seed=1)).render(intr, HEIGHT_M, D(9.0), D(-2.5), x_m=20.0, yaw_rad=D(4.0),
+                                                supersample=1)
+    cal = make_calibrator(CalibrationConfig(method="horizon", max_width_px=max_width_px), CameraMount(intr, HEIGHT_M))
+    att = cal.estimate(img)
+    assert att.ok
+    # measured: 0.28/0.10 deg full size, 0.00/0.02 downscaled (without distortion, this frame: 0.12/0.09);
+    # resampling the image to the ideal pinhole before LSD did worse on the simulator's frames
+    assert abs(att.pitch_deg - 9.0) < 0.4 and abs(att.roll_deg + 2.5) < 0.3
+
+
 def test_horizon_with_prev_smooths_causally(street_frames) -> None:
     cal = _horizon()
     p, r, img = street_frames[0]
