@@ -22,10 +22,10 @@ from fusion.sim.world import World
 
 # material -> (BGR base colour, fine, mid, low noise amplitude as a fraction of the colour)
 _GROUND_PALETTE: dict[str, tuple[tuple[float, float, float], float, float, float]] = {
-    "grass": ((60, 120, 95), 0.22, 0.18, 0.16),
+    "grass": ((60, 120, 95), 0.20, 0.14, 0.12),
     "sidewalk": ((150, 158, 162), 0.07, 0.05, 0.06),
     "curb": ((185, 188, 190), 0.05, 0.03, 0.04),
-    "asphalt": ((88, 90, 92), 0.11, 0.07, 0.09),
+    "asphalt": ((88, 90, 92), 0.10, 0.04, 0.05),
     "patch_dark": ((62, 63, 65), 0.09, 0.05, 0.04),
     "patch_light": ((112, 114, 116), 0.09, 0.05, 0.04),
     "manhole": ((52, 54, 56), 0.15, 0.02, 0.0),
@@ -68,7 +68,7 @@ def aerial_style(world: World) -> Style:
     rng = np.random.default_rng([world.seed, 2])
     pal = dict(_GROUND_PALETTE)
     pal["grass"] = ((50, 105, 90), 0.25, 0.2, 0.2)
-    pal["asphalt"] = ((95, 100, 104), 0.09, 0.08, 0.10)
+    pal["asphalt"] = ((95, 100, 104), 0.08, 0.05, 0.06)
     pal["marking"] = ((215, 225, 230), 0.05, 0.06, 0.15)
     return Style("aerial", int(rng.integers(2**31)), tint=(0.92, 1.0, 1.08), gain=float(rng.uniform(0.95, 1.1)),
                  contrast=1.15, sun_az_rad=float(rng.uniform(-np.pi, np.pi)), sun_elev_rad=float(rng.uniform(0.7, 1.2)),
@@ -328,6 +328,20 @@ class GroundPainter:
         res = (img, i0 * self.tile_m, (j1 + 1) * self.tile_m)
         self._last_mosaic = (key, res)
         return res
+
+    def sample_points(self, p: np.ndarray) -> np.ndarray:
+        """Bilinear samples at finite (N, 2) local metres -> (N, 3) float32 BGR."""
+        img, x_left, y_top = self.mosaic(p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max())
+        m = len(p)
+        cols = 1024
+        rows = -(-m // cols)
+        u = np.zeros(rows * cols, np.float32)
+        v = np.zeros(rows * cols, np.float32)
+        u[:m] = (p[:, 0] - x_left) * (1.0 / self.gsd) - 0.5
+        v[:m] = (y_top - p[:, 1]) * (1.0 / self.gsd) - 0.5
+        got = cv2.remap(img, u.reshape(rows, cols), v.reshape(rows, cols), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        return got.reshape(-1, 3)[:m].astype(np.float32)
 
     def sample(self, xy_local: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Bilinear samples of the painting at (H*W, 2) local metres -> HxWx3 uint8 (NaN -> 0)."""

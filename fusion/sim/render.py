@@ -32,6 +32,30 @@ from fusion.sim.world import Box, World
 _BOX_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
 #: the same for a cube whose corners are enumerated by (sx, sy, sz) in {-1, 1}^3
 _CUBE_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+def _box_faces(c: float, s: float) -> list[tuple[tuple[int, int, int, int], np.ndarray]]:
+    """The 4 side faces and the top of a box (corners: 4 bottom CCW from +x+y, then 4 top), each as
+    corner indices (a convex quad) and the outward world normal."""
+    ex = np.array([c, s, 0.0])
+    ey = np.array([-s, c, 0.0])
+    return [((0, 3, 7, 4), ex), ((1, 0, 4, 5), ey), ((2, 1, 5, 6), -ex), ((3, 2, 6, 7), -ey),
+            ((4, 7, 6, 5), np.array([0.0, 0.0, 1.0]))]
+
+
+def _clip_near(poly: np.ndarray, near: float) -> np.ndarray | None:
+    """Sutherland-Hodgman clip of a convex camera-frame polygon (N, 3) to z >= near."""
+    out = []
+    n = len(poly)
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        ina, inb = a[2] >= near, b[2] >= near
+        if ina:
+            out.append(a)
+        if ina != inb:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out) if len(out) >= 3 else None
+
+
 HAZE_BGR = np.array([222.0, 212.0, 200.0], np.float32)
 MAX_GROUND_RANGE_M = 260.0
 
@@ -74,6 +98,16 @@ class FrameRenderer:
         self.rays_cam = self.rays_cam.astype(np.float32)
         self.f_px = float(0.5 * (intrinsics.fx + intrinsics.fy))
         self._mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
+        # each pixel's position in the undistorted pinhole view (the face-id canvas, with a margin)
+        u_und = intrinsics.fx * self.rays_cam[:, 0] / self.rays_cam[:, 2] + intrinsics.cx
+        v_und = intrinsics.fy * self.rays_cam[:, 1] / self.rays_cam[:, 2] + intrinsics.cy
+        m_u = int(np.ceil(max(-u_und.min(), u_und.max() - (intrinsics.width - 1), 0))) + 2
+        m_v = int(np.ceil(max(-v_und.min(), v_und.max() - (intrinsics.height - 1), 0))) + 2
+        self._canvas_off = np.array([m_u, m_v], np.float64)
+        self._face_canvas = np.full((intrinsics.height + 2 * m_v, intrinsics.width + 2 * m_u), -1, np.int32)
+        iu = np.clip(np.round(u_und + m_u).astype(np.int64), 0, self._face_canvas.shape[1] - 1)
+        iv = np.clip(np.round(v_und + m_v).astype(np.int64), 0, self._face_canvas.shape[0] - 1)
+        self._und_idx = iv * self._face_canvas.shape[1] + iu
         yy, xx = np.mgrid[0:intrinsics.height, 0:intrinsics.width].astype(np.float32)
         r2 = ((xx - intrinsics.width / 2) / (intrinsics.width / 2)) ** 2 + \
             ((yy - intrinsics.height / 2) / (intrinsics.height / 2)) ** 2
@@ -82,6 +116,10 @@ class FrameRenderer:
         boxes += [Box(t.cx, t.cy, 0.0, 2 * t.trunk_r, 2 * t.trunk_r, 0.0, t.crown_z - t.crown_r * 0.5, "trunk",
                       (40.0, 60.0, 80.0)) for t in world.trees]
         self.boxes = boxes
+        kinds = {"building": 0, "car": 1, "trunk": 2}
+        self._box_params = np.array([[b.cx, b.cy, np.cos(b.yaw), np.sin(b.yaw), b.length, b.z0, b.z1,
+                                      kinds.get(b.kind, 2)] for b in boxes], np.float32).reshape(-1, 8)
+        self._box_col = np.array([b.color for b in boxes], np.float32).reshape(-1, 3)
         self._box_c = np.array([[b.cx, b.cy] for b in boxes]) if boxes else np.zeros((0, 2))
         self._box_r = np.array([np.hypot(b.length, b.width) / 2 for b in boxes]) if boxes else np.zeros(0)
         rng = np.random.default_rng([world.seed, 3])
@@ -101,7 +139,8 @@ class FrameRenderer:
         W, H = self.intr.width, self.intr.height
         o_loc = self.world.to_local(np.array([x]), np.array([y]))[0]
         R = self.R_world_from_cam(yaw_rad, pitch_rad, roll_rad).astype(np.float32)
-        d = self.rays_cam @ R.T  # (N, 3) unit rays, world-local axes
+        # (N, 3) unit rays in world-local axes (cv2.transform: numpy's (N,3)@(3,3) is ~50x slower here)
+        d = cv2.transform(self.rays_cam.reshape(-1, 1, 3), R).reshape(-1, 3)
         N = d.shape[0]
         dz = d[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -130,18 +169,17 @@ class FrameRenderer:
 
     # --- ground -----------------------------------------------------------------------------
     def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, h: float) -> np.ndarray:
-        p = o3[None, :2] + d[:, :2].astype(np.float64) * t[:, None].astype(np.float64)
-        r = t.astype(np.float64)
-        fp = r / self.f_px * np.maximum(r / h, 1.0) ** 0.75  # between the across (r/f) and along (r^2/fh) footprints
-        lev = np.clip(np.log(np.maximum(fp, 1e-6) / self.gsd0) / np.log(4.0), 0.0, 2.0)
+        p = o3[None, :2] + d[:, :2].astype(np.float64) * t[:, None]
+        # footprint between the across (r/f) and along (r^2/(f h)) extents of a pixel on the ground
+        fp = t / np.float32(self.f_px) * np.maximum(t / np.float32(h), 1.0) ** 0.75
+        lev = np.clip(np.log(np.maximum(fp, 1e-6) / np.float32(self.gsd0)) * np.float32(1 / np.log(4.0)), 0.0, 2.0)
         out = np.zeros((len(t), 3), np.float32)
         for k, painter in enumerate(self.painters):
             w = np.clip(1.0 - np.abs(lev - k), 0.0, 1.0)
-            m = w > 1e-3
-            if not m.any():
+            m = np.flatnonzero(w > 1e-3)
+            if not len(m):
                 continue
-            s = painter.sample(p[m], (int(m.sum()), 1)).reshape(-1, 3).astype(np.float32)
-            out[m] += s * w[m, None].astype(np.float32)
+            out[m] += painter.sample_points(p[m]) * w[m, None]
         return out
 
     # --- raised objects -----------------------------------------------------------------------
@@ -182,71 +220,92 @@ class FrameRenderer:
 
     def _cast_boxes(self, o3: np.ndarray, d: np.ndarray, R: np.ndarray, depth: np.ndarray, color: np.ndarray,
                     obj: np.ndarray) -> None:
+        """Boxes by rasterisation: their visible faces (near-plane clipped) are filled far to near
+        into a face-id image of the undistorted pinhole view; each pixel looks its face up at its
+        own undistorted position, and the exact hit is the intersection of its ray with that face's
+        plane."""
         if not len(self.boxes):
             return
         dist = np.hypot(self._box_c[:, 0] - o3[0], self._box_c[:, 1] - o3[1]) - self._box_r
+        near = np.nonzero(dist < 220.0)[0]
+        if not len(near):
+            return
         R64 = R.astype(np.float64)
-        for bi in np.nonzero(dist < 220.0)[0]:
+        K = self.intr
+        faces: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]] = []  # face k, box, uv, n_w, p0_w
+        for bi in near[np.argsort(-dist[near])]:  # far to near: nearer boxes paint over farther ones
             b = self.boxes[bi]
-            corners = np.concatenate([np.c_[b.corners(), np.full(4, b.z0)], np.c_[b.corners(), np.full(4, b.z1)]])
-            idx = self._pixel_window((corners - o3) @ R64, _BOX_EDGES)
-            if idx is None:
+            cor = b.corners()
+            c3 = np.concatenate([np.c_[cor, np.full(4, b.z0)], np.c_[cor, np.full(4, b.z1)]])
+            pc = (c3 - o3) @ R64  # camera frame
+            if (pc[:, 2] <= 0.05).all():
                 continue
-            dd = d[idx]
-            c, s = np.float32(np.cos(b.yaw)), np.float32(np.sin(b.yaw))
-            # into the box frame (x along length), float32 with a local origin
-            ox, oy = o3[0] - b.cx, o3[1] - b.cy
-            ol = np.array([c * ox + s * oy, -s * ox + c * oy, o3[2]], np.float32)
-            dl = np.empty_like(dd)
-            dl[:, 0] = c * dd[:, 0] + s * dd[:, 1]
-            dl[:, 1] = -s * dd[:, 0] + c * dd[:, 1]
-            dl[:, 2] = dd[:, 2]
-            lo = np.array([-b.length / 2, -b.width / 2, b.z0], np.float32)
-            hi = np.array([b.length / 2, b.width / 2, b.z1], np.float32)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = 1.0 / dl
-                t1 = (lo - ol) * inv
-                t2 = (hi - ol) * inv
-            tmin = np.fmin(t1, t2)
-            tn = tmin.max(1)
-            tf = np.fmax(t1, t2).min(1)
-            hit = (tn <= tf) & (tn > 0.05) & (tn < depth[idx])
-            if not hit.any():
-                continue
-            hi_idx = idx[hit]
-            tn_h = tn[hit]
-            axis = tmin[hit].argmax(1)
-            dlh = dl[hit]
-            sign = -np.sign(dlh[np.arange(len(axis)), axis])
-            pl = ol[None].astype(np.float64) + dlh.astype(np.float64) * tn_h[:, None]
-            depth[hi_idx] = tn_h
-            obj[hi_idx] = bi
-            color[hi_idx] = self._box_shade(b, pl, axis, sign)
+            cy, sy = np.cos(b.yaw), np.sin(b.yaw)
+            for fk, (idx, n_w) in enumerate(_box_faces(cy, sy)):
+                p0 = c3[idx[0]]
+                if n_w @ (o3 - p0) <= 1e-9:
+                    continue  # back face
+                poly = _clip_near(pc[list(idx)], 0.05)
+                if poly is None:
+                    continue
+                uv = np.stack([K.fx * poly[:, 0] / poly[:, 2] + K.cx, K.fy * poly[:, 1] / poly[:, 2] + K.cy], 1)
+                faces.append((fk, int(bi), uv, n_w, p0))
+        if not faces:
+            return
+        canvas = self._face_canvas
+        canvas[:] = -1
+        off = self._canvas_off
+        lim = 16.0 * max(canvas.shape)
+        for fi, (_, _, uv, _, _) in enumerate(faces):
+            q = np.round((np.clip(uv + off, -lim, lim)) * 16).astype(np.int32)
+            cv2.fillConvexPoly(canvas, q, fi, cv2.LINE_8, 4)
+        fid = canvas.ravel()[self._und_idx]
+        hit = np.flatnonzero(fid >= 0)
+        if not len(hit):
+            return
+        fh = fid[hit]
+        n_all = np.array([f[3] for f in faces], np.float32)
+        # per face: its plane's offset along the normal, relative to the camera (float64 once per face)
+        k_all = np.array([f[3] @ (f[4] - o3) for f in faces], np.float32)
+        n = n_all[fh]
+        dd = d[hit]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = k_all[fh] / (dd[:, 0] * n[:, 0] + dd[:, 1] * n[:, 1] + dd[:, 2] * n[:, 2])
+        ok = np.isfinite(t) & (t > 0.05) & (t < depth[hit])
+        hit, fh, t, dd, n = hit[ok], fh[ok], t[ok], dd[ok], n[ok]
+        depth[hit] = t.astype(np.float32)
+        face_k = np.array([f[0] for f in faces])[fh]
+        bidx = np.array([f[1] for f in faces])[fh]
+        obj[hit] = bidx
+        color[hit] = self._box_shade(bidx, face_k, o3.astype(np.float32) + dd * t[:, None], n)
 
-    def _box_shade(self, b: Box, pl: np.ndarray, axis: np.ndarray, sign: np.ndarray) -> np.ndarray:
-        c, s = np.cos(b.yaw), np.sin(b.yaw)
-        nl = np.zeros((len(axis), 3))
-        nl[np.arange(len(axis)), axis] = sign
-        nw = np.stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1], nl[:, 2]], 1)
-        lam = 0.55 + 0.45 * np.clip(nw @ self.sun, 0, 1)
-        base = np.array(b.color, np.float64)[None].repeat(len(axis), 0)
-        if b.kind == "building":
-            along = np.where(axis == 0, pl[:, 1], pl[:, 0])
-            z = pl[:, 2]
-            floor_z = np.mod(z, 3.1)
-            col_p = np.mod(along + 0.3 * b.length, 2.6)
-            win = (axis != 2) & (z > 1.0) & (floor_z > 0.9) & (floor_z < 2.3) & (col_p > 0.6) & (col_p < 1.9)
-            shop = (axis != 2) & (z < 2.6) & (z > 0.3) & (np.mod(along, 7.0) > 1.0) & (b.length > 14)
-            base[win] = (75, 65, 60)
-            base[shop & ~win] = (95, 85, 70)
-            base[axis == 2] *= 0.7
-        elif b.kind == "car":
-            z = pl[:, 2]
-            span = (z - b.z0) / (b.z1 - b.z0)
-            glass = (span > 0.58) & (span < 0.93)
-            base[glass] = (55, 45, 40)
-            base[span < 0.22] *= 0.35  # wheels and the dark underbody
-        return (base * lam[:, None]).astype(np.float32)
+    def _box_shade(self, bidx: np.ndarray, face_k: np.ndarray, pw: np.ndarray, n_w: np.ndarray) -> np.ndarray:
+        """Colours of box hits: ``bidx`` box per hit, ``face_k`` (0 +x, 1 +y, 2 -x, 3 -y, 4 top), hit
+        points ``pw`` (world-local m) and face normals ``n_w``; facades get floors of windows and shop
+        fronts, cars glass and a dark underbody, lit by the rendition's sun."""
+        P = self._box_params
+        cx, cy, cs, sn, length, z0, z1, kind = (P[bidx, i] for i in range(8))
+        x, y = pw[:, 0] - cx, pw[:, 1] - cy
+        lx = cs * x + sn * y
+        ly = -sn * x + cs * y
+        z = pw[:, 2]
+        lam = 0.55 + 0.45 * np.clip(n_w @ self.sun.astype(np.float32), 0, 1)
+        base = self._box_col[bidx]
+        side = face_k < 4
+        bld = kind == 0
+        along = np.where((face_k == 0) | (face_k == 2), ly, lx)
+        floor_z = np.mod(z, 3.1)
+        col_p = np.mod(along + 0.3 * length, 2.6)
+        win = bld & side & (z > 1.0) & (floor_z > 0.9) & (floor_z < 2.3) & (col_p > 0.6) & (col_p < 1.9)
+        shop = bld & side & (z < 2.6) & (z > 0.3) & (np.mod(along, 7.0) > 1.0) & (length > 14) & ~win
+        base[win] = (75.0, 65.0, 60.0)
+        base[shop] = (95.0, 85.0, 70.0)
+        base[bld & ~side] *= 0.7
+        car = kind == 1
+        span = (z - z0) / np.maximum(z1 - z0, 1e-6)
+        base[car & (span > 0.58) & (span < 0.93)] = (55.0, 45.0, 40.0)
+        base[car & (span < 0.22)] *= 0.35  # wheels and the dark underbody
+        return base * lam[:, None]
 
     def _cast_crowns(self, o3: np.ndarray, d: np.ndarray, R: np.ndarray, depth: np.ndarray, color: np.ndarray,
                      obj: np.ndarray) -> None:

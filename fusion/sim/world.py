@@ -514,8 +514,10 @@ def _lane_offsets(legs: list[np.ndarray], widths: list[float], centre: Path2, pr
     start = 0.0
     for leg, w in zip(legs, widths, strict=True):
         L = Path2(leg).length
+        # keep clear of cars parked along the right edge (their inner side is w/2 - 1.95 m out)
+        off = -min(frac * w / 2, w / 2 - 3.0)
         s_out += [start, start + L]
-        o_out += [-frac * w / 2, -frac * w / 2]
+        o_out += [off, off]
         start += L
     s = np.array(s_out) + 25.0
     o = np.array(o_out)
