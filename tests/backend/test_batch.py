@@ -28,13 +28,21 @@ def _run(seq, gps=True, fixes=True, odometry=True, cfg=None):
     )
 
 
-@pytest.fixture(
-    scope="module", params=[(0, 150), (1, 220), (2, 60), (3, 150)], ids=lambda p: f"seed{p[0]}-n{p[1]}"
-)
+# (seed, frames, frame rate Hz, true GPS bias time constant s: the model keeps its default 60 s)
+CASES = [
+    (0, 150, 1.6, 60.0),
+    (1, 220, 1.6, 120.0),
+    (2, 60, 1.6, 30.0),
+    (3, 150, 1.6, 60.0),
+    (4, 400, 10.0, 60.0),
+]
+
+
+@pytest.fixture(scope="module", params=CASES, ids=lambda p: f"seed{p[0]}-n{p[1]}-{p[2]:g}Hz-tau{p[3]:g}")
 def seq(request):
-    seed, n = request.param
+    seed, n, rate, tau = request.param
     for k in range(20):  # the first draw of this seed whose GPS is in the set-like range (mean error 3-7 m)
-        s = make_sequence(np.random.default_rng([seed, k]), n_frames=n)
+        s = make_sequence(np.random.default_rng([seed, k]), n_frames=n, rate_hz=rate, gps_bias_tau_s=tau)
         if 3.0 <= s.gps_error_m().mean() <= 7.0:
             return s
     raise AssertionError("generator: no draw with a GPS mean error of 3-7 m")
@@ -48,10 +56,28 @@ def test_accuracy_every_frame(seq):
 
 
 def test_each_source_lowers_the_error(seq):
-    gps_only = np.median(errors_m(seq, _run(seq, fixes=False, odometry=False)))
-    gps_odo = np.median(errors_m(seq, _run(seq, fixes=False)))
-    full = np.median(errors_m(seq, _run(seq)))
-    assert full < gps_odo < gps_only
+    rmse = [
+        np.sqrt(np.mean(errors_m(seq, _run(seq, **kw)) ** 2))
+        for kw in (dict(fixes=False, odometry=False), dict(fixes=False), {})
+    ]
+    gps_only, gps_odo, full = rmse
+    assert full < 0.2 * min(gps_odo, gps_only)
+    # GPS + odometry against GPS alone: over one short sequence the GPS bias (3 m, tau 60 s) is a slowly
+    # wandering offset that neither can see, and it dominates both; odometry removes the white noise and the
+    # multipath bursts. Per sequence it may lose by a few % (measured: 2 of 15 set-like draws), so here only
+    # "not worse by more than 10 %"; the pooled test below checks that it wins on average.
+    assert gps_odo < 1.1 * gps_only
+
+
+def test_odometry_beats_gps_alone_on_average():
+    pairs = []
+    for seed in range(8):
+        s = make_sequence(np.random.default_rng([300 + seed, 0]), n_frames=150)
+        pairs.append(
+            [np.sqrt(np.mean(errors_m(s, _run(s, fixes=False, odometry=o)) ** 2)) for o in (False, True)]
+        )
+    gps_only, gps_odo = np.mean(pairs, axis=0)
+    assert gps_odo < 0.85 * gps_only, pairs
 
 
 def test_twenty_percent_wrong_fixes_cost_at_most_twenty_percent(seq):
@@ -62,8 +88,8 @@ def test_twenty_percent_wrong_fixes_cost_at_most_twenty_percent(seq):
 
 def test_sigmas_are_honest():
     inside = []
-    for seed in range(6):
-        s = make_sequence(np.random.default_rng(100 + seed), n_frames=150)
+    for seed, tau in zip(range(6), [30.0, 60.0, 120.0] * 2, strict=True):  # the model assumes 60 s
+        s = make_sequence(np.random.default_rng(100 + seed), n_frames=150, gps_bias_tau_s=tau)
         inside.append(mahalanobis_2d(s, _run(s)) <= 1.5)
     frac = float(np.mean(np.concatenate(inside)))
     assert 0.55 <= frac <= 0.85, f"{frac:.2f} of frames within 1.5 sigma (2-D Gaussian: 0.675)"
