@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="one seed, at most 60 frames per sequence")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--out", type=Path, default=None, help="keep the simulated sequences here")
-    ap.add_argument("--sources", nargs="+", default=["bev", "vo", "kiss-icp"])
+    ap.add_argument("--sources", nargs="+", default=["auto", "bev", "vo", "kiss-icp"])
     args = ap.parse_args(argv)
     from fusion.sim import simulate
 

@@ -12,8 +12,10 @@ at a time; a source holds only the previous frame's features / pose.
 | ``kiss-icp`` | LiDAR scan | KISS-ICP poses through the LiDAR-to-body extrinsic |
 | ``external`` | time / row index | a TUM or KITTI pose file from another system |
 
-``auto`` picks ``kiss-icp`` when the sequence has LiDAR, else ``bev`` with ``vo`` as the per-pair
-fallback (``cfg.vo_fallback``). Heavy imports (kiss_icp) happen inside the factories.
+``auto`` picks ``kiss-icp`` when the sequence has LiDAR, else the camera chain: ``cfg.camera_primary``
+(``vo`` by default: on the simulator's set-like sequences its per-pair errors were about half of
+bev's, see benchmarks/bench_odometry.py) with the other as the per-pair fallback
+(``cfg.vo_fallback``; False: the primary alone). Heavy imports (kiss_icp) happen inside the factories.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def _vo(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig, T_bl: np.ndarr
 def _kiss(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig, T_bl: np.ndarray | None) -> OdometrySource:
     from frontend.odometry.lidar import KissIcpOdometry
 
-    return KissIcpOdometry(cfg, T_bl)
+    return KissIcpOdometry(cfg, T_bl, None if camera is None else camera.height_m)
 
 
 def _external(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig,
@@ -124,8 +126,9 @@ def make_odometry(cfg: OdometryConfig, camera: CameraMount, *, ipm_cfg: IpmConfi
     if name == "auto":
         if has_lidar:
             return ODOMETRY["kiss-icp"](cfg, camera, ipm, T_body_from_lidar)
-        bev = ODOMETRY["bev"](cfg, camera, ipm, T_body_from_lidar)
-        return FallbackOdometry(bev, ODOMETRY["vo"](cfg, camera, ipm, None)) if cfg.vo_fallback else bev
+        first, second = ("vo", "bev") if cfg.camera_primary == "vo" else ("bev", "vo")
+        primary = ODOMETRY[first](cfg, camera, ipm, None)
+        return FallbackOdometry(primary, ODOMETRY[second](cfg, camera, ipm, None)) if cfg.vo_fallback else primary
     if name not in ODOMETRY:
         raise ValueError(f"unknown odometry source {name!r}; supported: {', '.join(sorted(ODOMETRY))}, auto, none")
     return ODOMETRY[name](cfg, camera, ipm, T_body_from_lidar)

@@ -5,6 +5,15 @@ motion between two scans in the LiDAR frame is ``inv(P_i) @ P_j``; in the body f
 ``T_body_from_lidar @ inv(P_i) @ P_j @ inv(T_body_from_lidar)`` (the extrinsic from sequence.yaml's
 ``lidar.T_body_from_lidar``), reduced to (dx, dy, dyaw) with :func:`planar_from_T`.
 
+Ground removal (``lidar_ground_clearance_m``, default 0.3 m; None: off): points less than that
+above the ground plane (body z < -camera height + clearance; the body origin is the camera's optical
+centre) are dropped before KISS-ICP. On flat ground a spinning LiDAR's ground returns form rings
+fixed to the sensor; point-to-point ICP holds on to them and under-estimates the motion along the
+road (measured on the simulator's ``lidar`` preset: -2.4 % along-track scale and 2.2 % drift with
+the ground, 0.4 % and 0.35 % without). Planar odometry needs only x, y and yaw, which the walls,
+cars and trees constrain. It needs the camera height (``ground_height_m``); without it nothing is
+removed.
+
 Covariance model (KISS-ICP gives none): the floor of OdometryConfig (sigma of dx, dy =
 ``max(min_sigma_m, sigma_frac * step)``, sigma of dyaw = ``sigma_yaw_deg + sigma_yaw_deg_per_m * step``),
 plus an ICP term: KISS-ICP's adaptive threshold ``tau`` (its running estimate of how far the
@@ -48,7 +57,8 @@ class KissIcpOdometry:
 
     name = "kiss-icp"
 
-    def __init__(self, cfg: OdometryConfig, T_body_from_lidar: np.ndarray | None = None) -> None:
+    def __init__(self, cfg: OdometryConfig, T_body_from_lidar: np.ndarray | None = None,
+                 ground_height_m: float | None = None) -> None:
         from kiss_icp.kiss_icp import KissICP
 
         self.cfg = cfg
@@ -57,6 +67,7 @@ class KissIcpOdometry:
         if self.T_bl.shape != (4, 4):
             raise ValueError(f"T_body_from_lidar must be 4x4, got {self.T_bl.shape}")
         self.T_lb = np.linalg.inv(self.T_bl)
+        self.ground_height_m = ground_height_m
         self.kc = kiss_config(cfg)
         self.reset()
 
@@ -69,9 +80,14 @@ class KissIcpOdometry:
         """Feed one scan (N, >=3) to KISS-ICP; returns its pose T_lidar0_from_lidar (4x4) and the
         number of points it registered."""
         pts = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
+        keep = None
+        if self.cfg.lidar_ground_clearance_m is not None and self.ground_height_m is not None:
+            z_body = pts @ self.T_bl[2, :3] + self.T_bl[2, 3]
+            keep = z_body > -self.ground_height_m + self.cfg.lidar_ground_clearance_m
+            pts = np.ascontiguousarray(pts[keep])
         times = np.array([])
         if self.cfg.deskew and points.shape[1] >= 5:
-            times = np.ascontiguousarray(points[:, 4], dtype=np.float64)
+            times = np.ascontiguousarray(points[:, 4] if keep is None else points[keep, 4], dtype=np.float64)
             if np.ptp(times) <= 0:  # constant times abort KISS-ICP's deskew (SIGABRT)
                 times = np.array([])
         _, source = self.icp.register_frame(pts, times)

@@ -176,7 +176,8 @@ class OdometryConfig(Section):
     """Relative motion between frames (frontend.odometry.ODOMETRY). ``source``: ``bev`` (rigid fit of
     consecutive metric BEVs), ``vo`` (monocular essential matrix, scale from the camera height),
     ``kiss-icp`` (LiDAR), ``external`` (a TUM/KITTI pose file at ``external_path``), ``auto``
-    (kiss-icp where the sequence has LiDAR, else bev with vo as fallback per pair) or ``none``.
+    (kiss-icp where the sequence has LiDAR, else ``camera_primary`` with the other camera source as
+    the per-pair fallback) or ``none``.
 
     Covariance floor of every source, added to the fit's own covariance: sigma of dx, dy is
     ``max(min_sigma_m, sigma_frac * step_m)``; sigma of dyaw is ``sigma_yaw_deg``, plus
@@ -207,12 +208,14 @@ class OdometryConfig(Section):
     bev_refine_min_ecc: float = Field(0.93, ge=-1, le=1)
     vo_ransac_px: float = Field(1.0, gt=0)
     vo_max_ground_m: float = Field(30.0, gt=0)
-    vo_fallback: bool = True
+    vo_fallback: bool = True  # auto: the other camera source registers the pairs the primary cannot
+    camera_primary: Literal["vo", "bev"] = "vo"
     # --- kiss-icp ---
     deskew: bool = False
     threads: int = Field(2, ge=1)
     max_icp_iterations: int = Field(500, ge=1)
     min_points: int = Field(200, ge=10)
+    lidar_ground_clearance_m: float | None = Field(0.3, ge=0)
     # --- external trajectories ---
     external_format: Literal["auto", "tum", "kitti"] = "auto"
     external_frame: Literal["body", "camera"] = "body"

@@ -37,7 +37,9 @@ def test_velodyne_pair_recovers_reference(shared_data):
 def test_kitti_five_scans_match_kiss_icp_reference(shared_data):
     d = shared_data / "kitti_velodyne_5frames"
     ref = np.loadtxt(d / "kiss_icp_1.3.0_reference_poses_kitti.txt").reshape(-1, 3, 4)
-    odo = KissIcpOdometry(OdometryConfig(max_range_m=100.0, min_range_m=0.0, voxel_size_m=1.0))
+    # KISS-ICP's own default configuration, as the reference was computed (no ground removal)
+    cfg = OdometryConfig(max_range_m=100.0, min_range_m=0.0, voxel_size_m=1.0, lidar_ground_clearance_m=None)
+    odo = KissIcpOdometry(cfg, None, ground_height_m=1.73)
     results = []
     for k, f in enumerate(sorted(d.glob("*.bin"))):
         r = odo.push(OdometryFrame(k, 0.1 * k, scan=read_kitti_bin(f)))
@@ -137,3 +139,42 @@ def test_pcd_truncated_and_compressed_are_refused(tmp_path):
     (tmp_path / "c.pcd").write_bytes(_pcd_header(1, "binary_compressed").encode() + b"\0" * 16)
     with pytest.raises(InputError, match="binary_compressed"):
         read_pcd(tmp_path / "c.pcd")
+
+
+def test_auto_picks_kiss_icp_with_the_sequence_extrinsic():
+    from types import SimpleNamespace
+
+    from frontend.odometry import make_odometry
+
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, 1.2]
+    odo = make_odometry(OdometryConfig(source="auto"), None, lidar=SimpleNamespace(T_body_from_lidar=T),
+                        has_lidar=True)
+    assert isinstance(odo, KissIcpOdometry) and np.array_equal(odo.T_bl, T)
+
+
+def test_ground_removal_stops_sensor_fixed_rings_from_holding_the_motion_back():
+    """On flat ground the rings of a spinning LiDAR move with the sensor: ICP sticks to them."""
+    rng = np.random.default_rng(8)
+    walls = _scene(rng)
+    walls = walls[walls[:, 2] > 0.5]
+    el = np.deg2rad(np.linspace(-25, -2, 16))
+    az = np.linspace(-np.pi, np.pi, 900, endpoint=False)
+    A, E = np.meshgrid(az, el)
+    r = 1.7 / np.tan(-E)
+    keep_r = r < 50
+    rings = np.column_stack([(r * np.cos(A))[keep_r], (r * np.sin(A))[keep_r], np.full(keep_r.sum(), -1.7)])
+    errs = {}
+    for clearance in (None, 0.3):
+        odo = KissIcpOdometry(OdometryConfig(max_range_m=60.0, lidar_ground_clearance_m=clearance), None,
+                              ground_height_m=1.7)
+        e = []
+        for k in range(10):
+            local = walls - [0.8 * k, 0.0, 1.7]
+            scan = np.concatenate([local, rings]) + rng.normal(0, 0.01, (len(local) + len(rings), 3))
+            res = odo.push(OdometryFrame(k, 0.1 * k, scan=scan))
+            if res is not None:
+                e.append(res.delta.dx - 0.8)
+        errs[clearance] = np.abs(e)
+    assert errs[0.3].max() < 0.03
+    assert errs[None].mean() > 2 * errs[0.3].mean()
