@@ -28,6 +28,7 @@ import gtsam
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from backend import factors as fx
 from backend.batch import check_frames, initial_poses
 from backend.graph import gps_white_sigma
 from backend.online import BOOTSTRAP_MAX_FRAMES, BOOTSTRAP_PATH_M
@@ -208,8 +209,12 @@ class EkfFilter:
             if odometry is not None:
                 rel_cov = (gtsam.Pose2(odometry.dx, odometry.dy, odometry.dyaw), np.asarray(odometry.cov))
             else:
-                sm, sy = self.cfg.no_odometry_sigma_m, math.radians(self.cfg.no_odometry_sigma_yaw_deg)
-                rel_cov = (gtsam.Pose2(), np.diag([sm**2, sm**2, sy**2]))
+                rel_cov = (
+                    gtsam.Pose2(),
+                    fx.motion_prior_cov(
+                        self.cfg.no_odometry_sigma_m, math.radians(self.cfg.no_odometry_sigma_yaw_deg)
+                    ),
+                )
             assert self._last_t is not None
             self._predict(rel_cov[0], rel_cov[1], t - self._last_t)
         kf = self.kf

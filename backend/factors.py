@@ -46,6 +46,8 @@ FREE_POSITION_SIGMA_M = 1e4
 FIRST_POSITION_SIGMA_M = 100.0
 
 KERNELS = ("gaussian", "huber", "cauchy")
+#: added to a sub-interval's Pose2 covariance (order x, y, theta; m^2, m^2, rad^2) to keep it positive definite
+POSE2_COV_FLOOR = np.diag([1e-3**2, 1e-3**2, 1e-4**2])
 
 
 def frame_key(i: int) -> int:

@@ -41,8 +41,6 @@ from fusion.core.config import BackendConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, GpsFix, OdometryDelta
 
-_SUB_COV_FLOOR = np.diag([1e-6, 1e-6, 1e-8])  # keeps a tiny sub-interval's covariance positive definite
-
 
 @dataclass
 class BetweenSpec:
@@ -305,7 +303,7 @@ class GraphBuilder:
             self._n_gps_nodes += 1
             node_guess = self.guess[base].compose(sub)
             self._add_value(key, node_guess)
-            self._add_spec(BetweenSpec(fx.frame_key(base), key, sub, share * rel_cov[1] + _SUB_COV_FLOOR))
+            self._add_spec(BetweenSpec(fx.frame_key(base), key, sub, share * rel_cov[1] + fx.POSE2_COV_FLOOR))
         else:
             self.n_gps_skipped += 1
             return False

@@ -185,7 +185,12 @@ class OnlineSmoother:
         """Current (smoothed, given all received) estimate of a frame still in the solver."""
         if self.builder is None or int(frame) not in self.builder.index_of:
             raise SkyfixError(f"frame {frame} has not been added")
-        return self.estimate_index(self.builder.index_of[int(frame)])
+        i = self.builder.index_of[int(frame)]
+        if self._is_lag_expired(i):
+            raise SkyfixError(
+                f"frame {frame} left the fixed-lag window (online.lag_s = {self.online.lag_s} s)"
+            )
+        return self.estimate_index(i)
 
     # -- internals -----------------------------------------------------------------------------------
 

@@ -136,3 +136,26 @@ def test_odometry_of_another_frame_pair_is_not_applied(cls):
     assert m.n_odometry_unmatched == 1
     with pytest.raises(InputError, match="'t'"):
         m.add_frame(99999, float(s.frame_t[-1]), None)
+
+
+def test_smoothed_estimate_of_a_past_frame_and_the_lag_window():
+    s = _setlike(41, 60)
+    chain = {o.frame_j: o for o in s.odometry}
+    full, lagged = OnlineSmoother(BackendConfig()), OnlineSmoother(BackendConfig(), OnlineConfig(lag_s=5.0))
+    filtered = []
+    for m in (full, lagged):
+        gi = 0
+        for i in range(len(s.frame_ids)):
+            while gi < len(s.gps) and s.gps[gi].t <= s.frame_t[i]:
+                m.add_gps(s.gps[gi])
+                gi += 1
+            for f in s.fixes:
+                if f.frame == s.frame_ids[i]:
+                    m.add_fix(f)
+            e = m.add_frame(int(s.frame_ids[i]), float(s.frame_t[i]), chain.get(int(s.frame_ids[i])))
+            if m is full and i == 10:
+                filtered.append(e)
+    smoothed = full.estimate(int(s.frame_ids[10]))  # later measurements shrink a past frame's sigma
+    assert np.trace(smoothed.cov[:2, :2]) < np.trace(filtered[0].cov[:2, :2])
+    with pytest.raises(SkyfixError, match="lag"):
+        lagged.estimate(int(s.frame_ids[10]))
