@@ -161,7 +161,7 @@ class RegistrationConfig(Section):
     min_inlier_ratio: float = Field(0.25, ge=0, le=1)
     max_scale_dev: float = Field(0.15, ge=0)
     max_prior_sigma: float = Field(4.0, gt=0)
-    min_sigma_m: float = Field(0.05, gt=0)
+    min_sigma_m: float = Field(0.10, gt=0)  # set-like: median fix error 0.13 m (Rayleigh sigma ~0.11 m)
     min_matches: int = Field(8, ge=2)
     max_iters: int = Field(5000, ge=10)
     confidence: float = Field(0.999, gt=0, lt=1)
