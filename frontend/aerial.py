@@ -21,6 +21,7 @@ Policies (``AerialConfig.policy``):
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -87,14 +88,14 @@ class AerialWindow:
     """A window of the orthophoto in the BEV's layout: up (-v) is ``heading_rad``.
 
     ``image``: HxW[x3] uint8; ``gray``: HxW float32; ``grad``: HxWx2 float32 (d/du, d/dv in window
-    pixels); ``valid``: HxW bool; ``georef``: window pixel -> map (m); ``prior_px``: the prior position
+    pixels), each warped from ``base`` on first access unless given (``image_``, ``gray_``, ``grad_``); ``valid``: HxW bool; ``georef``: window pixel -> map (m); ``prior_px``: the prior position
     (u, v); ``base_from_window``: 2x3, window pixel -> pixel of ``base``; ``heading_sweep_rad``: the
     half-range of heading error (rad) that a matcher should search; ``heading_sigma_rad`` and
     ``prior_cov_px`` (2x2, window px^2) the prior's uncertainty, for matchers that weigh modes by it."""
 
-    image: np.ndarray
-    gray: np.ndarray
-    grad: np.ndarray
+    image_: np.ndarray | None
+    gray_: np.ndarray | None
+    grad_: np.ndarray | None
     valid: np.ndarray
     georef: RasterGeoref
     heading_rad: float
@@ -104,6 +105,42 @@ class AerialWindow:
     heading_sweep_rad: float = 0.0
     heading_sigma_rad: float = 0.0
     prior_cov_px: np.ndarray | None = None
+
+    # image, gray and grad are warped from the base on first use (a matcher needs one or none of them)
+    @cached_property
+    def image(self) -> np.ndarray:
+        return self.image_ if self.image_ is not None else self._warp(self._base().image)
+
+    @cached_property
+    def gray(self) -> np.ndarray:
+        if self.gray_ is not None:
+            return self.gray_
+        return self._warp(self._base().gray) if self.image_ is None else _gray_f32(self.image_)
+
+    @cached_property
+    def grad(self) -> np.ndarray:
+        if self.grad_ is not None:
+            return self.grad_
+        if self.base is None:
+            return gradients(self.gray)
+        gb = self._warp(self.base.grad)
+        # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px)
+        L = np.asarray(self.base_from_window)[:, :2]
+        out = np.empty_like(gb)
+        out[..., 0] = L[0, 0] * gb[..., 0] + L[1, 0] * gb[..., 1]
+        out[..., 1] = L[0, 1] * gb[..., 0] + L[1, 1] * gb[..., 1]
+        return out
+
+    def _base(self) -> AerialBase:
+        if self.base is None:
+            raise ValueError("AerialWindow without a base needs its image, gray and grad given")
+        return self.base
+
+    def _warp(self, src: np.ndarray) -> np.ndarray:
+        h, w = self.valid.shape
+        return cv2.warpAffine(src, np.asarray(self.base_from_window, dtype=np.float64), (w, h),
+                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=0)
 
     @property
     def gsd_m(self) -> float:
@@ -174,19 +211,12 @@ class AerialWindower:
             return None
         M = np.linalg.inv(self.base.georef.matrix) @ georef.matrix  # window px -> base px
         A = M[:2].astype(np.float64)
-        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         b = self.base
-        image = cv2.warpAffine(b.image, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        gray = cv2.warpAffine(b.gray, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        gb = cv2.warpAffine(b.grad, A, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px)
-        L = A[:, :2]
-        grad = np.dstack([L[0, 0] * gb[..., 0] + L[1, 0] * gb[..., 1], L[0, 1] * gb[..., 0] + L[1, 1] * gb[..., 1]])
         vu8 = b.valid_u8 if b.valid_u8 is not None else b.valid.astype(np.uint8)
         valid = cv2.warpAffine(vu8, A, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
         prior_px = georef.px_from_map(np.asarray(prior_xy, dtype=np.float64)[None])[0]
-        return AerialWindow(image, gray, grad.astype(np.float32), valid, georef, float(heading_rad),
+        return AerialWindow(None, None, None, valid, georef, float(heading_rad),
                             (float(prior_px[0]), float(prior_px[1])), A, b, float(heading_sweep_rad))
 
     def _overlaps(self, georef: RasterGeoref) -> bool:

@@ -91,9 +91,10 @@ class FrameLocalizer:
             return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg)
 
         # gate: attitude and the prior on the orthophoto
+        # the roll gate is the calibration's (its Attitude.status); a fixed mount is gated here on its roll
         pitch, roll, att_status = self._angles(attitude)
         max_roll = np.deg2rad(self.cfg.calibration.max_abs_roll_deg)
-        if att_status == "roll-gate" or abs(roll) > max_roll:
+        if att_status == "roll-gate" or (attitude is None and abs(roll) > max_roll):
             tm["gate"] = (time.perf_counter() - t0) * 1e3
             return done("roll-gate")
         if att_status != "ok" or not (np.isfinite(pitch) and np.isfinite(roll)):

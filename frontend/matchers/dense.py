@@ -173,7 +173,7 @@ class DenseMatcher:
         Tm = vb.astype(np.uint8)
         cam0 = cam0 - [x0, y0]
         W0 = np.hstack([R, (cam0 - R @ o)[:, None]]).astype(np.float32)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(self.cfg.dense_ecc_iters), 1e-6)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(self.cfg.dense_ecc_iters), 1e-4)
         try:
             _, Wm = cv2.findTransformECCWithMask(T, Iw, Tm, Im, W0, cv2.MOTION_EUCLIDEAN, crit, 5)
         except cv2.error:

@@ -44,10 +44,15 @@ def test_roll_gate_and_no_aerial(setup) -> None:  # noqa: ANN001
     xy, yaw = w.path_xy[300], float(w.path_yaw[300])
     img = render_camera(w, cam, *xy, yaw, np.deg2rad(12.0), 0.0)
 
-    class Att:
-        pitch_rad, roll_rad, status = np.deg2rad(12.0), np.deg2rad(6.0), "ok"
+    class Att:  # the calibration's verdict
+        pitch_rad, roll_rad, status = np.deg2rad(12.0), np.deg2rad(6.0), "roll-gate"
 
     r = loc.localize(1, 0.0, img, xy, np.eye(2) * 9.0, yaw, 0.1, attitude=Att())
     assert r.status == "roll-gate" and r.fix is None
+    from fusion.core.camera import CameraMount
+
+    tilted = CameraMount(cam.intrinsics, cam.height_m, 12.0, 6.0)  # a fixed mount beyond max_abs_roll_deg
+    r = FrameLocalizer(loc.cfg, tilted, w.ortho).localize(1, 0.0, img, xy, np.eye(2) * 9.0, yaw, 0.1)
+    assert r.status == "roll-gate"
     r = loc.localize(1, 0.0, img, xy + [1000.0, 0.0], np.eye(2) * 9.0, yaw, 0.1)
     assert r.status == "no-aerial" and r.fix is None
