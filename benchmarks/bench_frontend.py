@@ -154,7 +154,7 @@ def main() -> None:
         print(f"\n[{m}] {len(seqs)} sequences ({args.preset}, attitude {args.attitude}), {res['frames']} frames")
         print(f"  fix rate {100 * res['fix_rate']:.1f} % ({res['fixes']} fixes); error median {res['median_m']:.3f} m, "
               f"p95 {res['p95_m']:.3f} m, > 3 m: {100 * res['over3m']:.1f} % of fixes; "
-              f"median NEES {res["nees_median"]:.2f} (1.39 expected for a consistent 2-D covariance)")
+              f"median NEES {res['nees_median']:.2f} (1.39 expected for a consistent 2-D covariance)")
         print(f"  statuses: {st}")
         print(f"  per stage (median): {stages}; mean {res['ms_per_frame']:.1f} ms per frame = "
               f"{1e3 / res['ms_per_frame']:.1f} frames per second (localizer only, image already decoded)")
