@@ -61,8 +61,8 @@ def _overrides(name: str, extra: dict) -> dict:
 
 def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int = 1, extra: dict | None = None,
         verbose: bool = False) -> dict:
-    from fusion.sim import load_truth
     from frontend.localize import FrameLocalizer
+    from fusion.sim import load_truth
 
     cfg = load_config(overrides=_overrides(matcher, extra or {}))
     errs, statuses, stage_ms, total_ms = [], {}, {}, []
