@@ -50,10 +50,11 @@ class CalibrationConfig(Section):
 
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
-    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.12 the
-    median |error| / sigma of ``horizon`` on sim set-like (seeds 1-3, 40 frames each) is 0.72 for pitch
-    and 0.56 for roll (0.67 when calibrated), the tails heavier than Gaussian (76-85 % of the frames
-    within 2 sigma)."""
+    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.1 the
+    median |error| / sigma of ``horizon`` (smoothed) on sim set-like (seeds 1-3, 40 frames each) is 0.69
+    for pitch and 0.54 for roll (0.67 when calibrated), the tails heavier than Gaussian (84 % and 90 %
+    of the frames within 2 sigma). ``inlier_deg`` 0.5 was chosen on the same frames (1.0 and 1.5 gave
+    larger errors; seeds 4-6 are the hold-out of bench_calibration)."""
 
     method: Literal["fixed", "horizon", "ground-flow", "fused", "auto"] = "auto"
     pitch_deg: float | None = None
@@ -65,9 +66,9 @@ class CalibrationConfig(Section):
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)
     max_width_px: int = Field(960, ge=64)
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
-    inlier_deg: float = Field(1.0, gt=0, le=10)
+    inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
-    min_sigma_deg: float = Field(0.12, gt=0)
+    min_sigma_deg: float = Field(0.1, gt=0)
     road_directions: int = Field(2, ge=1, le=4)
     prior_window_deg: float = Field(6.0, gt=0)
     smooth: bool = True
