@@ -103,3 +103,52 @@ def test_sift_recovers_a_shift_on_same_modality(world) -> None:  # noqa: ANN001
     p = reg.A_window_from_bev @ np.array([*bev.origin_px, 1.0])
     assert np.linalg.norm(p[:2] - cam) < 0.5
     assert "sift:keypoints" in win.base.cache  # the orthophoto's keypoints were cached on the base
+
+
+def _dashed_road(h: int = 700, w: int = 400, seed: int = 0) -> np.ndarray:
+    """A straight road along v: continuous edge lines and centre dashes of period 9 m (3 m on), 0.1 m/px."""
+    img = np.full((h, w), 70, np.float32)
+    img[:, 120:124] = img[:, 276:280] = 220  # edge lines
+    for v0 in range(0, h, 90):
+        img[v0:v0 + 30, 198:202] = 220  # dashes
+    rng = np.random.default_rng(seed)
+    return np.clip(cv2.GaussianBlur(img + rng.normal(0, 6, img.shape).astype(np.float32), (0, 0), 1.0), 0, 255)
+
+
+def _road_pair(use_prior_at: np.ndarray | None):  # noqa: ANN202
+    from frontend.aerial import AerialWindow
+    from fusion.core.raster import RasterGeoref
+
+    gray = _dashed_road()
+    g = RasterGeoref.centred(0.0, 0.0, 0.1, gray.shape[1], gray.shape[0])
+    cam = np.array([199.5, 499.5])  # the true camera point in the window
+    win = AerialWindow(gray.astype(np.uint8), gray, gradients(gray), np.ones(gray.shape, bool), g, np.pi / 2,
+                       tuple(use_prior_at if use_prior_at is not None else cam), np.eye(2, 3),
+                       heading_sweep_rad=np.deg2rad(2.0), heading_sigma_rad=np.deg2rad(1.0),
+                       prior_cov_px=np.eye(2) * 30.0**2 if use_prior_at is not None else None)
+    o = np.array([99.5, 219.5])
+    tl = np.array([100, 280])  # the BEV's top-left pixel in the window: the camera point is tl + o
+    other = _dashed_road(seed=1)  # the same markings, another noise: a second view
+    crop = other[tl[1]:tl[1] + 200, tl[0]:tl[0] + 200]
+    valid = np.ones((200, 200), bool)
+    return Bev(crop.astype(np.uint8), valid, 0.1, (float(o[0]), float(o[1]))), win, tl + o
+
+
+def test_dense_dash_aliasing_is_flagged_and_elongated() -> None:
+    """Repeated dashes alias every 9 m along the road: without a prior the other modes carry most of the
+    posterior mass, and the covariance is long along the road (v) and short across it (u)."""
+    bev, win, cam = _road_pair(None)
+    a = DenseMatcher(MatcherConfig(name="dense", dense_use_prior=False)).match(bev, win)
+    assert a.alias_prob > 0.3
+    cov = np.asarray(a.cov_camera_px)
+    assert np.sqrt(cov[1, 1]) > 5 * np.sqrt(cov[0, 0])
+    reg = Registrar(RegistrationConfig()).register(a, bev, win, np.zeros(2), np.eye(2) * 100)
+    assert reg.status == "weak-peak"
+
+
+def test_dense_prior_resolves_the_alias() -> None:
+    """With the prior at the truth (3 m sigma), the 9 m aliases are 3 sigma away: one mode wins."""
+    bev, win, cam = _road_pair(np.array([199.5, 499.5]) + [0.0, 12.0])  # prior 1.2 m off along the road
+    a = DenseMatcher(MatcherConfig(name="dense")).match(bev, win)
+    assert a.alias_prob < 0.1
+    assert np.linalg.norm(np.array(a.camera_window_px) - cam) < 0.5
