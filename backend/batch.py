@@ -13,7 +13,7 @@ Stages (each starts from the previous solution):
    own covariance) and have another such fix within ``fix_support_s`` enter Gaussian, the others
    are dropped (a lone fitted fix is more likely a wrong one the non-convex stage settled on); only
    where there are fewer than 3 fixes in all, a lone one is kept if it lies within 2 sigma (its own and
-   the GPS's) of the solution without fixes; LM once more, and the marginal covariances
+   the GPS's) of the solution without fixes; one Gauss-Newton step (LM if it moved far), and the marginal covariances
    come from this graph, so they are not inflated by the down-weighting of good fixes.
 
 Initial values: odometry dead reckoning per connected stretch, placed and rotated onto the GPS (interpolated
@@ -103,6 +103,44 @@ def _procrustes(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.
     return th, qc - R @ pc
 
 
+def _gps_anchors(
+    t: np.ndarray, gps: list[GpsFix], origin: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GPS at the frame times (local m): interpolated across gaps <= 3 s, else the fixes within 0.5 s.
+    Returns (frame index (K,), xy (K, 2), sigma (K,))."""
+    if not gps:
+        return np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
+    gt = np.array([g.t for g in gps])
+    order = np.argsort(gt, kind="stable")
+    gt = gt[order]
+    gz = np.array([[gps[i].x - origin[0], gps[i].y - origin[1]] for i in order])
+    gs = np.array([gps[i].sigma_m for i in order])
+    k = np.searchsorted(gt, t)
+    lo, hi = k - 1, k
+    ok_lo, ok_hi = lo >= 0, hi < gt.size
+    lo_c, hi_c = np.clip(lo, 0, gt.size - 1), np.clip(hi, 0, gt.size - 1)
+    interp = ok_lo & ok_hi & (gt[hi_c] - gt[lo_c] <= 3.0)
+    idx, xy, sg = [], [], []
+    fi = np.flatnonzero(interp)
+    a = (t[fi] - gt[lo_c[fi]]) / np.maximum(gt[hi_c[fi]] - gt[lo_c[fi]], 1e-9)
+    idx.append(fi)
+    xy.append((1 - a)[:, None] * gz[lo_c[fi]] + a[:, None] * gz[hi_c[fi]])
+    sg.append(np.maximum(gs[lo_c[fi]], gs[hi_c[fi]]))
+    for ok, j in ((ok_lo, lo_c), (ok_hi, hi_c)):
+        near = np.flatnonzero(~interp & ok & (np.abs(gt[j] - t) <= 0.5))
+        idx.append(near)
+        xy.append(gz[j[near]])
+        sg.append(gs[j[near]])
+    return np.concatenate(idx), np.concatenate(xy), np.concatenate(sg)
+
+
+def _rigid(th: float, tr: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c, s = math.cos(th), math.sin(th)
+    return np.column_stack(
+        [c * xy[:, 0] - s * xy[:, 1] + tr[0], s * xy[:, 0] + c * xy[:, 1] + tr[1]]
+    ), yaw + th
+
+
 def initial_poses(
     ids: np.ndarray,
     t: np.ndarray,
@@ -115,112 +153,100 @@ def initial_poses(
     """Initial Pose2 per frame (local frame = world - origin): dead reckoning per connected stretch, fitted
     onto the absolute data (module docstring)."""
     n = len(ids)
-    # absolute anchors per frame: GPS interpolated in time (only across gaps <= 3 s) and visual fixes
-    anchor_xy: list[list[np.ndarray]] = [[] for _ in range(n)]
-    anchor_s: list[list[float]] = [[] for _ in range(n)]
-    if gps:
-        gt = np.array([g.t for g in gps])
-        order = np.argsort(gt, kind="stable")
-        gt = gt[order]
-        gz = np.array([[gps[i].x - origin[0], gps[i].y - origin[1]] for i in order])
-        gs = np.array([gps[i].sigma_m for i in order])
-        k = np.searchsorted(gt, t)
-        for i in range(n):
-            lo, hi = k[i] - 1, k[i]
-            if 0 <= lo and hi < gt.size and gt[hi] - gt[lo] <= 3.0:
-                a = (t[i] - gt[lo]) / max(gt[hi] - gt[lo], 1e-9)
-                anchor_xy[i].append((1 - a) * gz[lo] + a * gz[hi])
-                anchor_s[i].append(float(max(gs[lo], gs[hi])))
-            else:
-                for j in (lo, hi):
-                    if 0 <= j < gt.size and abs(gt[j] - t[i]) <= 0.5:
-                        anchor_xy[i].append(gz[j])
-                        anchor_s[i].append(float(gs[j]))
+    # absolute anchors at frames: GPS and visual fixes
+    a_i, a_xy, a_s = _gps_anchors(t, gps, origin)
     index = {int(f): i for i, f in enumerate(ids)}
-    for f in fixes:
-        fi = index.get(int(f.frame))
-        if fi is not None:
-            anchor_xy[fi].append(np.array([f.x - origin[0], f.y - origin[1]]))
-            anchor_s[fi].append(float(np.sqrt(max(np.linalg.eigvalsh(f.cov).max(), 1e-6))))
-    # dead reckoning per stretch
-    # (fitted in chunks of at most INIT_CHUNK_S: over a long stretch the dead reckoning drifts, and one
-    # rigid fit of all of it leaves LM more iterations; the dead reckoning itself runs on across chunks)
-    stretches: list[list[int]] = []
-    continued: list[bool] = []  # does the chunk continue the previous one's dead reckoning?
-    dr: list[gtsam.Pose2] = []
-    for i in range(n):
-        o = chain[i]
-        if i == 0 or o is None:
-            stretches.append([i])
-            continued.append(False)
-            dr.append(gtsam.Pose2())
-        else:
-            if t[i] - t[stretches[-1][0]] > INIT_CHUNK_S:
-                stretches.append([])
-                continued.append(True)
-            stretches[-1].append(i)
-            dr.append(dr[-1].compose(fx.odometry_pose(o)))
-    out: list[gtsam.Pose2 | None] = [None] * n
-    placed: list[tuple[float, np.ndarray] | None] = []
-    for si, idx in enumerate(stretches):
-        p, q, s = [], [], []
-        for i in idx:
-            for a, sg in zip(anchor_xy[i], anchor_s[i], strict=True):
-                p.append([dr[i].x(), dr[i].y()])
-                q.append(a)
-                s.append(sg)
-        if not p:
-            placed.append(None)
+    f_rows = [
+        (
+            index[int(f.frame)],
+            f.x - origin[0],
+            f.y - origin[1],
+            math.sqrt(max(float(np.linalg.eigvalsh(f.cov).max()), 1e-6)),
+        )
+        for f in fixes
+        if int(f.frame) in index
+    ]
+    if f_rows:
+        fr = np.array(f_rows)
+        a_i = np.concatenate([a_i, fr[:, 0].astype(int)])
+        a_xy = np.concatenate([a_xy, fr[:, 1:3]])
+        a_s = np.concatenate([a_s, fr[:, 3]])
+    # dead reckoning, restarted where odometry is missing (vectorised x_i = x_{i-1} (+) odometry_i)
+    brk = np.array([i == 0 or chain[i] is None for i in range(n)])
+    d = np.array([[o.dx, o.dy, o.dyaw] if o is not None else [0.0, 0.0, 0.0] for o in chain]).reshape(n, 3)
+    d[brk] = 0.0
+    start = np.maximum.accumulate(np.where(brk, np.arange(n), 0))  # first frame of each frame's stretch
+    yc = np.cumsum(d[:, 2])
+    dr_yaw = yc - yc[start]
+    yprev = np.concatenate([[0.0], dr_yaw[:-1]])
+    inc = np.column_stack(
+        [np.cos(yprev) * d[:, 0] - np.sin(yprev) * d[:, 1], np.sin(yprev) * d[:, 0] + np.cos(yprev) * d[:, 1]]
+    )
+    pc = np.cumsum(inc, axis=0)
+    dr_xy = pc - pc[start]
+    # chunks fitted separately (at most INIT_CHUNK_S long: over a long stretch the dead reckoning drifts, and
+    # one rigid fit leaves LM more iterations); a chunk may continue the previous one's dead reckoning
+    chunk_of = np.zeros(n, dtype=int)
+    continued = [False]
+    c0 = 0
+    for i in range(1, n):
+        if brk[i] or t[i] - t[c0] > INIT_CHUNK_S:
+            continued.append(not brk[i])
+            c0 = i
+        chunk_of[i] = len(continued) - 1
+    n_chunks = len(continued)
+    bounds = np.searchsorted(chunk_of, np.arange(n_chunks + 1))
+    out_xy = np.full((n, 2), np.nan)
+    out_yaw = np.full(n, np.nan)
+    order = np.argsort(chunk_of[a_i], kind="stable")
+    a_i, a_xy, a_s = a_i[order], a_xy[order], a_s[order]
+    a_bounds = np.searchsorted(chunk_of[a_i], np.arange(n_chunks + 1))
+    for ci in range(n_chunks):
+        sl = slice(a_bounds[ci], a_bounds[ci + 1])
+        if sl.start == sl.stop:
             continue
-        P, Q, S = np.array(p), np.array(q), np.array(s)
+        P, Q, S = dr_xy[a_i[sl]], a_xy[sl], a_s[sl]
         extent = float(np.ptp(P, axis=0).max()) if len(P) > 1 else 0.0
         w0 = 1.0 / S**2
-        w = w0.copy()
         if extent > max(3.0, 0.5 * float(np.median(S))):
+            w = w0.copy()
             for _ in range(8):  # IRLS with Huber weights (k = 2 sigma) against wrong fixes and bursts
                 th, tr = _procrustes(P, Q, w)
                 R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
                 r = np.linalg.norm(P @ R.T + tr - Q, axis=1) / S
                 w = w0 * np.minimum(1.0, 2.0 / np.maximum(r, 1e-9))
-        elif continued[si]:  # too short to see a heading: follow the previous chunk's dead reckoning
-            placed.append(None)
+        elif continued[ci]:  # too short to see a heading: follow the previous chunk's dead reckoning
             continue
         else:  # too short to see a heading: keep 0, place by a robust centre
             th = 0.0
             tr = np.median(Q - P, axis=0) if len(Q) > 2 else (w0 @ (Q - P)) / w0.sum()
-        placed.append((th, tr))
-    # stretches without anchors follow their previous (or next) neighbour through the zero-motion prior
-    for si, idx in enumerate(stretches):
-        pl = placed[si]
-        if pl is None:
-            continue
-        th, tr = pl
-        c, s_ = math.cos(th), math.sin(th)
-        for i in idx:
-            x, y = dr[i].x(), dr[i].y()
-            out[i] = gtsam.Pose2(
-                c * x - s_ * y + tr[0], s_ * x + c * y + tr[1], float(wrap_angle(dr[i].theta() + th))
+        fs = slice(bounds[ci], bounds[ci + 1])
+        out_xy[fs], out_yaw[fs] = _rigid(th, tr, dr_xy[fs], dr_yaw[fs])
+    # chunks without a fit follow their neighbour: continuing its odometry, or standing still at a break
+    placed = ~np.isnan(out_yaw)
+    for forward in (True, False):
+        for ci in range(n_chunks) if forward else range(n_chunks - 1, -1, -1):
+            fs = slice(bounds[ci], bounds[ci + 1])
+            if placed[fs.start]:
+                continue
+            if forward and fs.start > 0 and placed[fs.start - 1]:
+                ref = fs.start - 1
+                at = fs.start - 1 if continued[ci] else fs.start
+            elif not forward and fs.stop < n and placed[fs.stop]:
+                ref = fs.stop
+                at = fs.stop if continued[ci + 1] else fs.stop - 1
+            else:
+                continue
+            th = float(out_yaw[ref] - dr_yaw[at])
+            c, s_ = math.cos(th), math.sin(th)
+            tr = out_xy[ref] - np.array(
+                [c * dr_xy[at, 0] - s_ * dr_xy[at, 1], s_ * dr_xy[at, 0] + c * dr_xy[at, 1]]
             )
-    for _ in range(2):  # forward then backward fill
-        rng_ = range(len(stretches)) if _ == 0 else range(len(stretches) - 1, -1, -1)
-        for si in rng_:
-            idx = stretches[si]
-            if out[idx[0]] is not None:
-                continue
-            ref = None
-            if _ == 0 and idx[0] > 0 and out[idx[0] - 1] is not None:
-                ref = out[idx[0] - 1]
-                at = idx[0] - 1 if continued[si] else idx[0]  # continue the odometry, or stand still
-            elif _ == 1 and idx[-1] + 1 < n and out[idx[-1] + 1] is not None:
-                ref = out[idx[-1] + 1]
-                at = idx[-1] + 1 if continued[si + 1] else idx[-1]
-            if ref is None:
-                continue
-            base = dr[at]  # align dr[at] onto ref (ref is the pose of frame ``at`` or of its neighbour)
-            T = ref.compose(base.inverse())
-            for i in idx:
-                out[i] = T.compose(dr[i])
-    return [o if o is not None else dr[i] for i, o in enumerate(out)]
+            out_xy[fs], out_yaw[fs] = _rigid(th, tr, dr_xy[fs], dr_yaw[fs])
+            placed[fs] = True
+    out_xy[~placed], out_yaw[~placed] = dr_xy[~placed], dr_yaw[~placed]
+    yaw_w = np.asarray(wrap_angle(out_yaw))
+    return [gtsam.Pose2(float(x), float(y), float(th)) for (x, y), th in zip(out_xy, yaw_w, strict=True)]
 
 
 @dataclass
@@ -240,6 +266,8 @@ class SolveReport:
 #: at 50k frames 1e-4 saves two iterations, 0.6 s each, for position changes below 1 mm)
 STAGE_RELATIVE_TOL = 1e-3
 FINAL_RELATIVE_TOL = 1e-4
+#: relative cost change of the refit's single Gauss-Newton step beyond which LM continues
+REFIT_GN_MAX_CHANGE = 0.05
 
 
 class BatchSmoother:
@@ -304,6 +332,20 @@ class BatchSmoother:
         res = opt.optimize()
         self.report.iterations.append(int(opt.iterations()))
         self.report.errors.append(float(graph.error(res)))
+        return res
+
+    def _refit(self, graph: gtsam.NonlinearFactorGraph, init: gtsam.Values) -> gtsam.Values:
+        """The inlier refit starts next to its optimum and the problem is nearly linear there: one Gauss-Newton
+        step (measured within 0.9 mm of the converged LM at 10k frames, one linearisation instead of two);
+        LM to convergence when that step changed the cost by more than REFIT_GN_MAX_CHANGE."""
+        p = gtsam.GaussNewtonParams()
+        p.setMaxIterations(1)
+        res = gtsam.GaussNewtonOptimizer(graph, init, p).optimize()
+        e0, e1 = graph.error(init), graph.error(res)
+        if not (e1 <= e0 and e0 - e1 <= REFIT_GN_MAX_CHANGE * e0):
+            return self._lm(graph, res, final=True)
+        self.report.iterations.append(1)
+        self.report.errors.append(float(e1))
         return res
 
     def _inlier_fraction(self, values: gtsam.Values) -> float:
@@ -371,7 +413,7 @@ class BatchSmoother:
                         out.add(slot)
             n_in = len(b.fix_slots) - len(out)
             g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
-            values = self._lm(g, values, final=True)
+            values = self._refit(g, values)
         self.report.n_fix_inliers = n_in
         self.fix_outlier_slots = out if cfg.refit_inliers and b.fix_slots else set()
         self.report.time_s["optimize"] = time.perf_counter() - tt
