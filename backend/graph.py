@@ -169,6 +169,7 @@ class GraphBuilder:
         self._new_slots: list[int] = []
         self._replaced: list[int] = []
         self._new_keys: list[int] = []
+        self._factor_cache: dict[int, tuple[str, Spec, gtsam.NonlinearFactor]] = {}
 
     # -- bookkeeping ---------------------------------------------------------------------------------
 
@@ -375,8 +376,16 @@ class GraphBuilder:
         k = self.cfg.kernel_k
         ex = exclude or set()
         for slot, spec in enumerate(self.specs):
-            if slot not in ex:
+            if slot in ex:
+                continue
+            if isinstance(spec, FixSpec):
                 g.add(spec.make(fix_kernel, gps_kernel, k))
+                continue
+            cached = self._factor_cache.get(slot)  # the other factors do not change between stages
+            if cached is None or cached[0] != gps_kernel or cached[1] is not spec:
+                cached = (gps_kernel, spec, spec.make(fix_kernel, gps_kernel, k))
+                self._factor_cache[slot] = cached
+            g.add(cached[2])
         return g
 
     def initial_values(self) -> gtsam.Values:
