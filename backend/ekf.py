@@ -15,7 +15,7 @@ update.
   rejected, those beyond ``backend.kernel_k`` down-weighted (Huber: R scaled by d/k).
 - A visual fix of the current frame: ``z = p_k``, gated by ``online.fix_gate_sigma``, Huber-weighted.
   A fix for an earlier frame cannot be applied by a filter and is counted in ``n_fixes_late``.
-- Heading bootstrap as in backend.online: until the dead-reckoned path passes BOOTSTRAP_PATH_M, the
+- Heading bootstrap as in backend.online (``bootstrap_done``): until then, the
   start heading comes from the closed-form initialiser on the history, and the filter is re-run over
   the (short) history from it.
 """
@@ -31,7 +31,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from backend import factors as fx
 from backend.batch import check_frames, initial_poses
 from backend.graph import gps_white_sigma
-from backend.online import BOOTSTRAP_MAX_FRAMES, BOOTSTRAP_PATH_M
+from backend.online import bootstrap_done
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -114,7 +114,8 @@ class EkfFilter:
             self._path_m += math.hypot(odometry.dx, odometry.dy)
         if self._bootstrapping:
             self._rerun_history()
-            if self._path_m > BOOTSTRAP_PATH_M or len(self._history) >= BOOTSTRAP_MAX_FRAMES:
+            assert self.kf is not None
+            if bootstrap_done(self._path_m, len(self._history), float(np.sqrt(self.kf.P[2, 2]))):
                 self._bootstrapping = False
                 self._history = []
         else:

@@ -9,7 +9,8 @@ with a Huber kernel in a second update. A redescending kernel is not used online
 linearisation point a correct fix can sit 20 sigma away and a Cauchy kernel would ignore it.
 
 Heading bootstrap: the first frame's heading is unknown (a weak prior around 0). Until the dead-reckoned
-path is longer than ``BOOTSTRAP_PATH_M`` (or ``BOOTSTRAP_MAX_FRAMES`` frames have passed), each frame
+path is longer than ``BOOTSTRAP_PATH_M`` (or ``BOOTSTRAP_MAX_FRAMES`` frames have passed, or the path is past
+``BOOTSTRAP_MIN_PATH_M`` with a heading sigma below ``BOOTSTRAP_HEADING_SIGMA_DEG``), each frame
 solves the whole short history with the batch smoother (backend.batch: closed-form initialisation, staged
 robust kernels, inlier refit) and restarts iSAM2 from its solution with the fixes it kept, so a wrong
 start heading or an early wrong fix cannot trap the incremental solver. Causal: only measurements
@@ -38,6 +39,18 @@ from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap
 BOOTSTRAP_PATH_M = 30.0
 #: ... or after this many frames (a stationary vehicle), so the bootstrap's cost stays bounded
 BOOTSTRAP_MAX_FRAMES = 60
+#: ... or as soon as the path passes BOOTSTRAP_MIN_PATH_M with the heading known to BOOTSTRAP_HEADING_SIGMA_DEG
+BOOTSTRAP_MIN_PATH_M = 10.0
+BOOTSTRAP_HEADING_SIGMA_DEG = 5.0
+
+
+def bootstrap_done(path_m: float, n_frames: int, yaw_sigma_rad: float) -> bool:
+    """Can the start heading be left to the incremental solver (see the module docstring)?"""
+    if path_m > BOOTSTRAP_PATH_M or n_frames >= BOOTSTRAP_MAX_FRAMES:
+        return True
+    return path_m > BOOTSTRAP_MIN_PATH_M and yaw_sigma_rad < math.radians(BOOTSTRAP_HEADING_SIGMA_DEG)
+
+
 #: extra iSAM2 updates after a fix that enters far (beyond the Huber threshold) from the estimate
 EXTRA_ITERATIONS = 3
 
@@ -123,8 +136,10 @@ class OnlineSmoother:
                 (self._all_fixes if int(f.frame) in b.index_of else keep_f).append(f)
             self._pending_fixes = keep_f
             self._rebootstrap()
-            if self._path_m > BOOTSTRAP_PATH_M or b.n_frames >= BOOTSTRAP_MAX_FRAMES:
+            est = self.estimate_index(b.n_frames - 1)
+            if bootstrap_done(self._path_m, b.n_frames, float(np.sqrt(est.cov[2, 2]))):
                 self._bootstrapping = False
+            return est
         else:
             self._update()
             self.flush_fixes()
