@@ -51,6 +51,8 @@ STATUS_OK = "ok"
 STATUS_ROLL_GATE = "roll-gate"
 STATUS_NO_LINES = "no-lines"
 STATUS_NO_VP = "no-vanishing-points"
+#: Kalman innovations beyond this many sigmas reset the smoothing to the measurement
+INNOVATION_GATE = 5.0
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,7 @@ class HorizonCalibrator:
         self.min_length_px = cfg.min_segment_frac * float(np.hypot(self.intr.width, self.intr.height))
         #: the last frame's raw (unsmoothed) fit, for diagnostics: (pitch, roll, yaw) rad and inlier counts
         self.last_fit: dict[str, object] = {}
+        self._last_n = 0  # inliers of the previous frame's fit (stale-prior guard)
 
     # --- the per-frame measurement -------------------------------------------------------------------
     def segments(self, image: np.ndarray) -> Segments:
@@ -320,13 +323,31 @@ class HorizonCalibrator:
         sr = float(max(np.sqrt(max(cov[1, 1], 0.0)), floor))
         return Attitude(float(x[0]), float(x[1]), sp, sr, STATUS_OK, self.name)
 
+    def measure_tracked(self, seg: Segments, prior: tuple[float, float] | None) -> Attitude:
+        """:meth:`measure` around ``prior``, guarded against a stale prior: when the narrowed fit fails or
+        keeps fewer than ``stale_inlier_ratio`` of the previous frame's inliers (or there is no previous
+        fit of this calibrator), the full search runs too and the fit with more inliers wins."""
+        meas = self.measure(seg, prior)
+        n = int(sum(self.last_fit.get("inliers", [0]))) if meas.status == STATUS_OK else 0  # type: ignore[arg-type]
+        if prior is not None and (meas.status != STATUS_OK or self._last_n == 0
+                                  or n < self.cfg.stale_inlier_ratio * self._last_n):
+            fit, n0 = self.last_fit, n
+            full = self.measure(seg, None)
+            n1 = int(sum(self.last_fit.get("inliers", [0]))) if full.status == STATUS_OK else 0  # type: ignore[arg-type]
+            if n1 > n0:
+                meas, n = full, n1
+            else:
+                self.last_fit = fit
+        self._last_n = n
+        return meas
+
     # --- the stage ----------------------------------------------------------------------------------
     def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
         previous frame's result, for causal smoothing."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
-        meas = self.measure(self.segments(image), prior)
+        meas = self.measure_tracked(self.segments(image), prior)
         att = meas
         if self.cfg.smooth and prev is not None and have_prev:
             att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
@@ -379,7 +400,9 @@ def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tu
 
 def _kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad: float) -> Attitude:
     """Fuse this frame's measurement with the previous estimate propagated by a random walk; a failed
-    measurement keeps the prediction (and the measurement's status)."""
+    measurement keeps the prediction (and the measurement's status). An innovation beyond
+    ``INNOVATION_GATE`` sigmas means the prediction is stale (a bump, a re-mount): the measurement is
+    taken alone."""
     var_p = prev.sigma_pitch_rad ** 2 + q_pitch_rad ** 2
     var_r = prev.sigma_roll_rad ** 2 + q_roll_rad ** 2
     if not (np.isfinite(meas.pitch_rad) and np.isfinite(meas.roll_rad)):
@@ -388,6 +411,8 @@ def _kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad:
 
     def fuse(x0: float, v0: float, x1: float, s1: float) -> tuple[float, float]:
         v1 = s1 * s1
+        if abs(x1 - x0) > INNOVATION_GATE * np.sqrt(v0 + v1):
+            return x1, s1
         k = v0 / (v0 + v1)
         return x0 + k * (x1 - x0), float(np.sqrt(v0 * v1 / (v0 + v1)))
 
@@ -588,7 +613,7 @@ class FusedCalibrator:
         """This frame's fused measurement (no smoothing, no gate)."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
-        h = self.horizon.measure(self.horizon.segments(image), prior)
+        h = self.horizon.measure_tracked(self.horizon.segments(image), prior)
         if prior is None and np.isfinite(h.pitch_rad):
             prior = (h.pitch_rad, h.roll_rad)
         g = self.flow.measure(image, prior)

@@ -46,7 +46,9 @@ class CalibrationConfig(Section):
     ``max_width_px`` are downscaled first; a segment supports a vanishing point when its direction is
     within ``inlier_deg``; up to ``road_directions`` horizontal direction pairs (roads, junctions,
     buildings at other angles) share the horizon with the vertical; with the previous frame's estimate
-    the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it.
+    the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it; when that
+    fit fails or keeps fewer than ``stale_inlier_ratio`` of the previous frame's inliers, the full
+    search runs too (a stale prior must not lock the search).
 
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
@@ -71,6 +73,7 @@ class CalibrationConfig(Section):
     min_sigma_deg: float = Field(0.1, gt=0)
     road_directions: int = Field(2, ge=1, le=4)
     prior_window_deg: float = Field(6.0, gt=0)
+    stale_inlier_ratio: float = Field(0.75, ge=0, le=1)
     smooth: bool = True
     pitch_process_deg: float = Field(0.5, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)

@@ -109,6 +109,14 @@ def test_horizon_with_prev_smooths_causally(street_frames) -> None:
     assert _horizon(smooth=False).estimate(img, prev=prev).pitch_rad == pytest.approx(raw.pitch_rad, abs=1e-12)
 
 
+def test_a_stale_prev_does_not_lock_the_estimate(street_frames) -> None:
+    p, r, img = street_frames[1]
+    for smooth in (False, True):
+        stale = Attitude(D(p + 20.0), D(r + 6.0), D(0.1), D(0.2), "ok", "horizon")
+        att = _horizon(smooth=smooth).estimate(img, prev=stale)
+        assert abs(att.pitch_deg - p) < 0.5 and abs(att.roll_deg - r) < 0.5
+
+
 def test_roll_gate() -> None:
     img = StreetRenderer(Street(seed=2)).render(INTR, HEIGHT_M, D(10.0), D(6.0), x_m=5.0, supersample=1)
     att = _horizon().estimate(img)
