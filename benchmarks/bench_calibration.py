@@ -8,7 +8,8 @@ each frame given the previous result as ``prev``. Figures per method, over all f
   an estimate (a failed frame holds the previous estimate when smoothing, else has none);
 - ``ok``: frames with status ok / frames; ``gate agreement``: frames where the roll gate's verdict
   (status roll-gate) equals the truth's (|roll| > max_abs_roll_deg);
-- ``ms/frame``: wall-clock per ``estimate`` call (this machine, 2 shared cores: other jobs may run).
+- ``ms/frame``: wall-clock per ``estimate`` call (this machine, 2 shared cores: other jobs may run), and
+  the process CPU time per call (less sensitive to other jobs; all threads summed).
 
 Then the IPM (960x540 -> the default 200x200 BEV at 0.10 m): ms to build the remap tables and ms to
 warp, for ``pinhole`` and ``report``. Run:
@@ -39,7 +40,7 @@ def run_method(roots: list[Path], method: str) -> dict[str, object]:
     from fusion.sim import load_truth
 
     cfg = CalibrationConfig(method=method)  # type: ignore[arg-type]
-    err, ms, statuses, gate_ok, n = [], [], {}, 0, 0
+    err, ms, cpu, statuses, gate_ok, n = [], [], [], {}, 0, 0
     for root in roots:
         seq = load_sequence(root)
         truth = load_truth(root)
@@ -47,9 +48,10 @@ def run_method(roots: list[Path], method: str) -> dict[str, object]:
         prev = None
         for i in range(len(seq)):
             img = seq.read_image(i)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             att = cal.estimate(img, prev=prev)
             ms.append(1000.0 * (time.perf_counter() - t0))
+            cpu.append(1000.0 * (time.process_time() - c0))
             prev = att
             statuses[att.status] = statuses.get(att.status, 0) + 1
             err.append((att.pitch_deg - np.rad2deg(truth.pitch_rad[i]), att.roll_deg - np.rad2deg(truth.roll_rad[i])))
@@ -62,7 +64,8 @@ def run_method(roots: list[Path], method: str) -> dict[str, object]:
     return {"frames": n, "with_estimate": int(f.sum()), "ok": statuses.get("ok", 0), "statuses": statuses,
             "pitch_med": float(np.median(ef[:, 0])), "pitch_p95": float(np.percentile(ef[:, 0], 95)),
             "roll_med": float(np.median(ef[:, 1])), "roll_p95": float(np.percentile(ef[:, 1], 95)),
-            "gate_agree": gate_ok / n, "ms_med": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95))}
+            "gate_agree": gate_ok / n, "ms_med": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)),
+            "cpu_ms_med": float(np.median(cpu))}
 
 
 def bench_ipm(root: Path, rec: Recorder) -> None:
@@ -121,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         rec.add(f"{m}_roll_gate_agreement", 100.0 * r["gate_agree"], "%")  # type: ignore[operator]
         rec.add(f"{m}_ms_per_frame_median", r["ms_med"], "ms")
         rec.add(f"{m}_ms_per_frame_p95", r["ms_p95"], "ms")
+        rec.add(f"{m}_cpu_ms_per_frame_median", r["cpu_ms_med"], "ms", note="process CPU time, all threads")
     bench_ipm(roots[0], rec)
     rec.finish()
     return 0
