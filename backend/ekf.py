@@ -15,9 +15,9 @@ update.
   rejected, those beyond ``backend.kernel_k`` down-weighted (Huber: R scaled by d/k).
 - A visual fix of the current frame: ``z = p_k``, gated by ``online.fix_gate_sigma``, Huber-weighted.
   A fix for an earlier frame cannot be applied by a filter and is counted in ``n_fixes_late``.
-- Heading bootstrap as in backend.online (``bootstrap_done``): until then, the
-  start heading comes from the closed-form initialiser on the history, and the filter is re-run over
-  the (short) history from it.
+- Heading bootstrap as in backend.online (``bootstrap_done``, path and frame rules only): until then,
+  the start pose comes from the batch smoother on the history so far, and the filter is re-run over the
+  (short) history from it, without the fixes the batch rejected.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from backend import factors as fx
-from backend.batch import check_frames, initial_poses
+from backend.batch import BatchSmoother, check_frames
 from backend.graph import gps_white_sigma
 from backend.online import bootstrap_done
 from fusion.core.config import BackendConfig, OnlineConfig
@@ -37,6 +37,9 @@ from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
 
 INITIAL_POSITION_SIGMA_M = 100.0
+#: the start heading comes from the batch smoother on the same history: its sigma is that batch marginal
+#: doubled (the filter re-uses those measurements), and at least this
+START_HEADING_MIN_SIGMA_DEG = 2.0
 
 
 class EkfFilter:
@@ -67,6 +70,7 @@ class EkfFilter:
         self.n_fixes_late = 0
         self.n_gps_rejected = 0
         self.n_odometry_unmatched = 0
+        self._start_yaw_sigma = math.radians(self.cfg.heading_prior_sigma_deg)
         self._frame: int | None = None
 
     # -- inputs --------------------------------------------------------------------------------------
@@ -114,8 +118,9 @@ class EkfFilter:
             self._path_m += math.hypot(odometry.dx, odometry.dy)
         if self._bootstrapping:
             self._rerun_history()
-            assert self.kf is not None
-            if bootstrap_done(self._path_m, len(self._history), float(np.sqrt(self.kf.P[2, 2]))):
+            # path and frame rules only: the EKF's own heading sigma is linearised at the (maybe wrong)
+            # heading and was measured to end the bootstrap too early (diverged on one of 10 set-like seeds)
+            if bootstrap_done(self._path_m, len(self._history), float("inf")):
                 self._bootstrapping = False
                 self._history = []
         else:
@@ -125,26 +130,53 @@ class EkfFilter:
     # -- filter --------------------------------------------------------------------------------------
 
     def _rerun_history(self) -> None:
+        """Re-run the filter over the short history from the start heading of the batch smoother on it
+        (robust: staged kernels and the inlier refit), leaving out the fixes the batch rejected."""
         assert self.origin is not None
         ids = np.array([h[0] for h in self._history])
         ts = np.array([h[1] for h in self._history])
         ids, ts = check_frames(ids, ts)
-        chain = [h[2] for h in self._history]
+        odometry = [h[2] for h in self._history if h[2] is not None]
         gps = [g for h in self._history for g in h[3]]
         fixes = [f for h in self._history for f in h[4]]
-        poses = initial_poses(ids, ts, chain, gps, fixes, self.origin, self.cfg.no_odometry_sigma_m)
+        bs = BatchSmoother(self.cfg)
+        bs.build(ids, ts, gps, fixes, odometry, origin_xy=self.origin)
+        bs.optimize(covariances=False)
+        assert bs.builder is not None and bs.result is not None
+        start = bs.result.atPose2(fx.frame_key(0))
+        yaw_var = gtsam.Marginals(bs.graph, bs.result).marginalCovariance(fx.frame_key(0))[2, 2]
+        self._start_yaw_sigma = float(
+            np.clip(
+                2.0 * np.sqrt(yaw_var),
+                math.radians(START_HEADING_MIN_SIGMA_DEG),
+                math.radians(self.cfg.heading_prior_sigma_deg),
+            )
+        )
+        rejected = {id(bs.builder.specs[s].fix) for s in bs.fix_outlier_slots}  # type: ignore[union-attr]
         self.kf = None
         self._last_t = None
-        self.n_fixes_rejected = self.n_gps_rejected = 0  # the re-run counts the whole history again
-        for h in self._history:
-            self._step(*h, start=poses[0] if self.kf is None else None)
+        self.n_fixes_rejected = len(rejected)  # the re-run counts the whole history again
+        self.n_gps_rejected = 0
+        for frame, t, odo, g, f in self._history:
+            self._step(
+                frame,
+                t,
+                odo,
+                g,
+                [x for x in f if id(x) not in rejected],
+                start=start if self.kf is None else None,
+            )
 
     def _init(self, start: gtsam.Pose2) -> None:
         kf = ExtendedKalmanFilter(dim_x=self.dim, dim_z=2)
         kf.x = np.zeros((self.dim, 1))
         kf.x[0, 0], kf.x[1, 0], kf.x[2, 0] = start.x(), start.y(), start.theta()
         sp = INITIAL_POSITION_SIGMA_M
-        diag = [sp**2, sp**2, math.radians(self.cfg.heading_prior_sigma_deg) ** 2]
+        diag = [
+            sp**2,
+            sp**2,
+            self._start_yaw_sigma**2,
+        ]
         if self.dim == 5:
             diag += [self.cfg.gps_bias_sigma_m**2] * 2
         kf.P = np.diag(diag)

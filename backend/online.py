@@ -338,9 +338,19 @@ def filter_online(
     chain, _extra = split_odometry(
         ids, odometry
     )  # odometry between non-consecutive frames is not used online
+    # the local frame's origin (a numerical shift only; the estimates do not depend on it): the first
+    # absolute measurement in time, so that a first frame before any of them is still near the origin
+    first: list[tuple[float, float, float]] = []
+    if gps:
+        g0 = min(gps, key=lambda g: g.t)
+        first = [(g0.t, g0.x, g0.y)]
+    if fixes:
+        f0 = min(fixes, key=lambda f: f.t)
+        first = sorted(first + [(f0.t, f0.x, f0.y)])
+    origin = np.array(first[0][1:]) if first else None
     factories: dict[str, Callable[[], OnlineSmoother | EkfFilter]] = {
-        "isam2": lambda: OnlineSmoother(cfg, online),
-        "ekf": lambda: EkfFilter(cfg, online),
+        "isam2": lambda: OnlineSmoother(cfg, online, origin),
+        "ekf": lambda: EkfFilter(cfg, online, origin),
     }
     if estimator not in factories:
         raise SkyfixError(f"unknown online estimator {estimator!r}; supported: {', '.join(factories)}")
