@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 import pytest
@@ -83,7 +85,13 @@ def test_odometry_beats_gps_alone_on_average():
 def test_twenty_percent_wrong_fixes_cost_at_most_twenty_percent(seq):
     clean = np.median(errors_m(seq, _run(seq)))
     bad = replace_fixes_with_wrong(seq, np.random.default_rng(99), 0.2)
-    assert np.median(errors_m(bad, _run(bad))) <= 1.2 * clean
+    wrong = np.median(errors_m(bad, _run(bad)))
+    assert wrong <= 1.2 * clean
+    # most of that growth is the loss of those fixes: against the same fixes simply left out, the wrong
+    # ones may cost at most 8 % (measured 0.96-1.06 on 10 other draws)
+    newly = bad.wrong_fix_frames - seq.wrong_fix_frames
+    dropped = replace(seq, fixes=[f for f in seq.fixes if f.frame not in newly])
+    assert wrong <= 1.08 * np.median(errors_m(dropped, _run(dropped)))
 
 
 def test_sigmas_are_honest():
