@@ -71,8 +71,9 @@ ODOMETRY: dict[str, Factory] = {"bev": _bev, "vo": _vo, "kiss-icp": _kiss, "exte
 
 
 class FallbackOdometry:
-    """``primary`` on every pair; where it fails, ``secondary.register_pair(prev, cur)`` on the same
-    pair (the secondary runs only then; this holds the previous frame). The result names its
+    """``primary`` on every pair; where it fails, or gives only a constant-speed step length
+    (source ``*-cv``), ``secondary.register_pair(prev, cur)`` on the same pair (the secondary runs
+    only then; this holds the previous frame). The result names its
     producer in ``delta.source``; when both fail, the primary's reason is returned."""
 
     def __init__(self, primary: OdometrySource, secondary) -> None:  # secondary: has register_pair
@@ -87,7 +88,8 @@ class FallbackOdometry:
     def push(self, frame: OdometryFrame) -> OdometryResult | None:
         prev, self._prev = self._prev, frame
         a = self.primary.push(frame)
-        if a is None or a.ok or prev is None:
+        weak = a is not None and a.ok and a.delta is not None and a.delta.source.endswith("-cv")
+        if a is None or (a.ok and not weak) or prev is None:
             return a
         b = self.secondary.register_pair(prev, frame)
         return b if b.ok else a

@@ -10,14 +10,16 @@ Scale: an inlier whose pixel in frame i sees the ground within ``vo_max_ground_m
 range from the ground plane (``ground_from_pixel`` with the known height, pitch and roll); its
 triangulated range at unit baseline gives a scale sample ``s_k = range_metric / range_unit``.
 The scale is the median of the samples consistent with the median (within 3 robust sigmas or
-5 %); off-ground points (walls, cars) fall out as inconsistent. Fewer than ``min_inliers // 2``
-consistent samples, or a robust spread above 25 %, is ``no-scale``.
+5 %); off-ground points (walls, cars) fall out as inconsistent. With fewer than ``vo_min_ground``
+consistent samples, or a robust spread above 25 %, the pair has no measured scale: with
+``vo_cv_scale`` the unit translation is scaled to the last measured speed (source ``vo-cv``, a
+step-length sigma of ``vo_cv_sigma_frac``), else the status is ``no-scale``.
 
 Body frame: ``R_body_from_cam(pitch, roll)`` per frame (body origin = optical centre), so the
 motion is ``t_body = R_bc_i @ (-R^T t) * s`` and ``R_bi_bj = R_bc_i @ R^T @ R_bc_j^T``; the planar
 delta is (t_body x, y) and the yaw of R_bi_bj. A pair whose median feature flow is under half a
 pixel is a standstill: a zero delta. Covariance: the scale's standard error times the step length
-per axis, plus the OdometryConfig floor. Statuses: ``no-image``, ``few-matches``, ``few-inliers``,
+along the direction of motion, plus the OdometryConfig floor. Statuses: ``no-image``, ``few-matches``, ``few-inliers``,
 ``no-scale``, ``implausible-motion``.
 """
 
@@ -52,6 +54,7 @@ class MonoVo:
 
     def reset(self) -> None:
         self._prev: _Feat | None = None
+        self._speed: float | None = None  # m/s of the last pair with a measured scale
 
     def features(self, frame: OdometryFrame) -> _Feat | None:
         if frame.image is None:
@@ -121,28 +124,47 @@ class MonoVo:
         rg = np.hypot(g[:, 0], g[:, 1])
         cand = inl & np.isfinite(rg) & (rg > 1.0) & (rg < cfg.vo_max_ground_m) & np.all(np.isfinite(P), axis=1)
         cand &= P[:, 2] > 0
-        if cand.sum() < max(cfg.min_inliers // 2, 4):
-            return fail(i, j, "no-scale", n_in)
-        r_metric = np.sqrt(rg[cand] ** 2 + self.camera.height_m**2)
-        s_k = r_metric / np.linalg.norm(P[cand], axis=1)
-        s = float(np.median(s_k))
-        for _ in range(2):
-            mad = 1.4826 * float(np.median(np.abs(s_k - s)))
-            keep = np.abs(s_k - s) < max(3.0 * mad, 0.05 * s)
-            if keep.sum() < max(cfg.min_inliers // 2, 4):
+        s, rel_se, n_scale = self._scale(cand, rg, P)
+        dt = t_j - t_i
+        source = self.name
+        if s is None:
+            if not (cfg.vo_cv_scale and self._speed is not None and dt > 0):
                 return fail(i, j, "no-scale", n_in)
-            s = float(np.median(s_k[keep]))
-        spread = 1.4826 * float(np.median(np.abs(s_k[keep] - s)))
-        if not (s > 0 and np.isfinite(s)) or spread > 0.25 * s:
-            return fail(i, j, "no-scale", n_in)
+            # constant speed: the unit translation scaled to the last measured speed (a loose step length)
+            s, rel_se, source = self._speed * dt, cfg.vo_cv_sigma_frac, f"{self.name}-cv"
+        elif dt > 0:
+            self._speed = s / dt
         c_i = -R.T @ t * s  # camera j's centre in camera i's frame, metres
         t_body = Rbc_i @ c_i
         R_bb = Rbc_i @ R.T @ Rbc_j.T
         dx, dy, dyaw = float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
         step = float(np.hypot(dx, dy))
-        dt = t_j - t_i
         if dt > 0 and step / dt > cfg.max_speed_mps:
             return fail(i, j, "implausible-motion", n_in)
-        se = 1.2533 * spread / np.sqrt(keep.sum()) / s * step  # standard error of the median, m
-        fit = np.diag([se**2, se**2, 0.0])
-        return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, fit, self.name), n_in, spread / s)
+        se = rel_se * step  # the step length's standard error, m, along the direction of motion
+        u = np.array([dx, dy]) / max(step, 1e-9)
+        fit = np.zeros((3, 3))
+        fit[:2, :2] = se**2 * np.outer(u, u)
+        return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, fit, source), n_in, rel_se)
+
+    def _scale(self, cand: np.ndarray, rg: np.ndarray, P: np.ndarray) -> tuple[float | None, float, int]:
+        """Metres per unit of the unit-baseline reconstruction from the ground points (see module):
+        (scale or None, its relative standard error, samples used)."""
+        need = self.cfg.vo_min_ground
+        if cand.sum() < need:
+            return None, float("nan"), int(cand.sum())
+        r_metric = np.sqrt(rg[cand] ** 2 + self.camera.height_m**2)
+        s_k = r_metric / np.linalg.norm(P[cand], axis=1)
+        s = float(np.median(s_k))
+        keep = np.ones(len(s_k), bool)
+        for _ in range(2):
+            mad = 1.4826 * float(np.median(np.abs(s_k - s)))
+            keep = np.abs(s_k - s) < max(3.0 * mad, 0.05 * s)
+            if keep.sum() < need:
+                return None, float("nan"), int(keep.sum())
+            s = float(np.median(s_k[keep]))
+        spread = 1.4826 * float(np.median(np.abs(s_k[keep] - s)))
+        if not (s > 0 and np.isfinite(s)) or spread > 0.25 * s:
+            return None, float("nan"), int(keep.sum())
+        # standard error of a median, with a floor of 1 % for the few-sample case
+        return s, max(1.2533 * spread / np.sqrt(keep.sum()) / s, 0.01), int(keep.sum())
