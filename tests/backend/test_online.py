@@ -38,7 +38,7 @@ def _run(s, estimator, online=None, **kw):
 
 
 @pytest.mark.parametrize("estimator", ESTIMATORS)
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 2, 7])  # 7: the EKF once diverged there (early wrong fix)
 def test_online_accuracy_and_latency_record(estimator, seed):
     s = _setlike(seed)
     est, lat = _run(s, estimator)
