@@ -130,7 +130,7 @@ def attitude(platform: str, t: np.ndarray, motion: Motion, rng: np.random.Genera
     if platform == "helmet":
         base = float(rng.uniform(10.0, 12.5))
         pitch_deg = base + 1.8 * _ou(rng, n, DT_S, 1.0, 20.0) + 0.3 * np.sin(2 * np.pi * 1.7 * t + rng.uniform(0, 6))
-        pitch_deg = np.clip(pitch_deg, 8.0, 15.0)
+        pitch_deg = 11.5 + 3.5 * np.tanh((pitch_deg - 11.5) / 3.5)  # soft limits: stays inside (8, 15) deg
         # head roll: fast jitter plus a share of the lean into curves (v^2 / (g R))
         yaw_rate = np.gradient(np.unwrap(motion.yaw), t)
         lean = np.rad2deg(np.arctan(motion.speed * yaw_rate / 9.81))

@@ -129,7 +129,7 @@ class _Noise:
         win = b[np.ix_(np.arange(r_lo, r_hi) % P, np.arange(c_lo, c_hi) % P)]
         mu = np.broadcast_to((uc - c_lo).astype(np.float32)[None, :], (n_rows, n_cols))
         mv = np.broadcast_to((vr - r_lo).astype(np.float32)[:, None], (n_rows, n_cols))
-        return cv2.remap(win, np.ascontiguousarray(mu), np.ascontiguousarray(mv), cv2.INTER_CUBIC,
+        return cv2.remap(win, np.ascontiguousarray(mu), np.ascontiguousarray(mv), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
 
 

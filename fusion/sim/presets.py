@@ -19,7 +19,9 @@ class SimPreset:
     ``gps_bias_tau_s``, ``gps_white_m``, ``multipath_per_min``, ``multipath_m`` (lo, hi) burst size.
     World: ``route_style`` ('random' or 'serpentine'), ``road_width_m`` (lo, hi), ``urban_share``,
     ``featureless_prob``, ``lane_frac`` (drive offset from the centre line, as a fraction of the
-    half width). Output: ``aerial_gsd_m``, ``ground_gsd_m`` (finest ground texture), ``aerial_jpeg``
+    half width). Output: ``aerial_gsd_m``, ``aerial_margin_m`` (the orthophoto covers the frames' positions plus
+    this margin: room for GPS errors, the prior's search window and the BEV's reach),
+    ``ground_gsd_m`` (finest ground texture), ``aerial_jpeg``
     (quality of the JPEG-like compression of the aerial), ``image_format`` ('jpg' or 'png'),
     ``write_images`` (False: frames.csv names images that are not written: for back-end scaling
     only), ``lidar`` (write lidar/*.bin), ``lidar_beams``, ``lidar_azimuth_steps``.
@@ -51,6 +53,7 @@ class SimPreset:
     featureless_prob: float = 0.5
     lane_frac: float = 0.55
     aerial_gsd_m: float = 0.05
+    aerial_margin_m: float = 75.0
     ground_gsd_m: float = 0.025
     aerial_jpeg: int = 70
     image_format: str = "jpg"
@@ -91,7 +94,9 @@ PRESETS: dict[str, SimPreset] = {
     "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,
                        gps_bias_rms_m=(2.5, 4.0)),
-    # scaling: thousands of frames on a serpentine route, small images, coarser aerial
+    # scaling: 3000 frames (25 min at 2 Hz, ~6 km) on a serpentine route; small 320x180 images, a 5 cm
+    # finest ground texture and a 0.2 m aerial keep it tractable. write_images=False skips the images
+    # (frames.csv still names them) for back-end-only scaling runs.
     "long": SimPreset("long", n_frames=(3000, 3000), frame_rate_hz=2.0, width=320, height=180, hfov_deg=90.0,
                       speed_mps=5.0, route_style="serpentine", aerial_gsd_m=0.2, ground_gsd_m=0.05,
                       gps_bias_rms_m=(2.5, 4.5)),

@@ -155,7 +155,7 @@ class FrameRenderer:
         # the ground where it is the nearest hit
         g = (obj < 0) & np.isfinite(t_ground)
         if g.any():
-            color[g] = self._ground_colour(o3, d[g], t_ground[g], height_m)
+            np.copyto(color, self._ground_colour(o3, d, t_ground, g, height_m), where=g[:, None])
         # sky
         sky = (obj < 0) & ~np.isfinite(t_ground)
         if sky.any():
@@ -168,19 +168,33 @@ class FrameRenderer:
         return _apply_effects(img, effects if effects is not None else Effects.none(), rng, self._r2)
 
     # --- ground -----------------------------------------------------------------------------
-    def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, h: float) -> np.ndarray:
-        p = o3[None, :2] + d[:, :2].astype(np.float64) * t[:, None]
+    def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, g: np.ndarray, h: float) -> np.ndarray:
+        """(N, 3) ground colours where ``g`` (elsewhere undefined), from the three texture levels
+        blended by each pixel's ground footprint, sampled with whole-image remaps."""
+        H, W = self.intr.height, self.intr.width
+        tt = np.where(g, t, 0.0).astype(np.float32)
+        px = np.float32(o3[0]) + d[:, 0] * tt
+        py = np.float32(o3[1]) + d[:, 1] * tt
         # footprint between the across (r/f) and along (r^2/(f h)) extents of a pixel on the ground
-        fp = t / np.float32(self.f_px) * np.maximum(t / np.float32(h), 1.0) ** 0.75
+        fp = tt / np.float32(self.f_px) * np.maximum(tt / np.float32(h), 1.0) ** 0.75
         lev = np.clip(np.log(np.maximum(fp, 1e-6) / np.float32(self.gsd0)) * np.float32(1 / np.log(4.0)), 0.0, 2.0)
-        out = np.zeros((len(t), 3), np.float32)
+        out = np.zeros((H, W, 3), np.float32)
         for k, painter in enumerate(self.painters):
-            w = np.clip(1.0 - np.abs(lev - k), 0.0, 1.0)
-            m = np.flatnonzero(w > 1e-3)
-            if not len(m):
+            w = np.clip(1.0 - np.abs(lev - np.float32(k)), 0.0, 1.0) * g
+            m = w > 1e-3
+            if not m.any():
                 continue
-            out[m] += painter.sample_points(p[m]) * w[m, None]
-        return out
+            xmin = float(np.where(m, px, np.inf).min())
+            xmax = float(np.where(m, px, -np.inf).max())
+            ymin = float(np.where(m, py, np.inf).min())
+            ymax = float(np.where(m, py, -np.inf).max())
+            img, x_left, y_top = painter.mosaic(xmin, ymin, xmax, ymax)
+            inv = np.float32(1.0 / painter.gsd)
+            mu = np.where(m, (px - np.float32(x_left)) * inv - 0.5, -10.0).reshape(H, W)
+            mv = np.where(m, (np.float32(y_top) - py) * inv - 0.5, -10.0).reshape(H, W)
+            got = cv2.remap(img, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            out += got.astype(np.float32) * w.reshape(H, W, 1)
+        return out.reshape(-1, 3)
 
     # --- raised objects -----------------------------------------------------------------------
     def _pixel_window(self, pc: np.ndarray, edges: list[tuple[int, int]] | None, margin: int = 3) -> np.ndarray | None:

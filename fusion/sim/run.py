@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +131,8 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
     rng_gps = np.random.default_rng([seed, 13])
 
     n_req = int(rng_world.integers(pr.n_frames[0], pr.n_frames[1] + 1))
-    world = World.generate(pr, rng_world)
+    # the route is as long as this draw of the frame count needs (so short drives still turn)
+    world = World.generate(replace(pr, n_frames=(n_req, n_req)), rng_world)
     duration = 1.0 + n_req / pr.frame_rate_hz + 3.0
     motion = drive_profile(world, duration, pr.speed_mps, pr.stop_prob, rng_motion)
     att = attitude(pr.platform, motion.t, motion, rng_motion)
@@ -192,7 +193,10 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
         write_reference_csv(tmp, Reference(truth.t, xy_m[:, 0], xy_m[:, 1]))
         _write_truth(tmp, truth)
         _write_gps_truth(tmp, plan.gps_truth)
-        ortho = render_aerial(world, pr.aerial_gsd_m, jpeg_quality=pr.aerial_jpeg)
+        mg = pr.aerial_margin_m
+        bounds = (float(truth.x.min() - mg), float(truth.y.min() - mg), float(truth.x.max() + mg),
+                  float(truth.y.max() + mg))
+        ortho = render_aerial(world, pr.aerial_gsd_m, jpeg_quality=pr.aerial_jpeg, bounds_map=bounds)
         timings["aerial_render"] = time.perf_counter() - tick
         tick = time.perf_counter()
         write_aerial(tmp, ortho, "tif")

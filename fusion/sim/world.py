@@ -169,8 +169,9 @@ class World:
                 float(pts[:, 0].max() + margin_m), float(pts[:, 1].max() + margin_m))
 
     def add_marker(self, x_map: float, y_map: float, radius_m: float = 0.15) -> None:
-        """A test target: a white disc of ``radius_m`` on a black square (3x the radius), painted on
-        top of everything in both renditions."""
+        """A test target at map (x, y): a white disc of ``radius_m`` on a black square (6x the radius
+        wide), painted on top of everything in both renditions. Add markers before building a
+        renderer or painter: they read the world's items once."""
         lx, ly = self.to_local(np.array([x_map]), np.array([y_map]))[0]
         self.markers.append((float(lx), float(ly), float(radius_m)))
 
@@ -178,13 +179,16 @@ class World:
         return np.interp(s, self.urban[:, 0], self.urban[:, 1])
 
     @classmethod
-    def generate(cls, preset: object, rng: np.random.Generator) -> World:
-        """A new world for ``preset`` (a :class:`fusion.sim.presets.SimPreset`; its ``route_length_m``,
-        ``route_style``, ``road_width_m`` and ``crs`` are read), randomised by ``rng``."""
-        from fusion.sim.presets import SimPreset
+    def generate(cls, preset: object, rng: np.random.Generator | int) -> World:
+        """A new world for ``preset`` (a name in ``fusion.sim.PRESETS`` or a
+        :class:`fusion.sim.presets.SimPreset`; its route length and style, road widths, urban share,
+        featureless share and ``crs`` are read), randomised by ``rng`` (a Generator or a seed)."""
+        from fusion.sim.presets import SimPreset, get_preset
 
-        assert isinstance(preset, SimPreset)
-        return _generate(preset, rng)
+        pr = get_preset(preset) if isinstance(preset, str) else preset
+        if not isinstance(pr, SimPreset):
+            raise TypeError(f"preset must be a preset name or a SimPreset, got {type(preset).__name__}")
+        return _generate(pr, rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -439,9 +443,13 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
     for road in roads:
         L = road.path.length
         if L > 80 and rng.random() < float(pr.featureless_prob):  # type: ignore[attr-defined]
-            a = float(rng.uniform(0.15, 0.6) * L)
-            b = min(L - 20, a + float(rng.uniform(25, 55)))
-            road.no_marking.append((a, b))
+            # a stretch clear of junctions (a junction keeps its stop line and crossing markings)
+            for _ in range(10):
+                a = float(rng.uniform(0.1, 0.6) * L)
+                b = min(L - 20, a + float(rng.uniform(25, 55)))
+                if b - a > 20 and all(b < g0 - 15 or a > g1 + 15 for g0, g1 in road.gaps):
+                    road.no_marking.append((a, b))
+                    break
 
     polygons: list[Polygon] = []
     stop_s_drive: list[float] = []
@@ -480,7 +488,7 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
         L = road.path.length
         if L > 90 and rng.random() < 0.5:
             zs = float(rng.uniform(0.2, 0.8) * L)
-            if all(not (g0 - 15 < zs < g1 + 15) for g0, g1 in road.gaps):
+            if all(not (g0 - 15 < zs < g1 + 15) for g0, g1 in road.gaps + road.no_marking):
                 w = road.width_m
                 for off in np.arange(-w / 2 + 0.6, w / 2 - 0.6, 1.0):
                     polygons.append(Polygon.make(ribbon(road, zs, zs + 3.0, off, off + 0.5, 0.5), "marking", 6))
