@@ -131,7 +131,8 @@ class AerialConfig(Section):
 class MatcherConfig(Section):
     """Which matcher registers the BEV against the aerial window (see frontend.matchers.MATCHERS)."""
 
-    name: str = "sift"
+    # dense by measurement (bench_frontend, set-like seeds 0-2): fix rate 51 % vs 0.5 % (sift), 0 % (xfeat)
+    name: str = "dense"
     model_path: Path | None = None
     max_keypoints: int = Field(2000, gt=0)
     ratio: float = Field(0.8, gt=0, le=1)
