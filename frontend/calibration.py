@@ -319,8 +319,11 @@ class HorizonCalibrator:
         self.last_fit = {"pitch_rad": float(x[0]), "roll_rad": float(x[1]), "yaw_rad": [float(v) for v in x[2:]],
                          "inliers": [int(np.sum(counts[1::2])), int(np.sum(counts[2::2])), n_vert]}
         floor = cfg.min_sigma_deg * deg
-        sp = float(max(np.sqrt(max(cov[0, 0], 0.0)), floor))
-        sr = float(max(np.sqrt(max(cov[1, 1], 0.0)), floor))
+        # few verticals: the fit leans on horizontal segments, some of them foreshortened texture rather
+        # than 3D lines; the errors grow (sim set-like: pitch p90 1.2 deg with < 5 verticals, 0.2 with >= 20)
+        inflate = 1.0 + cfg.few_verticals_inflation * max(0.0, 1.0 - n_vert / max(cfg.min_vertical_segments, 1))
+        sp = float(max(np.sqrt(max(cov[0, 0], 0.0)), floor)) * inflate
+        sr = float(max(np.sqrt(max(cov[1, 1], 0.0)), floor)) * inflate
         return Attitude(float(x[0]), float(x[1]), sp, sr, STATUS_OK, self.name)
 
     def measure_tracked(self, seg: Segments, prior: tuple[float, float] | None) -> Attitude:

@@ -52,11 +52,13 @@ class CalibrationConfig(Section):
 
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
-    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.1 the
-    median |error| / sigma of ``horizon`` (smoothed) on sim set-like (seeds 1-3, 40 frames each) is 0.69
-    for pitch and 0.54 for roll (0.67 when calibrated), the tails heavier than Gaussian (84 % and 90 %
-    of the frames within 2 sigma). ``inlier_deg`` 0.5 was chosen on the same frames (1.0 and 1.5 gave
-    larger errors; seeds 4-6 are the hold-out of bench_calibration)."""
+    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.1 (and the
+    few-verticals inflation below) the median |error| / sigma of ``horizon`` (smoothed) on sim set-like
+    (seeds 1-6, 40 frames each) is 0.69 for pitch and 0.54 for roll (0.67 when calibrated), the tails
+    heavier than Gaussian (85 % and 88 % of the frames within 2 sigma). ``inlier_deg`` 0.5 was chosen on the same frames (1.0 and 1.5 gave
+    larger errors; seeds 4-6 are the hold-out of bench_calibration). A fit with fewer than
+    ``min_vertical_segments`` vertical inliers has its sigmas multiplied by up to
+    1 + ``few_verticals_inflation`` (linearly, x3 at none)."""
 
     method: Literal["fixed", "horizon", "ground-flow", "fused", "auto"] = "auto"
     pitch_deg: float | None = None
@@ -84,6 +86,7 @@ class CalibrationConfig(Section):
     flow_min_baseline: float = Field(0.3, gt=0)
     fuse_slack_deg: float = Field(0.3, ge=0)
     min_vertical_segments: int = Field(10, ge=0)
+    few_verticals_inflation: float = Field(2.0, ge=0)
 
     @model_validator(mode="after")
     def _pitch_range(self) -> CalibrationConfig:
