@@ -180,20 +180,25 @@ class FrameRenderer:
         lev = np.clip(np.log(np.maximum(fp, 1e-6) / np.float32(self.gsd0)) * np.float32(1 / np.log(4.0)), 0.0, 2.0)
         out = np.zeros((H, W, 3), np.float32)
         for k, painter in enumerate(self.painters):
-            w = np.clip(1.0 - np.abs(lev - np.float32(k)), 0.0, 1.0) * g
-            m = w > 1e-3
-            if not m.any():
+            w_all = np.clip(1.0 - np.abs(lev - np.float32(k)), 0.0, 1.0) * g
+            rows = np.flatnonzero((w_all > 1e-3).reshape(H, W).any(1))
+            if not len(rows):
                 continue
-            xmin = float(np.where(m, px, np.inf).min())
-            xmax = float(np.where(m, px, -np.inf).max())
-            ymin = float(np.where(m, py, np.inf).min())
-            ymax = float(np.where(m, py, -np.inf).max())
+            r0, r1 = int(rows[0]), int(rows[-1]) + 1  # a level covers a band of rows: work on it only
+            sl = slice(r0 * W, r1 * W)
+            w = w_all[sl]
+            m = w > 1e-3
+            qx, qy = px[sl], py[sl]
+            xmin = float(np.where(m, qx, np.inf).min())
+            xmax = float(np.where(m, qx, -np.inf).max())
+            ymin = float(np.where(m, qy, np.inf).min())
+            ymax = float(np.where(m, qy, -np.inf).max())
             img, x_left, y_top = painter.mosaic(xmin, ymin, xmax, ymax)
             inv = np.float32(1.0 / painter.gsd)
-            mu = np.where(m, (px - np.float32(x_left)) * inv - 0.5, -10.0).reshape(H, W)
-            mv = np.where(m, (np.float32(y_top) - py) * inv - 0.5, -10.0).reshape(H, W)
+            mu = np.where(m, (qx - np.float32(x_left)) * inv - 0.5, -10.0).reshape(r1 - r0, W)
+            mv = np.where(m, (np.float32(y_top) - qy) * inv - 0.5, -10.0).reshape(r1 - r0, W)
             got = cv2.remap(img, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            out += got.astype(np.float32) * w.reshape(H, W, 1)
+            out[r0:r1] += got.astype(np.float32) * w.reshape(r1 - r0, W, 1)
         return out.reshape(-1, 3)
 
     # --- raised objects -----------------------------------------------------------------------
