@@ -125,7 +125,7 @@ class FixedCalibrator:
         return self._att
 
 
-# --- horizon (Manhattan vanishing points) -----------------------------------------------------------
+# --- horizon (vanishing points of an Atlanta world: one vertical, several horizontal pairs) ---------
 
 
 @dataclass(frozen=True)
@@ -386,7 +386,7 @@ def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tu
     for _ in range(10):
         A, b, _r = system(x)
         H = A.T @ A
-        # a weakly observed angle (roll without verticals or crossing lines) is held by a weak prior
+        # a tiny ridge keeps the solve defined when an angle is unobserved (its covariance then says so)
         step = np.linalg.solve(H + np.eye(n) * 1e-9 * max(1.0, np.trace(H)), -A.T @ b)
         x += step
         if np.max(np.abs(step)) < 1e-7:
