@@ -43,8 +43,9 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from frontend.ipm import PinholeIpm
 from fusion.core.camera import CameraMount, Intrinsics
-from fusion.core.config import CalibrationConfig
+from fusion.core.config import CalibrationConfig, IpmConfig
 from fusion.core.errors import ConfigError, InputError
 
 STATUS_OK = "ok"
@@ -483,6 +484,11 @@ class GroundFlowCalibrator:
         self._prev_feats: tuple[np.ndarray, np.ndarray] | None = None
         self._prior = (float(np.deg2rad(0.5 * (cfg.min_pitch_deg + cfg.max_pitch_deg))), 0.0)
         self._rng = np.random.default_rng(0)
+        self._bev: PinholeIpm | None = None
+        if cfg.flow_bev:
+            self._bev = PinholeIpm(IpmConfig(gsd_m=cfg.flow_bev_gsd_m, near_m=cfg.flow_bev_near_m,
+                                             far_m=cfg.flow_bev_far_m, half_width_m=cfg.flow_bev_half_width_m),
+                                   self.intr, camera.height_m)
         self.last_fit: dict[str, object] = {}
 
     def reset(self) -> None:
@@ -490,8 +496,27 @@ class GroundFlowCalibrator:
         self._prev_feats = None
 
     def _features(self, gray: np.ndarray, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """Undistorted pixel positions (N, 2) and SIFT descriptors of features safely below the horizon."""
+        """Undistorted normalised image positions (N, 2) and SIFT descriptors of ground features.
+
+        With ``flow_bev`` the features are found on the metric BEV of the frame for the prior attitude
+        (consecutive BEVs differ by little more than a rigid motion, where the perspective views differ
+        by scale and foreshortening) and mapped back to the image through the same prior: the positions
+        are exact image positions whatever the prior's error, which only affects the matching."""
         intr = self.intr
+        if self._bev is not None:
+            mu, mv, valid = self._bev.maps(pitch_rad, roll_rad)
+            bev = cv2.remap(gray, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            mask = cv2.erode(valid.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
+            kp, des = self.sift.detectAndCompute(bev, mask)
+            if des is None or len(kp) == 0:
+                return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+            uv_b = np.array([k.pt for k in kp], dtype=np.float64)
+            # BEV pixel -> image pixel by the same tables (bilinear lookup keeps it exact to the warp)
+            u = cv2.remap(mu, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
+            v = cv2.remap(mv, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
+            uv = np.concatenate([u, v], axis=1).astype(np.float64)
+            ok = np.all(uv >= 0, axis=1)
+            return intr.rays(uv[ok])[:, :2], des[ok]
         mask = np.zeros(gray.shape, np.uint8)
         # the horizon row at the image centre for the prior pitch, with a margin of search-range degrees
         margin = np.deg2rad(3.0) + abs(roll_rad) * intr.width / 2 / intr.fy
@@ -502,8 +527,7 @@ class GroundFlowCalibrator:
         if des is None or len(kp) == 0:
             return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
         uv = np.array([k.pt for k in kp], dtype=np.float64)
-        xy = intr.rays(uv)[:, :2]  # undistorted normalised
-        return xy, des
+        return intr.rays(uv)[:, :2], des
 
     def measure(self, image: np.ndarray, prior: tuple[float, float] | None = None) -> Attitude:
         """The raw fit for this frame against the remembered previous one (no smoothing, no gate)."""

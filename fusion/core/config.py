@@ -37,7 +37,8 @@ class CalibrationConfig(Section):
     vanishing line is the horizon), ``ground-flow`` (the ground plane's normal from its homography
     between consecutive frames: SIFT matches below the horizon, ``flow_ransac_px`` MAGSAC threshold,
     at least ``flow_min_inliers``, a baseline of at least ``flow_min_baseline`` camera heights,
-    ``flow_bootstrap`` resamples for the uncertainty), ``fused`` (both on every frame, averaged where they
+    ``flow_bootstrap`` resamples for the uncertainty; with ``flow_bev`` the features are matched on
+    ``flow_bev_*`` metric BEVs of the frames for the prior attitude), ``fused`` (both on every frame, averaged where they
     agree within 3 sigma + ``fuse_slack_deg``), ``auto`` (fixed where the config or the sequence gives
     the pitch, else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
@@ -84,6 +85,11 @@ class CalibrationConfig(Section):
     flow_min_inliers: int = Field(20, ge=8)
     flow_bootstrap: int = Field(16, ge=0)
     flow_min_baseline: float = Field(0.3, gt=0)
+    flow_bev: bool = True
+    flow_bev_gsd_m: float = Field(0.04, gt=0)
+    flow_bev_near_m: float = Field(2.5, ge=0)
+    flow_bev_far_m: float = Field(16.0, gt=0)
+    flow_bev_half_width_m: float = Field(7.0, gt=0)
     fuse_slack_deg: float = Field(0.3, ge=0)
     min_vertical_segments: int = Field(10, ge=0)
     few_verticals_inflation: float = Field(2.0, ge=0)
