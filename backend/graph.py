@@ -148,16 +148,24 @@ class GraphBuilder:
     """Factor specifications and initial guesses of a trajectory, in a local frame ``world - origin_xy``.
 
     Frames must be added in time order; GPS fixes in time order, each after the frame at or after its
-    time; visual fixes after their frame."""
+    time; visual fixes after their frame. ``causal`` (online use): a GPS node in an interval without
+    odometry hangs off the later frame instead of the nearer one."""
 
-    def __init__(self, cfg: BackendConfig, origin_xy: np.ndarray | tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        cfg: BackendConfig,
+        origin_xy: np.ndarray | tuple[float, float] = (0.0, 0.0),
+        causal: bool = False,
+    ) -> None:
         self.cfg = cfg
+        self.causal = causal
         self.origin = np.asarray(origin_xy, dtype=np.float64).reshape(2)
         self.frame_ids: list[int] = []
         self.frame_t: list[float] = []
         self.index_of: dict[int, int] = {}
         self.guess: list[gtsam.Pose2] = []
         self.interval: list[tuple[gtsam.Pose2, np.ndarray] | None] = []
+        self.has_odometry: list[bool] = []
         self.specs: list[Spec] = []
         self.values: dict[int, gtsam.Pose2] = {}
         self.fix_slots: list[int] = []
@@ -243,6 +251,7 @@ class GraphBuilder:
         self.index_of[frame_id] = i
         self.guess.append(guess)
         self.interval.append(rel_cov)
+        self.has_odometry.append(odometry is not None)
         key = fx.frame_key(i)
         self._add_value(key, guess)
         if i == 0:
@@ -296,7 +305,10 @@ class GraphBuilder:
             rel_cov = self.interval[i_r]
             assert rel_cov is not None
             xi = gtsam.Pose2.Logmap(rel_cov[0])
-            if alpha <= 0.5:
+            # causal use without odometry: the later frame, whose filtered estimate it then informs directly
+            # (through the earlier one it would only pass the weak zero-motion prior)
+            later = self.causal and not self.has_odometry[i_r]
+            if alpha <= 0.5 and not later:
                 base, sub, share = i_l, gtsam.Pose2.Expmap(alpha * xi), alpha
             else:
                 base, sub, share = i_r, gtsam.Pose2.Expmap(-(1.0 - alpha) * xi), 1.0 - alpha

@@ -105,7 +105,9 @@ class OnlineSmoother:
         returns its estimate given everything received so far (world frame, covariance 3x3 x, y, yaw).
         Odometry between other frames than (previous, this) is not used (counted in n_odometry_unmatched)."""
         if self.builder is None:
-            self.builder = GraphBuilder(self.cfg, self._origin if self._origin is not None else np.zeros(2))
+            self.builder = GraphBuilder(
+                self.cfg, self._origin if self._origin is not None else np.zeros(2), causal=True
+            )
         b = self.builder
         if odometry is not None and not (
             b.n_frames and odometry.frame_i == b.frame_ids[-1] and odometry.frame_j == int(frame)
@@ -293,7 +295,7 @@ class OnlineSmoother:
         outliers = {id(bs.builder.specs[s].fix) for s in bs.fix_outlier_slots}  # type: ignore[union-attr]
         self._all_fixes = [f for f in self._all_fixes if id(f) not in outliers]
         self.n_fixes_rejected = len(outliers)
-        nb = GraphBuilder(self.cfg, b.origin)
+        nb = GraphBuilder(self.cfg, b.origin, causal=True)
         for i in range(b.n_frames):
             nb.add_frame(b.frame_ids[i], b.frame_t[i], self._odometry[i], bs.result.atPose2(fx.frame_key(i)))
         for g in gps:

@@ -39,9 +39,9 @@ def test_online_degenerate_cases(estimator, case):
     if case == "no-odometry":  # fix frames: the fix; the others: GPS with its bias learnt
         on_fix = np.isin(s.frame_ids, [f.frame for f in s.fixes if f.frame not in s.wrong_fix_frames])
         assert np.median(err[on_fix]) <= 0.35
-        # the others lag: a zero-motion prior cannot predict a moving vehicle (iSAM2 measured 5.8 m against
-        # a 4.8 m GPS median here); bounded, not better than GPS
-        assert np.median(err[~on_fix]) < 2.0 * np.median(s.gps_error_m())
+        # the others: causal and without odometry, a zero-motion prior cannot predict a moving vehicle, so
+        # they stay at GPS level (measured 0.87-1.12 x the GPS median on three draws; the batch gets 1.2 m)
+        assert np.median(err[~on_fix]) < 1.25 * np.median(s.gps_error_m())
     elif case == "no-fixes":
         assert np.median(err) < np.median(s.gps_error_m())
     else:
