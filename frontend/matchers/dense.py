@@ -117,12 +117,10 @@ class DenseMatcher:
         fw = cv2.warpAffine(f, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         mw = cv2.warpAffine(m, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         c2, s2 = np.cos(2 * phi), np.sin(2 * phi)
-        out = np.empty_like(fw)
-        out[..., 0] = c2 * fw[..., 0] - s2 * fw[..., 1]
-        out[..., 1] = s2 * fw[..., 0] + c2 * fw[..., 1]
-        keep = mw > 0.5
-        out[~keep] = 0.0
-        return out, keep.astype(np.float32)
+        keep = (mw > 0.5).astype(np.float32)
+        out = cv2.transform(fw, np.array([[c2, -s2], [s2, c2]], np.float32))  # per-pixel 2x2 turn of the values
+        out *= keep[..., None]
+        return out, keep
 
     def window_field(self, window) -> np.ndarray:  # noqa: ANN001
         """HxWx2 doubled-angle field of the window. With an ``AerialBase`` the field of the whole orthophoto
@@ -142,10 +140,8 @@ class DenseMatcher:
                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         alpha = float(np.arctan2(A[1, 0], A[0, 0]))
         c2, s2 = np.cos(-2 * alpha), np.sin(-2 * alpha)
-        out = np.empty_like(fw)
-        out[..., 0] = c2 * fw[..., 0] - s2 * fw[..., 1]
-        out[..., 1] = s2 * fw[..., 0] + c2 * fw[..., 1]
-        out[~valid] = 0.0
+        out = cv2.transform(fw, np.array([[c2, -s2], [s2, c2]], np.float32))
+        out *= valid[..., None]
         return out
 
     def _refine_ecc(self, f0: np.ndarray, vb: np.ndarray, o: np.ndarray, wf: np.ndarray, wvalid: np.ndarray,
@@ -227,8 +223,8 @@ class DenseMatcher:
         wf = _pad_to(wf, Hp, Wp)
         wf_c = _down(wf, F)
         vw = _pad_to(window.valid, Hp, Wp)
-        e_full = float((wf * wf).sum()) / max(int(vw.sum()), 1)  # mean window energy per valid pixel
-        e_c = float((wf_c * wf_c).sum()) / max(int((_down(vw.astype(np.float32), F) > 0.5).sum()), 1)
+        e_full = cv2.norm(wf) ** 2 / max(int(np.count_nonzero(vw)), 1)  # mean window energy per valid pixel
+        e_c = cv2.norm(wf_c) ** 2 / max(int(np.count_nonzero(_down(vw.astype(np.float32), F) > 0.5)), 1)
         sweep = float(getattr(window, "heading_sweep_rad", 0.0))
         step_c = np.deg2rad(cfg.dense_coarse_step_deg)
         step_f = np.deg2rad(cfg.dense_fine_step_deg)
