@@ -36,7 +36,7 @@ class LidarCaster:
         boxes += [Box(t.cx, t.cy, 0.0, 2 * t.trunk_r, 2 * t.trunk_r, 0.0, t.crown_z - t.crown_r * 0.5, "trunk",
                       (0, 0, 0)) for t in world.trees]
         self.boxes = boxes
-        self._intensity = {"building": 0.25, "car": 0.55, "trunk": 0.15}
+        self._intensity = {"building": 0.25, "car": 0.55, "trunk": 0.15, "pole": 0.6}
         self.painter = GroundPainter(world, ground_style(world), 0.1, 512, cache_tiles=16)
 
     def _rays_for_azimuths(self, a0: float, a1: float) -> np.ndarray:

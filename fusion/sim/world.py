@@ -499,6 +499,7 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
     cars, spots = _place_cars(all_roads, rng)
     cars_aerial = _shuffle_cars(cars, spots, rng)
     trees = _place_trees(all_roads, occ, rng)
+    buildings += _place_poles(all_roads, trees, rng)
     polygons.sort(key=lambda p: p.layer)
     junction_drive = sorted(set(turn_s) | {float(_nearest_s(drive, roads[k].path.at(s)[0])) for k, s in junction_pts})
     seed = int(rng.integers(0, 2**31 - 1))
@@ -724,6 +725,30 @@ def _shuffle_cars(cars: list[Box], spots: list[tuple[float, float, float]], rng:
             x, y, h = free[int(i)]
             out.append(Box(x, y, h, float(rng.uniform(3.9, 4.9)), float(rng.uniform(1.7, 1.9)), 0.18, 1.5, "car",
                            _car_color(rng)))
+    return out
+
+
+def _place_poles(roads: list[Road], trees: list[Tree], rng: np.random.Generator) -> list[Box]:
+    """Street lights and sign posts: thin boxes at the outer sidewalk edge, every 18-35 m, both sides."""
+    out: list[Box] = []
+    tc = np.array([[t.cx, t.cy] for t in trees]) if trees else np.zeros((0, 2))
+    for road in roads:
+        L = road.path.length
+        for side in (-1.0, 1.0):
+            a = float(rng.uniform(3, 20))
+            while a < L - 3:
+                if not any(g0 - 3 < a < g1 + 3 for g0, g1 in road.gaps):
+                    c = road.path.at(a)[0]
+                    h = float(road.path.heading(a)[0])
+                    nrm = np.array([-np.sin(h), np.cos(h)])
+                    p = c + nrm * side * (road.width_m / 2 + road.sidewalk_m - 0.35)
+                    if not len(tc) or np.hypot(*(tc - p).T).min() > 1.5:
+                        lamp = rng.random() < 0.6
+                        size = 0.16 if lamp else 0.08
+                        out.append(Box(float(p[0]), float(p[1]), h, size, size, 0.0,
+                                       float(rng.uniform(5.0, 7.0) if lamp else rng.uniform(2.4, 3.0)), "pole",
+                                       (110.0, 115.0, 120.0) if lamp else (160.0, 160.0, 160.0)))
+                a += float(rng.uniform(18, 35))
     return out
 
 
