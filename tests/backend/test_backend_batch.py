@@ -261,3 +261,17 @@ def test_gps_between_frames_is_related_by_the_odometry_not_snapped():
     assert np.max(err) < 0.05
     offsets = np.array([np.min(np.abs(s.frame_t - g.t)) for g in s.gps])
     assert np.median(offsets) > 0.1  # the fixes really are off the frame times
+
+
+def test_estimate_covariances_are_the_world_rotated_marginals():
+    s = make_sequence(np.random.default_rng(15), n_frames=40, kind="uturn")
+    bs = BatchSmoother(BackendConfig())
+    bs.build(s.frame_ids, s.frame_t, s.gps, s.fixes, s.odometry)
+    est = bs.optimize()
+    marg = gtsam.Marginals(bs.graph, bs.result)
+    for i, e in enumerate(est):
+        pose = bs.result.atPose2(fx.frame_key(i))
+        ref = fx.world_covariance(pose, marg.marginalCovariance(fx.frame_key(i)))
+        np.testing.assert_allclose(
+            e.cov, ref, rtol=1e-9, atol=1e-12
+        )  # (the helper is checked in test_factors)
