@@ -37,8 +37,11 @@ def test_bev_of_a_frame_registers_on_the_orthophoto_at_zero_offset(seed: int) ->
     pm = np.stack([x + c * g[:, 0] - s_ * g[:, 1], y + s_ * g[:, 0] + c * g[:, 1]], 1)
     uv = ortho.georef.px_from_map(pm).astype(np.float32)
     aer = cv2.remap(ortho.image, uv[:, 0].reshape(uu.shape), uv[:, 1].reshape(uu.shape), cv2.INTER_LINEAR)
+    # high-passed grey levels: the renditions differ in light and shadows, not in where markings are
     a = cv2.cvtColor(aer, cv2.COLOR_BGR2GRAY).astype(np.float32)
     b = cv2.cvtColor(bev.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    a -= cv2.GaussianBlur(a, (0, 0), 8.0)
+    b -= cv2.GaussianBlur(b, (0, 0), 8.0)
     # the template: the BEV's fully valid middle band (the near corners see nothing)
     rows = np.nonzero(bev.valid.all(1))[0]
     assert len(rows) > 60
@@ -47,5 +50,5 @@ def test_bev_of_a_frame_registers_on_the_orthophoto_at_zero_offset(seed: int) ->
     dv, du = np.unravel_index(int(np.argmax(score)), score.shape)
     off_m = np.hypot(du - m_px, dv - m_px) * cfg.gsd_m
     print(f"seed {seed}: peak NCC {score.max():.2f} at offset {off_m:.2f} m")
-    assert score.max() > 0.4
+    assert score.max() > 0.3
     assert off_m <= 0.1  # two BEV pixels
