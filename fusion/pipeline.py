@@ -540,7 +540,8 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     if online:
         from backend import filter_online
 
-        ests, latency = filter_online(fr.frame, fr.t, g, fx, deltas, cfg.backend, estimator=cfg.online.estimator)
+        ests, latency = filter_online(fr.frame, fr.t, g, fx, deltas, cfg.backend, estimator=cfg.online.estimator,
+                                      online=cfg.online)
     else:
         from backend import smooth
 

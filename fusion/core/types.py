@@ -11,21 +11,40 @@ The back end accepts only these types: a latitude/longitude never reaches it unc
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 
 def _as_cov(cov: object, n: int, name: str) -> np.ndarray:
+    """A read-only symmetric positive-definite n x n covariance (n = 2 or 3), or ValueError.
+
+    Positive definiteness by Sylvester's criterion (leading minors > 0), in plain floats: this runs
+    once per record, and the back end makes one record per frame (50k frames in a long run)."""
     c = np.array(cov, dtype=np.float64)
     if c.shape != (n, n):
         raise ValueError(f"{name}: covariance must be {n}x{n}, got shape {c.shape}")
-    if not np.all(np.isfinite(c)):
+    v = c.tolist()
+    flat = [x for row in v for x in row]
+    if not all(math.isfinite(x) for x in flat):
         raise ValueError(f"{name}: covariance has non-finite entries")
-    if not np.allclose(c, c.T, atol=1e-12 * max(1.0, float(np.abs(c).max()))):
-        raise ValueError(f"{name}: covariance is not symmetric")
+    scale = max(1.0, max(abs(x) for x in flat))
+    for i in range(n):
+        for j in range(i + 1, n):
+            if abs(v[i][j] - v[j][i]) > 1e-12 * scale:
+                raise ValueError(f"{name}: covariance is not symmetric")
     c = 0.5 * (c + c.T)
-    if np.linalg.eigvalsh(c).min() <= 0:
+    v = c.tolist()
+    m1 = v[0][0]
+    m2 = v[0][0] * v[1][1] - v[0][1] * v[1][0]
+    ok = m1 > 0 and m2 > 0
+    if ok and n == 3:
+        ok = (
+            v[0][0] * (v[1][1] * v[2][2] - v[1][2] * v[2][1])
+            - v[0][1] * (v[1][0] * v[2][2] - v[1][2] * v[2][0])
+            + v[0][2] * (v[1][0] * v[2][1] - v[1][1] * v[2][0])) > 0
+    if not ok:
         raise ValueError(f"{name}: covariance is not positive definite")
     c.setflags(write=False)
     return c
