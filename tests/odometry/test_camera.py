@@ -127,3 +127,35 @@ def test_registry_and_factory():
     object.__setattr__(cfg, "source", "warp-drive")  # bypass validation to reach the factory's own check
     with pytest.raises(ValueError, match="bev, external, kiss-icp, vo"):
         make_odometry(cfg, cam)
+
+
+class _Fixed:
+    """A stub source whose every pair is ok with the given source name and dx."""
+
+    def __init__(self, source: str, dx: float) -> None:
+        self.name, self.source, self.dx, self.prev = source, source, dx, None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def _res(self, i: int, j: int) -> OdometryResult:
+        from frontend.odometry.common import make_delta
+
+        return OdometryResult(i, j, "ok", make_delta(OdometryConfig(), i, j, self.dx, 0.0, 0.0, None, self.source))
+
+    def push(self, frame: OdometryFrame) -> OdometryResult | None:
+        prev, self.prev = self.prev, frame.frame
+        return None if prev is None else self._res(prev, frame.frame)
+
+    def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
+        return self._res(a.frame, b.frame)
+
+
+def test_fallback_prefers_a_measured_step_over_a_constant_speed_guess():
+    odo = FallbackOdometry(_Fixed("vo-cv", 1.0), _Fixed("bev", 2.0))
+    odo.push(OdometryFrame(0, 0.0))
+    r = odo.push(OdometryFrame(1, 0.5))
+    assert r.delta.source == "bev" and r.delta.dx == 2.0
+    odo = FallbackOdometry(_Fixed("vo", 1.0), _Fixed("bev", 2.0))
+    odo.push(OdometryFrame(0, 0.0))
+    assert odo.push(OdometryFrame(1, 0.5)).delta.source == "vo"
