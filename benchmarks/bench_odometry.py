@@ -115,6 +115,23 @@ def bench_kitti_scans() -> float | None:
     return 1000.0 * (time.perf_counter() - t0) / len(scans)
 
 
+def bench_external(seq_root: Path) -> float:
+    """ms per frame of the external source on the sequence's own truth written as a TUM file."""
+    from fusion.io.sequence import load_sequence
+    from fusion.sim import load_truth
+
+    seq, tr = load_sequence(seq_root), load_truth(seq_root)
+    path = seq_root.parent / f"{seq_root.name}-truth.tum"
+    with open(path, "w") as f:
+        for t, x, y, yaw in zip(tr.t, tr.x, tr.y, tr.yaw, strict=True):
+            f.write(f"{float(t)!r} {float(x)!r} {float(y)!r} 0.0 0.0 0.0 {float(np.sin(yaw / 2))!r} {float(np.cos(yaw / 2))!r}\n")
+    odo = make_odometry(OdometryConfig(source="external", external_path=path), seq.camera)
+    t0 = time.perf_counter()
+    for i in range(len(seq)):
+        odo.push(OdometryFrame(int(seq.frames.frame[i]), float(seq.frames.t[i]), index=i))
+    return 1000.0 * (time.perf_counter() - t0) / len(seq)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one seed, at most 60 frames per sequence")
@@ -143,6 +160,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset:9} {seed:>4} {src:9} {m['frames']:>6} {m['ok']:>3}/{m['pairs']:<3} "
                       f"{m['dist_m']:>8.1f} {m['drift_pct']:>8.2f} {m['ate_se2_m']:>10.2f} {m['ate_none_m']:>11.2f} "
                       f"{m['ms_per_frame']:>9.1f}   {m['statuses']}")
+    first = work / f"set-like-{seeds[0]}"
+    if (first / "truth.csv").exists():
+        print(f"external (TUM file, interpolated at the frame times) on {first.name}: "
+              f"{bench_external(first):.3f} ms/frame")
     ms = bench_kitti_scans()
     if ms is not None:
         print(f"kiss-icp on real KITTI scans (~120k points, max_range 100 m, voxel 1 m): {ms:.1f} ms/scan")
