@@ -26,10 +26,10 @@ Stages (one small class each, built from :class:`~fusion.core.config.Calibration
   visible horizon add roll. With ``prev`` the search narrows around it and the angles are smoothed by
   one causal scalar Kalman step each (pitch drifts slowly, roll jitters: separate process noises).
 - ``ground-flow``: the ground plane's normal from the homography of ground features between the previous
-  frame and this one (needs motion and ground texture; a fallback, weaker than ``horizon`` on the
-  simulator's frames).
-- ``fused``: both on every frame, averaged where they agree.
-- ``auto``: ``fixed`` where the config or the sequence states the pitch, else ``horizon``.
+  frame and this one, matched on metric BEVs (needs motion and ground texture, no lines).
+- ``fused``: both on every frame, averaged where they agree (on the simulator's set-like frames it
+  has the smallest tails: pitch p95 0.39 deg against 0.62 for ``horizon``, at 3x its CPU time).
+- ``auto``: ``fixed`` where the config or the sequence states the pitch, else ``fused``.
 
 Every stage applies the roll gate: a frame with |roll| > ``max_abs_roll_deg`` gets status
 ``roll-gate`` (its angles are still reported).
@@ -680,7 +680,7 @@ Calibrator = FixedCalibrator | HorizonCalibrator | GroundFlowCalibrator | FusedC
 def _auto(cfg: CalibrationConfig, camera: CameraMount) -> Calibrator:
     if cfg.pitch_deg is not None or camera.pitch_deg is not None:
         return FixedCalibrator(cfg, camera)
-    return HorizonCalibrator(cfg, camera)
+    return FusedCalibrator(cfg, camera)
 
 
 CALIBRATORS: dict[str, Callable[[CalibrationConfig, CameraMount], Calibrator]] = {

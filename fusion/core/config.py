@@ -40,7 +40,7 @@ class CalibrationConfig(Section):
     ``flow_bootstrap`` resamples for the uncertainty; with ``flow_bev`` the features are matched on
     ``flow_bev_*`` metric BEVs of the frames for the prior attitude), ``fused`` (both on every frame, averaged where they
     agree within 3 sigma + ``fuse_slack_deg``), ``auto`` (fixed where the config or the sequence gives
-    the pitch, else horizon). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
+    the pitch, else fused). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
     segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than

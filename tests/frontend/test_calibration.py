@@ -11,6 +11,7 @@ from frontend.calibration import (
     CALIBRATORS,
     Attitude,
     FixedCalibrator,
+    FusedCalibrator,
     GroundFlowCalibrator,
     HorizonCalibrator,
     attitude_from_normal,
@@ -158,7 +159,7 @@ def test_fixed_from_mount_and_config() -> None:
 def test_auto_picks_fixed_when_the_mount_is_known() -> None:
     assert isinstance(make_calibrator(CalibrationConfig(), CameraMount(INTR, HEIGHT_M, pitch_deg=5.0)),
                       FixedCalibrator)
-    assert isinstance(make_calibrator(CalibrationConfig(), CAM), HorizonCalibrator)
+    assert isinstance(make_calibrator(CalibrationConfig(), CAM), FusedCalibrator)
 
 
 def test_unknown_calibrator_raises() -> None:
@@ -218,3 +219,19 @@ def test_horizon_on_the_simulator(tmp_path) -> None:
             errs.append((att.pitch_rad - truth.pitch_rad[i], att.roll_rad - truth.roll_rad[i]))
     err = np.rad2deg(np.abs(np.array(errs)))
     assert np.median(err[:, 0]) < 0.5 and np.median(err[:, 1]) < 0.5
+
+
+def test_fused_uses_both_estimators_on_a_moving_camera() -> None:
+    r = StreetRenderer(Street(seed=6))
+    cal = make_calibrator(CalibrationConfig(method="fused"), CAM)
+    assert isinstance(cal, FusedCalibrator)
+    prev = None
+    for k, (p, ro) in enumerate([(10.0, 1.0), (10.4, -1.5), (9.8, 2.0)]):
+        img = r.render(INTR, HEIGHT_M, D(p), D(ro), x_m=2.8 * k, y_m=-1.0, supersample=1)
+        att = cal.estimate(img, prev=prev)
+        assert att.ok and att.method == "fused"
+        assert abs(att.pitch_deg - p) < 0.5 and abs(att.roll_deg - ro) < 0.5
+        assert cal.last_parts is not None
+        h, g = cal.last_parts
+        assert np.isfinite(h.pitch_rad) and (k == 0 or np.isfinite(g.pitch_rad))
+        prev = att
