@@ -36,6 +36,7 @@ class StepCache:
     def __init__(self, path: Path | None) -> None:
         self.path = path
         self.data: dict[tuple[str, int], Any] = {}
+        self.hits = 0
         self._fh = None
         if path is None:
             return
@@ -50,7 +51,10 @@ class StepCache:
         self._fh = path.open("a")
 
     def get(self, kind: str, frame: int) -> Any:
-        return self.data.get((kind, int(frame)))
+        v = self.data.get((kind, int(frame)))
+        if v is not None:
+            self.hits += 1
+        return v
 
     def put(self, kind: str, frame: int, value: Any) -> None:
         self.data[(kind, int(frame))] = value

@@ -50,6 +50,7 @@ class RunSummary:
     metrics: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
+    resumed_steps: int = 0
 
     @property
     def n_fixes(self) -> int:
@@ -390,10 +391,14 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         timings["visual_fixes_s"] = time.perf_counter() - t0
     finally:
         cache.close()
+    resumed = cache.hits
     write_fixes_csv(out / "fixes.csv", statuses)
     write_odometry_csv(out / "odometry.csv", deltas)
     summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
                          timings_s=timings, notes=list(_WARNED.pop(str(seq.root), []))[:5])
+    summary.resumed_steps = resumed
+    if resumed:
+        summary.notes.append(f"resumed {resumed} front-end steps from {cache.path}")
     if not smooth_final:
         return summary
     t0 = time.perf_counter()
