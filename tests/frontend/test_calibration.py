@@ -201,24 +201,26 @@ def test_ground_flow_on_a_moving_camera() -> None:
 
 
 @pytest.mark.slow
-def test_horizon_on_the_simulator(tmp_path) -> None:
+def test_calibration_on_the_simulator(tmp_path) -> None:
     sim = pytest.importorskip("fusion.sim")
     from fusion.io.sequence import load_sequence
 
-    errs = []
+    errs: dict[str, list[tuple[float, float]]] = {"horizon": [], "fused": []}
     for seed in (1, 2):
         root = tmp_path / f"s{seed}"
         sim.simulate(root, "set-like", seed, n_frames=8)
         seq = load_sequence(root)
         truth = sim.load_truth(root)
-        cal = make_calibrator(CalibrationConfig(method="horizon"), seq.camera)
-        prev = None
-        for i in range(len(seq)):
-            att = cal.estimate(seq.read_image(i), prev=prev)
-            prev = att
-            errs.append((att.pitch_rad - truth.pitch_rad[i], att.roll_rad - truth.roll_rad[i]))
-    err = np.rad2deg(np.abs(np.array(errs)))
-    assert np.median(err[:, 0]) < 0.5 and np.median(err[:, 1]) < 0.5
+        for method, out in errs.items():
+            cal = make_calibrator(CalibrationConfig(method=method), seq.camera)
+            prev = None
+            for i in range(len(seq)):
+                att = cal.estimate(seq.read_image(i), prev=prev)
+                prev = att
+                out.append((att.pitch_rad - truth.pitch_rad[i], att.roll_rad - truth.roll_rad[i]))
+    for method, e in errs.items():
+        err = np.rad2deg(np.abs(np.array(e)))
+        assert np.median(err[:, 0]) < 0.5 and np.median(err[:, 1]) < 0.5, method
 
 
 def test_fused_uses_both_estimators_on_a_moving_camera() -> None:
