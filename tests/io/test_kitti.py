@@ -182,3 +182,9 @@ def test_broken_drive_names_the_file(shared_data, tmp_path):
     (tmp_path / "calib_velo_to_cam.txt").unlink()
     with pytest.raises(InputError, match="calib_velo_to_cam"):
         read_calibration(drive)
+
+
+def test_the_one_record_sample_is_refused_with_a_reason(shared_data, tmp_path):
+    with pytest.raises(InputError, match="1 OXTS record.*at least 2"):
+        convert_kitti_raw(shared_data / DRIVE, tmp_path / "seq")
+    assert not (tmp_path / "seq").exists()
