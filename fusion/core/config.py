@@ -196,8 +196,9 @@ class OdometryConfig(Section):
     Covariance floor of every source, added to the fit's own covariance: sigma of dx, dy is
     ``max(min_sigma_m, sigma_frac * step_m)``; sigma of dyaw is ``sigma_yaw_deg``, plus
     ``sigma_yaw_deg_per_m * step_m``. Defaults from the per-pair RMS errors measured on the simulator
-    (benchmarks/bench_odometry.py): vo 0.06 m / 0.05 deg and bev 0.1 m / 0.12 deg on 2.6 m steps,
-    kiss-icp 0.01 m / 0.01 deg on 0.5 m steps.
+    (benchmarks/bench_odometry.py): vo 0.06 m / 0.05 deg and bev 0.1 m / 0.12 deg on 2.6 m steps
+    (set-like), camera about 0.035 m / 0.12 deg on 0.26 m steps (dense), kiss-icp 0.01 m / 0.01 deg
+    on 0.5 m steps (lidar: the floor is conservative there).
     """
 
     source: Literal["auto", "bev", "vo", "kiss-icp", "external", "none"] = "auto"
@@ -206,10 +207,10 @@ class OdometryConfig(Section):
     max_range_m: float = Field(80.0, gt=0)
     min_range_m: float = Field(1.0, ge=0)
     sigma_frac: float = Field(0.03, gt=0)
-    sigma_yaw_deg: float = Field(0.05, gt=0)
+    sigma_yaw_deg: float = Field(0.1, gt=0)
     # --- shared by all sources ---
-    min_sigma_m: float = Field(0.02, gt=0)
-    sigma_yaw_deg_per_m: float = Field(0.03, ge=0)
+    min_sigma_m: float = Field(0.03, gt=0)
+    sigma_yaw_deg_per_m: float = Field(0.02, ge=0)
     max_speed_mps: float = Field(70.0, gt=0)
     # --- camera odometry (bev, vo) ---
     features: Literal["sift", "orb"] = "sift"
