@@ -28,6 +28,7 @@ EXAMPLES = {
             "--fixes run/fixes.csv --out /tmp/fused",
     "import": "skyfix import ride.mp4 --track ride.gpx --aerial ortho.tif --out /tmp/seq --rate 2 "
               "--hfov 120 --height 1.9",
+    "import-kitti": "skyfix import-kitti 2011_09_26/2011_09_26_drive_0001_sync --aerial ortho.tif --out /tmp/kitti01",
     "bench": "skyfix bench --quick --json bench.json",
     "config": "skyfix config show demo",
 }
@@ -119,6 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="video start on the track's clock (s, or ISO 8601); default: the track's first time")
     p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
     p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
+
+    p = _cmd(sub, "import-kitti", "a KITTI raw drive (OXTS as reference, a simulated consumer GPS) -> a sequence")
+    p.add_argument("drive", type=Path, help="the drive folder (..._sync) with oxts/, image_02/, velodyne_points/")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--aerial", type=Path, default=None, help="an orthophoto of the drive's area (copied)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated consumer-GPS errors")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
 
     p = _cmd(sub, "bench", "speed, memory and accuracy figures, as JSON too")
     p.add_argument("--quick", action="store_true")
@@ -248,6 +257,13 @@ def _dispatch(args: argparse.Namespace) -> int:
                 pass
         p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
                          time_offset_s=args.time_offset, start_time=start, max_width=args.max_width)
+        print(f"wrote sequence {p}")
+        return 0
+    if c == "import-kitti":
+        from fusion.io.kitti import convert_kitti_raw
+
+        p = convert_kitti_raw(args.drive, args.out, aerial=args.aerial, seed=args.seed, lidar=not args.no_lidar,
+                              max_frames=args.max_frames)
         print(f"wrote sequence {p}")
         return 0
     if c == "bench":
