@@ -9,7 +9,7 @@ The error of fix k (metres, east/north) is ``bias_k + white_k + multipath_k``:
   world's building density along the drive (urban stretches are worse, open sky better).
 - ``white``: independent Gaussian noise per fix and axis (small: receivers smooth their output).
 - ``multipath``: bursts (Poisson, ``per_min`` per minute, more in urban stretches) of 3-10 s in which
-  the error is pushed out by 5-9 m (roughly along the bias), ramping in and out.
+  the error is driven to 5-9 m (and at least 2.5 m beyond the bias, roughly along it), ramping in and out.
 
 ``sigma_h`` (the receiver's own 68 % radius) follows a smoothed version of its bias and white noise
 with a multiplicative error and a lag, and barely reacts to multipath (optimistic in bursts), so it is
@@ -75,12 +75,14 @@ def simulate_gnss_error(t_s: np.ndarray, urban: np.ndarray, rng: np.random.Gener
         # a smooth bump: flat top over the middle, cosine ramps at both ends
         x = np.abs(t_s - tc) / (dur / 2)
         env = np.where(x < 1, np.where(x < 0.6, 1.0, 0.5 * (1 + np.cos(np.pi * (x - 0.6) / 0.4))), 0.0)
-        # the burst pushes the error out by `mag` metres (5-9 m), roughly along the bias (reflected
-        # signals lengthen the ranges to the same satellites, so the error grows rather than turns)
+        # the burst drives the error to `mag` metres (5-9 m, and at least 2.5 m beyond the bias), roughly
+        # along the bias (reflected signals lengthen the ranges to the same satellites: the error
+        # grows rather than turns)
         kc = int(np.argmin(np.abs(t_s - tc)))
         b_c = b[kc] + mp[kc]
-        ang = float(np.arctan2(b_c[1], b_c[0]) + rng.uniform(-0.8, 0.8))
-        mp += env[:, None] * mag * np.array([np.cos(ang), np.sin(ang)])[None, :]
+        target = max(mag, float(np.hypot(*b_c)) + 2.5)
+        ang = float(np.arctan2(b_c[1], b_c[0]) + rng.uniform(-0.6, 0.6))
+        mp += env[:, None] * (target * np.array([np.cos(ang), np.sin(ang)]) - b_c)[None, :]
         burst |= env > 0.5
     # the receiver's own figure: smoothed, lagging, multiplicatively wrong, nearly blind to multipath
     e_seen = np.hypot(*(b + white).T) + 0.2 * np.hypot(*mp.T)

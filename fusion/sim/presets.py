@@ -89,7 +89,7 @@ PRESETS: dict[str, SimPreset] = {
     # like the report's sets: 1.6 Hz, 50-220 frames, 960x540 at 90 deg hfov, helmet at 2 m
     "set-like": SimPreset("set-like", n_frames=(50, 220), frame_rate_hz=1.6, width=960, height=540,
                           hfov_deg=90.0, distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), speed_mps=4.5,
-                          drop_prob=0.02, gps_bias_rms_m=(3.0, 4.8)),
+                          drop_prob=0.02, gps_bias_rms_m=(3.4, 5.2)),
     # a car camera at 10 Hz
     "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,

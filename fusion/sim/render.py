@@ -6,9 +6,10 @@ included): for a pose (camera ground point (x, y) in the working CRS, heading ``
 ``R_world_from_cam = Rz(yaw) @ R_body_from_cam(pitch, roll)``. A ray that meets the ground before any
 raised object samples the ground rendition at the hit point (the same point ``ground_from_pixel``
 gives), through three texture levels (1x, 4x, 16x the finest GSD) blended by the pixel's ground
-footprint so far ground does not alias. Buildings (facades with windows), parked cars and tree trunks
-are boxes, tree crowns spheres; they occlude the ground as real ones do, violating the flat-ground
-assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, motion blur and
+footprint so far ground does not alias (point sampling still aliases features under ~2 px beyond
+~10 m). Buildings (facades with windows), parked cars, poles and tree trunks are boxes, rasterised
+into a face-id view and intersected exactly per pixel; tree crowns are ray-cast spheres. They
+occlude the ground as real ones do, violating the flat-ground assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, motion blur and
 sensor noise.
 
 The aerial (:func:`render_aerial`) paints the aerial rendition (other noise seed, palette, sun,
@@ -28,8 +29,6 @@ from fusion.core.raster import Orthophoto, RasterGeoref
 from fusion.sim.paint import GroundPainter, Style, aerial_style, ground_style
 from fusion.sim.world import Box, World
 
-#: corner index pairs of the 12 edges of a box whose corners are 4 bottom (CCW) then 4 top
-_BOX_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
 #: the same for a cube whose corners are enumerated by (sx, sy, sz) in {-1, 1}^3
 _CUBE_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 def _box_faces(c: float, s: float) -> list[tuple[tuple[int, int, int, int], np.ndarray]]:

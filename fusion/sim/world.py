@@ -12,8 +12,9 @@ What the world holds:
 - ``polygons``: everything painted on the ground, in draw order (sidewalks, curbs, asphalt, asphalt
   patches, manholes, lane markings: dashed centre lines, solid edge lines, stop lines, zebra
   crossings), in local metres; some stretches of road carry no markings at all (featureless road);
-- ``buildings``, ``cars`` (parked where the ground camera sees them) and ``cars_aerial`` (parked
-  where the aerial photo saw them: some moved, some gone), both :class:`Box`; ``trees``;
+- ``buildings`` (with street lights and sign posts, ``kind`` 'pole'), ``cars`` (parked where the
+  ground camera sees them) and ``cars_aerial`` (parked where the aerial photo saw them: some moved,
+  some gone), all :class:`Box`; ``trees`` (trunk and crown; crowns overhang the road);
 - ``drive``: the path the vehicle follows (right lane, corners rounded), with its arclength.
 """
 
@@ -52,7 +53,7 @@ class Polygon:
 @dataclass(frozen=True)
 class Box:
     """An upright box: centre (cx, cy) local metres, heading ``yaw`` (rad, CCW from east, along
-    ``length``), extents in metres, from ``z0`` to ``z1`` above the ground. ``kind``: building, car,
+    ``length``), extents in metres, from ``z0`` to ``z1`` above the ground. ``kind``: building, car, pole,
     trunk. ``color``: BGR 0-255."""
 
     cx: float

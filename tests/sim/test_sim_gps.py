@@ -42,11 +42,11 @@ def test_multipath_bursts_present_and_sized() -> None:
         _, e, err = _errors("set-like", seed)
         assert e.burst.any(), f"seed {seed}: no multipath burst"
         total = np.hypot(*err.T)
-        jump = np.hypot(*e.multipath.T)[e.burst]
-        assert 5.0 <= jump.max() <= 18.0, f"seed {seed}: burst {jump.max():.1f} m"  # 5-9 m; two may overlap
-        # a burst is a jump of the error above its level outside the bursts, to a spike of 7 m or more
+        peak = total[e.burst].max()
+        # the report's spikes: the error jumps from its level to 5-9 m (a little more where the bias
+        # itself is large, or two bursts overlap)
+        assert 5.0 <= peak <= 12.0, f"seed {seed}: burst peak {peak:.1f} m"
         assert total[e.burst].mean() > total[~e.burst].mean() + 2.0
-        assert total[e.burst].max() > 7.0
 
 
 def test_errors_correlated_in_time() -> None:
