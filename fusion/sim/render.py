@@ -6,8 +6,8 @@ included): for a pose (camera ground point (x, y) in the working CRS, heading ``
 ``R_world_from_cam = Rz(yaw) @ R_body_from_cam(pitch, roll)``. A ray that meets the ground before any
 raised object samples the ground rendition at the hit point (the same point ``ground_from_pixel``
 gives), through three texture levels (1x, 4x, 16x the finest GSD) blended by the pixel's ground
-footprint so far ground does not alias (point sampling still aliases features under ~2 px beyond
-~10 m). Buildings (facades with windows), parked cars, poles and tree trunks are boxes, rasterised
+footprint so far ground does not alias; beyond 8 m, where a pixel's footprint is much longer than
+wide, each pixel averages two samples a quarter pixel above and below its centre. Buildings (facades with windows), parked cars, poles and tree trunks are boxes, rasterised
 into a face-id view and intersected exactly per pixel; tree crowns are ray-cast spheres. They
 occlude the ground as real ones do, violating the flat-ground assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, motion blur and
 sensor noise.
@@ -57,6 +57,7 @@ def _clip_near(poly: np.ndarray, near: float) -> np.ndarray | None:
 
 HAZE_BGR = np.array([222.0, 212.0, 200.0], np.float32)
 MAX_GROUND_RANGE_M = 260.0
+SUPERSAMPLE_BEYOND_M = 8.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,12 @@ class FrameRenderer:
         self.rays_cam = intrinsics.rays(np.stack([uu.ravel(), vv.ravel()], 1))
         self.rays_cam /= np.linalg.norm(self.rays_cam, axis=1, keepdims=True)
         self.rays_cam = self.rays_cam.astype(np.float32)
+        # rays a quarter pixel above and below each pixel centre: far ground, where a pixel's ground
+        # footprint is much longer than it is wide, is sampled twice along v (anti-aliasing)
+        self._rays_pm = []
+        for dv in (-0.25, 0.25):
+            r = intrinsics.rays(np.stack([uu.ravel(), vv.ravel() + dv], 1))
+            self._rays_pm.append((r / np.linalg.norm(r, axis=1, keepdims=True)).astype(np.float32))
         self.f_px = float(0.5 * (intrinsics.fx + intrinsics.fy))
         self._mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
         # each pixel's position in the undistorted pinhole view (the face-id canvas, with a margin)
@@ -154,7 +161,25 @@ class FrameRenderer:
         # the ground where it is the nearest hit
         g = (obj < 0) & np.isfinite(t_ground)
         if g.any():
-            np.copyto(color, self._ground_colour(o3, d, t_ground, g, height_m), where=g[:, None])
+            gc = self._ground_colour(o3, d, t_ground, g, height_m)
+            # far band: average two samples a quarter pixel above and below the centre
+            far_rows = np.flatnonzero((g & (t_ground > SUPERSAMPLE_BEYOND_M)).reshape(H, W).any(1))
+            if len(far_rows):
+                r0, r1 = int(far_rows[0]), int(far_rows[-1]) + 1
+                sl = slice(r0 * W, r1 * W)
+                acc = np.zeros(((r1 - r0) * W, 3), np.float32)
+                cnt = np.zeros((r1 - r0) * W, np.float32)
+                for rays in self._rays_pm:
+                    dd = cv2.transform(rays[sl].reshape(-1, 1, 3), R).reshape(-1, 3)
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        tt = np.where(dd[:, 2] < -1e-6, height_m / -dd[:, 2], np.inf).astype(np.float32)
+                    gg = g[sl] & np.isfinite(tt) & (tt < MAX_GROUND_RANGE_M * 1.5)
+                    acc += self._ground_colour(o3, dd, tt, gg, height_m, r1 - r0) * gg[:, None]
+                    cnt += gg
+                both = cnt > 1.5
+                band = gc[sl]
+                band[both] = acc[both] * 0.5
+            np.copyto(color, gc, where=g[:, None])
         # sky
         sky = (obj < 0) & ~np.isfinite(t_ground)
         if sky.any():
@@ -167,10 +192,13 @@ class FrameRenderer:
         return _apply_effects(img, effects if effects is not None else Effects.none(), rng, self._r2)
 
     # --- ground -----------------------------------------------------------------------------
-    def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, g: np.ndarray, h: float) -> np.ndarray:
+    def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, g: np.ndarray, h: float,
+                       n_rows: int | None = None) -> np.ndarray:
         """(N, 3) ground colours where ``g`` (elsewhere undefined), from the three texture levels
-        blended by each pixel's ground footprint, sampled with whole-image remaps."""
-        H, W = self.intr.height, self.intr.width
+        blended by each pixel's ground footprint, sampled with whole-image remaps; the arrays hold
+        ``n_rows`` full image rows (default: the whole image)."""
+        W = self.intr.width
+        H = self.intr.height if n_rows is None else int(n_rows)
         tt = np.where(g, t, 0.0).astype(np.float32)
         px = np.float32(o3[0]) + d[:, 0] * tt
         py = np.float32(o3[1]) + d[:, 1] * tt
