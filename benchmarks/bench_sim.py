@@ -1,6 +1,7 @@
 """Generation time of each simulator preset (wall and CPU seconds), with what was generated.
 
     .venv/bin/python benchmarks/bench_sim.py [--presets demo set-like ...] [--seed 0] [--out DIR]
+                                             [--set n_frames=220 ...]
 
 Prints one line per preset: frames, image size, wall s, CPU s, and the split into world/motion/GPS,
 aerial rendering, aerial writing, frames (render + encode + write) and LiDAR scans, plus the folder
@@ -33,13 +34,18 @@ def main() -> None:
     ap.add_argument("--presets", nargs="*", default=list(PRESETS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="keep the folders here (default: a temp dir)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="preset overrides (ints or floats)")
     args = ap.parse_args()
+    overrides: dict[str, object] = {}
+    for item in args.set:
+        key, _, val = item.partition("=")
+        overrides[key] = int(val) if val.lstrip("-").isdigit() else float(val)
     root = args.out or Path(tempfile.mkdtemp(prefix="bench_sim_"))
     try:
         for name in args.presets:
-            pr = PRESETS[name]
+            pr = PRESETS[name].with_overrides(**overrides)
             c0, w0 = _cpu_s(), time.perf_counter()
-            res = simulate(root / name, name, args.seed)
+            res = simulate(root / name, name, args.seed, **overrides)
             wall, cpu = time.perf_counter() - w0, _cpu_s() - c0
             t = res.timings_s
             print(f"{name:9s} frames={res.n_frames:5d} image={pr.width}x{pr.height} lidar={'yes' if pr.lidar else 'no '} "
