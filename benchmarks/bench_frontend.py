@@ -65,7 +65,7 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
     from fusion.sim import load_truth
 
     cfg = load_config(overrides=_overrides(matcher, extra or {}))
-    errs, statuses, stage_ms, total_ms = [], {}, {}, []
+    errs, statuses, stage_ms, total_ms, decode_ms = [], {}, {}, [], []
     nees = []
     n = 0
     for root in seqs:
@@ -84,7 +84,9 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
         for i in range(0, len(seq), stride):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
             k = int(np.flatnonzero(truth.frame == f)[0])
+            td = time.perf_counter()
             img = seq.read_image(i)
+            decode_ms.append((time.perf_counter() - td) * 1e3)
             if cal is not None:
                 att = cal.estimate(img, prev=prev)
                 prev = att
@@ -127,7 +129,8 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
             "over3m": float((e > 3).mean()) if len(e) else float("nan"),
             "nees_median": float(np.median(nees)) if nees else float("nan"),
             "statuses": statuses, "stage_ms": {s: float(np.median(v)) for s, v in stage_ms.items()},
-            "ms_per_frame": float(np.mean(total_ms)) if total_ms else float("nan")}
+            "ms_per_frame": float(np.mean(total_ms)) if total_ms else float("nan"),
+            "decode_ms": float(np.mean(decode_ms)) if decode_ms else float("nan")}
 
 
 def main() -> None:
@@ -157,7 +160,8 @@ def main() -> None:
               f"median NEES {res['nees_median']:.2f} (1.39 expected for a consistent 2-D covariance)")
         print(f"  statuses: {st}")
         print(f"  per stage (median): {stages}; mean {res['ms_per_frame']:.1f} ms per frame = "
-              f"{1e3 / res['ms_per_frame']:.1f} frames per second (localizer only, image already decoded)")
+              f"{1e3 / res['ms_per_frame']:.1f} frames per second (localizer only); with the image decode "
+              f"({res['decode_ms']:.1f} ms) {1e3 / (res['ms_per_frame'] + res['decode_ms']):.1f} frames per second")
 
 
 if __name__ == "__main__":
