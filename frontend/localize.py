@@ -142,8 +142,26 @@ class FrameLocalizer:
             return done(reg.status, reg, dbg=dbg)
         yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
         q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
-        fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), reg.cov_m2, q)
+        cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
+                                          float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
+        fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
         return done("ok", reg, fix, dbg)
+
+    def pitch_cov(self, bev: Bev, yaw_rad: float, sigma_pitch_rad: float) -> np.ndarray:
+        """2x2 world covariance (m^2) that a pitch uncertainty adds to the fix, along the heading.
+
+        A pitch error dp stretches the BEV's range: a ground point at distance d moves by about
+        d^2 dp / h. The registration centres the BEV's content, so the camera point moves by
+        ~ E[d^2] dp / h along the heading, over the forward distances d of the BEV's valid pixels."""
+        if not (np.isfinite(sigma_pitch_rad) and sigma_pitch_rad > 0):
+            return np.zeros((2, 2))
+        vv = np.nonzero(bev.valid)[0]
+        if len(vv) == 0:
+            return np.zeros((2, 2))
+        d2 = float(np.mean(((bev.origin_px[1] - vv) * bev.gsd_m) ** 2))  # mean square forward distance
+        s = d2 / self.camera.height_m * sigma_pitch_rad
+        f = np.array([np.cos(yaw_rad), np.sin(yaw_rad)])
+        return s * s * np.outer(f, f)
 
     # --- debug figures (the report's 4.1-4.3) -------------------------------------------------------
     def _debug(self, bev: Bev, win: AerialWindow, res: Matches | DenseAlignment | None,

@@ -56,3 +56,23 @@ def test_roll_gate_and_no_aerial(setup) -> None:  # noqa: ANN001
     assert r.status == "roll-gate"
     r = loc.localize(1, 0.0, img, xy + [1000.0, 0.0], np.eye(2) * 9.0, yaw, 0.1)
     assert r.status == "no-aerial" and r.fix is None
+
+
+def test_pitch_uncertainty_widens_the_fix_along_the_heading(setup) -> None:  # noqa: ANN001
+    w, cam, loc = setup
+    i = 515
+    xy, yaw = w.path_xy[i], float(w.path_yaw[i])
+    img = render_camera(w, cam, *xy, yaw, np.deg2rad(12.0), 0.0)
+
+    class Att:
+        pitch_rad, roll_rad, status, sigma_pitch_rad = np.deg2rad(12.0), 0.0, "ok", np.deg2rad(0.5)
+
+    prior, heading = xy + np.array([1.5, -2.0]), yaw + np.deg2rad(4.0)
+    sharp = loc.localize(1, 0.0, img, prior, np.eye(2) * 9.0, heading, np.deg2rad(8.0))
+    wide = loc.localize(1, 0.0, img, prior, np.eye(2) * 9.0, heading, np.deg2rad(8.0), attitude=Att())
+    assert sharp.status == wide.status == "ok"
+    f = np.array([np.cos(yaw), np.sin(yaw)])
+    lat = np.array([-f[1], f[0]])
+    d_along = f @ (wide.fix.cov - sharp.fix.cov) @ f
+    assert d_along > 0.5  # m^2: ~(E[d^2] / h * 0.5 deg)^2 with d up to 30 m, h = 1.6 m
+    assert abs(lat @ (wide.fix.cov - sharp.fix.cov) @ lat) < 0.01 * d_along  # along the fix's own heading
