@@ -101,7 +101,7 @@ PRESETS: dict[str, SimPreset] = {
                       speed_mps=5.0, route_style="serpentine", aerial_gsd_m=0.2, ground_gsd_m=0.05,
                       gps_bias_rms_m=(2.5, 4.5)),
     # a car with a 32-beam LiDAR at 10 Hz (scans in lidar/, KITTI .bin)
-    "lidar": SimPreset("lidar", n_frames=(150, 150), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
+    "lidar": SimPreset("lidar", n_frames=(180, 180), stop_prob=0.3, frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", speed_mps=6.0, lidar=True, lane_frac=0.5, gps_bias_rms_m=(2.5, 4.0)),
 }
 

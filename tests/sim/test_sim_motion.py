@@ -44,7 +44,7 @@ def test_car_attitude_is_steady() -> None:
     np.testing.assert_allclose(tr.height_m, 1.65, atol=0.06)
 
 
-@pytest.mark.parametrize("preset", ["demo", "set-like", "dense"])
+@pytest.mark.parametrize("preset", ["demo", "set-like", "dense", "lidar"])
 def test_trajectory_turns_and_changes_speed(preset: str) -> None:
     for seed in range(3):
         p = _plan(preset, seed)
