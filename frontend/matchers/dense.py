@@ -301,12 +301,10 @@ class DenseMatcher:
             self.timings_ms["fine"] = (time.perf_counter() - tick) * 1e3
             if out is not None:
                 cam, phi, cov_fit, sig_phi, n_support = out
-                self.last_ratio = float(alias_prob)
                 return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov_fit + cov_spread, sig_phi, p1,
                                       float(peak_ratio), (float(o[0]), float(o[1])), n_support, alias_prob, S)
             # ECC did not converge near the coarse peak: the coarse cell, with its own (coarse) uncertainty
             cov_c = np.eye(2) * (F * F / 12.0 + (np.linalg.norm(cam_c - o_c) * step_c) ** 2 / 12.0)
-            self.last_ratio = float(alias_prob)
             return DenseAlignment((float(cam_c[0]), float(cam_c[1])), phi_c, cov_c + cov_spread, step_c, p1,
                                   float(peak_ratio), (float(o[0]), float(o[1])), int(vb.sum()), alias_prob, S)
         # --- refinement by NCC: the angle by two parabola stages, then the position at full resolution ---------
@@ -377,6 +375,5 @@ class DenseMatcher:
         cov_curv = (evec / ev) @ evec.T / (n_eff * snr) * cfg.dense_cov_scale
         cov = cov_curv + cov_spread
         sig_phi = float(step_f / np.sqrt(max(-hphi, 1e-6) * n_eff * snr)) if hphi < 0 else float(step_c)
-        self.last_ratio = float(alias_prob)
         return DenseAlignment((float(cam[0]), float(cam[1])), phi, cov, sig_phi, score, float(peak_ratio),
                               (float(bev.origin_px[0]), float(bev.origin_px[1])), n_support, alias_prob, S)
