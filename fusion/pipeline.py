@@ -56,6 +56,21 @@ class RunSummary:
     def n_fixes(self) -> int:
         return sum(1 for s in self.statuses if s.status == "ok")
 
+    def diagnostics(self) -> list[str]:
+        """Plain-language notes where a reason dominates (a user's data problem, not the method's)."""
+        c = Counter(s.status for s in self.statuses)
+        n = max(self.n_frames, 1)
+        out = []
+        if c.get("no-aerial", 0) > 0.5 * n:
+            out.append(f"{c['no-aerial']} of {self.n_frames} frames have their GPS prior outside the orthophoto "
+                       "(or over its nodata): check that aerial.tif covers the track and that its CRS is right")
+        if c.get("bad-image", 0):
+            out.append(f"{c['bad-image']} frame(s) had an unreadable image; they were localised by GPS and "
+                       "odometry only")
+        if c.get("no-prior", 0) > 0.5 * n:
+            out.append(f"{c['no-prior']} of {self.n_frames} frames had no GPS prior near their time")
+        return out
+
     def summary(self) -> str:
         lines = [f"{self.mode}: {self.n_frames} frames -> {self.out}"]
         if self.statuses:
@@ -75,7 +90,7 @@ class RunSummary:
             for k, v in self.metrics.items():
                 if isinstance(v, dict) and "value" in v:
                     lines.append(f"  {k}: {v['value']:.3f} {v.get('unit', '')}")
-        for n in self.notes:
+        for n in self.notes + self.diagnostics():
             lines.append(f"  note: {n}")
         return "\n".join(lines)
 
