@@ -154,7 +154,8 @@ def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tupl
 class _FrontEnd:
     """Calibration, odometry and the visual localizer for one sequence."""
 
-    def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True) -> None:
+    def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True,
+                 debug_images: bool = False) -> None:
         from frontend.calibration import make_calibrator
         from frontend.odometry import make_odometry
 
@@ -169,7 +170,7 @@ class _FrontEnd:
 
             if seq.aerial_path is None:
                 raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
-            self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial())
+            self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
 
     def attitude(self, image: np.ndarray, prev: Any) -> Any:
         return self.calibrator.estimate(image, prev=prev)
@@ -393,7 +394,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     cache = StepCache(out / ".cache" / f"frontend-{cache_key(seq.root, cfg, 'offline')}.jsonl")
     try:
         t0 = time.perf_counter()
-        fe = _FrontEnd(seq, cfg)
+        fe = _FrontEnd(seq, cfg, debug_images=debug_images)
         attitudes, deltas, _ = _pass_motion(seq, fe, cache, progress=progress)
         timings["calibration+odometry_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
