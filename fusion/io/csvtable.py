@@ -74,7 +74,7 @@ class CsvTable:
         for k, (r, line) in enumerate(zip(self.rows, self.lines, strict=True)):
             s = r[i].strip() if i < len(r) else ""
             try:
-                out[k] = int(s)
+                v = int(s)
             except ValueError:
                 try:
                     f = float(s)
@@ -82,7 +82,10 @@ class CsvTable:
                     f = math.nan
                 if not (math.isfinite(f) and f == int(f)):
                     raise InputError(self.path, f"expected an integer, got {s!r}", line=line, field=name) from None
-                out[k] = int(f)
+                v = int(f)
+            if not -(2**62) <= v <= 2**62:
+                raise InputError(self.path, f"integer {s!r} is out of range", line=line, field=name)
+            out[k] = v
         return out
 
 
