@@ -35,12 +35,29 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
     env = {**os.environ, "SKYFIX_BENCH_JSON": tmp, "PYTHONPATH": str(ROOT)}
     failures = []
     t0 = time.perf_counter()
+    raw: dict[str, str] = {}
     for s in scripts:
-        print(f"== {s.name}{' --quick' if quick else ''}", flush=True)
-        r = subprocess.run([sys.executable, str(s)] + (["--quick"] if quick else []), env=env, cwd=ROOT)
+        text = s.read_text()
+        q = quick and "--quick" in text
+        if quick and not q:
+            print(f"== {s.name}: skipped in --quick (it has no quick mode)", flush=True)
+            continue
+        print(f"== {s.name}{' --quick' if q else ''}", flush=True)
+        r = subprocess.run([sys.executable, str(s)] + (["--quick"] if q else []), env=env, cwd=ROOT,
+                           stdout=subprocess.PIPE, text=True)
+        sys.stdout.write(r.stdout)
+        if "Recorder(" not in text:
+            raw[s.name] = r.stdout  # a script that prints its own table: kept verbatim
         if r.returncode != 0:
             failures.append(s.name)
     data = json.loads(Path(tmp).read_text()) if Path(tmp).exists() else {"figures": []}
+    data.setdefault("figures", [])
+    if "machine" not in data:
+        sys.path.insert(0, str(ROOT))
+        from benchmarks._common import machine
+
+        data["machine"] = machine()
+    data["printed"] = raw
     data["quick"] = quick
     data["total_s"] = round(time.perf_counter() - t0, 1)
     data["failed"] = failures
