@@ -145,6 +145,11 @@ class MonoVo:
         u = np.array([dx, dy]) / max(step, 1e-9)
         fit = np.zeros((3, 3))
         fit[:2, :2] = se**2 * np.outer(u, u)
+        if source.endswith("-cv"):
+            # no ground points to scale it: the pair's geometry is weak, and its rotation and direction
+            # of motion were measured 1-2.5 deg off on the simulator where the step length was fine
+            fit[:2, :2] = se**2 * np.eye(2)
+            fit[2, 2] = np.deg2rad(cfg.vo_cv_sigma_yaw_deg) ** 2
         return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, fit, source), n_in, rel_se)
 
     def _scale(self, cand: np.ndarray, rg: np.ndarray, P: np.ndarray) -> tuple[float | None, float, int]:

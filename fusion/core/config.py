@@ -184,6 +184,10 @@ class RegistrationConfig(Section):
     min_peak_ratio: float = Field(1.0, ge=1)  # best peak / best peak elsewhere
     max_alias_prob: float = Field(0.1, ge=0, le=1)  # posterior mass of the other modes (dense)
     max_fix_sigma_m: float = Field(2.0, gt=0)  # a fix less certain than this is not worth emitting
+    # offline: a fix the fused track contradicts (chi-square 99.9 %) is registered again around the fused
+    # estimate, its covariance widened by this sigma; kept if it then agrees, else dropped
+    recheck_inconsistent: bool = True
+    recheck_prior_sigma_m: float = Field(0.5, gt=0)
 
 
 class OdometryConfig(Section):
@@ -228,6 +232,7 @@ class OdometryConfig(Section):
     vo_min_ground: int = Field(4, ge=3)
     vo_cv_scale: bool = True
     vo_cv_sigma_frac: float = Field(0.3, gt=0)
+    vo_cv_sigma_yaw_deg: float = Field(2.0, gt=0)
     vo_fallback: bool = True  # auto: the other camera source registers the pairs the primary cannot
     camera_primary: Literal["vo", "bev"] = "vo"
     # --- kiss-icp ---
