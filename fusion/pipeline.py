@@ -421,6 +421,16 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     fixes = [s.fix for s in statuses if s.fix is not None]
     summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
     timings["smoothing_s"] = time.perf_counter() - t0
+    if cfg.registration.recheck_inconsistent and fixes:
+        t0 = time.perf_counter()
+        n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates, gps)
+        if n_changed:
+            fixes = [s.fix for s in statuses if s.fix is not None]
+            summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
+            summary.notes.append(f"{n_changed} fixes inconsistent with the fused track were re-registered "
+                                 "around it (or dropped)")
+            write_fixes_csv(out / "fixes.csv", statuses)
+        timings["recheck_s"] = time.perf_counter() - t0
     _write_trajectory_outputs(out, seq, summary, cfg)
     return summary
 
@@ -456,6 +466,44 @@ def make_online_estimator(cfg: Config) -> Any:
     from backend import EkfFilter, OnlineSmoother
 
     return {"isam2": OnlineSmoother, "ekf": EkfFilter}[cfg.online.estimator](cfg.backend, cfg.online)
+
+
+#: chi-square 2 dof, 99.9 %: a fix this far from the fused estimate (Mahalanobis, both covariances) is
+#: more likely a wrong mode (dashes alias every ~9 m along a road) than noise
+_CHI2_2_999 = 13.82
+
+
+def _inconsistent(fix: AbsoluteFix, est: Estimate) -> bool:
+    r = fix.xy - est.xy
+    S = np.asarray(fix.cov) + np.asarray(est.cov)[:2, :2]
+    return float(r @ np.linalg.solve(S, r)) > _CHI2_2_999
+
+
+def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[Any],
+                          statuses: list[FrameStatus], estimates: list[Estimate], gps: list[GpsFix]) -> int:
+    """Offline only: a fix that the fused track (all the other fixes, GPS and odometry) contradicts
+    is registered again with the fused estimate as its prior (covariance widened by
+    ``registration.recheck_prior_sigma_m``). A re-registration that agrees with the track replaces
+    the fix; one that does not is dropped (status ``inconsistent``). Frames without a fix are not
+    re-tried, so this can correct or remove fixes but never creates one where the front end found
+    none. Returns the number of fixes changed. ``statuses`` is updated in place."""
+    by_frame = {int(e.frame): e for e in estimates}
+    changed = 0
+    widen = cfg.registration.recheck_prior_sigma_m ** 2
+    for k, st in enumerate(statuses):
+        e = by_frame.get(int(st.frame))
+        if st.fix is None or e is None or not _inconsistent(st.fix, e):
+            continue
+        cov = np.array(e.cov, dtype=np.float64)
+        cov[:2, :2] += widen * np.eye(2)
+        prior = Estimate(e.frame, e.t, e.x, e.y, e.yaw, cov)
+        new = _localize_one(seq, fe, cfg, k, attitudes[k], prior, gps, None)
+        if new.fix is not None and not _inconsistent(new.fix, e):
+            statuses[k] = new
+        else:
+            statuses[k] = FrameStatus(st.frame, st.t, "inconsistent")
+        changed += 1
+    return changed
 
 
 def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
