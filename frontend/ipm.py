@@ -51,11 +51,11 @@ def bev_grid(cfg: IpmConfig) -> tuple[int, int, tuple[float, float]]:
     return w, h, (u0, v0)
 
 
-class PinholeIpm:
-    """IPM through the full pinhole model (intrinsics, distortion, height, pitch and roll).
-
-    ``project(image, pitch_rad, roll_rad) -> Bev``; the remap tables are cached per (pitch, roll).
-    """
+class RemapIpm:
+    """What every IPM shares: the metric grid of :func:`bev_grid`, remap tables cached per
+    (pitch, roll), the validity mask and ``project``. A subclass gives ``_image_coords(pitch_rad,
+    roll_rad) -> (u, v, ok)``: (H*W,) image pixel coordinates of every BEV pixel centre (row-major)
+    and a mask of those that see the ground ahead."""
 
     def __init__(self, cfg: IpmConfig, intrinsics: Intrinsics, height_m: float) -> None:
         self.cfg = cfg
@@ -64,21 +64,25 @@ class PinholeIpm:
         self.width, self.height, self.origin_px = bev_grid(cfg)
         self._cache: dict[tuple[float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
+    def _grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H*W,) BEV pixel coordinates u, v of every pixel centre, row-major."""
+        uu, vv = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        return uu.ravel(), vv.ravel()
+
+    def _image_coords(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
     def maps(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """float32 remap tables (map_u, map_v) from BEV pixels to image pixels, and the valid mask."""
         key = (round(float(pitch_rad), 6), round(float(roll_rad), 6))
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        uu, vv = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        u0, v0 = self.origin_px
-        g = self.cfg.gsd_m
-        xy = np.stack([(v0 - vv.ravel()) * g, (u0 - uu.ravel()) * g], axis=1)
-        uv = pixel_from_ground(self.intr, self.height_m, pitch_rad, roll_rad, xy)
-        mu = uv[:, 0].reshape(self.height, self.width).astype(np.float32)
-        mv = uv[:, 1].reshape(self.height, self.width).astype(np.float32)
-        valid = (np.isfinite(mu) & np.isfinite(mv) & (mu >= 0) & (mu <= self.intr.width - 1)
-                 & (mv >= 0) & (mv <= self.intr.height - 1))
+        u, v, ok = self._image_coords(pitch_rad, roll_rad)
+        mu = u.reshape(self.height, self.width).astype(np.float32)
+        mv = v.reshape(self.height, self.width).astype(np.float32)
+        valid = (ok.reshape(self.height, self.width) & np.isfinite(mu) & np.isfinite(mv) & (mu >= 0)
+                 & (mu <= self.intr.width - 1) & (mv >= 0) & (mv <= self.intr.height - 1))
         mu[~valid] = -1
         mv[~valid] = -1
         if len(self._cache) > 64:
@@ -87,8 +91,24 @@ class PinholeIpm:
         return mu, mv, valid
 
     def project(self, image: np.ndarray, pitch_rad: float, roll_rad: float) -> Bev:
+        """The metric BEV of ``image`` (HxW[x3] uint8, the camera's size) for the given pitch and roll."""
         mu, mv, valid = self.maps(pitch_rad, roll_rad)
         # INTER_AREA is not supported by remap; linear is fine at BEV resolutions coarser than the image
         bev = cv2.remap(image, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                         borderValue=0)
         return Bev(bev, valid, self.cfg.gsd_m, self.origin_px)
+
+
+class PinholeIpm(RemapIpm):
+    """IPM through the full pinhole model (intrinsics, distortion, height, pitch and roll).
+
+    ``project(image, pitch_rad, roll_rad) -> Bev``; the remap tables are cached per (pitch, roll).
+    """
+
+    def _image_coords(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        uu, vv = self._grid()
+        u0, v0 = self.origin_px
+        g = self.cfg.gsd_m
+        xy = np.stack([(v0 - vv) * g, (u0 - uu) * g], axis=1)
+        uv = pixel_from_ground(self.intr, self.height_m, pitch_rad, roll_rad, xy)
+        return uv[:, 0], uv[:, 1], np.ones(len(uv), dtype=bool)

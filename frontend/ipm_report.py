@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from frontend.ipm import Bev, PinholeIpm, bev_grid
+from frontend.ipm import PinholeIpm, RemapIpm
 from fusion.core.camera import Intrinsics
 from fusion.core.config import IpmConfig
 from fusion.core.errors import ConfigError
@@ -135,18 +135,11 @@ def report_bev_layout(g: ReportGeometry, height_m: float, H_b: int) -> tuple[flo
     return g.metres_per_unit(height_m), (g.W_f / 2.0 - 0.5, g.f_prime + H_b - 0.5)
 
 
-class ReportIpm:
+class ReportIpm(RemapIpm):
     """IPM by the report's geometry (module docstring) onto the configured metric grid.
 
     ``project(image, pitch_rad, roll_rad) -> Bev``, the same grid as :class:`frontend.ipm.PinholeIpm`
     for the same :class:`~fusion.core.config.IpmConfig`; remap tables cached per (pitch, roll)."""
-
-    def __init__(self, cfg: IpmConfig, intrinsics: Intrinsics, height_m: float) -> None:
-        self.cfg = cfg
-        self.intr = intrinsics
-        self.height_m = float(height_m)
-        self.width, self.height, self.origin_px = bev_grid(cfg)
-        self._cache: dict[tuple[float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def homography(self, pitch_rad: float) -> np.ndarray:
         """3x3 H mapping BEV pixels (u, v, 1) to undistorted, unrolled front-view pixels (pixel-centre
@@ -163,20 +156,14 @@ class ReportIpm:
         front = np.stack([g.front_col(d, lateral), g.front_row(d)], axis=1) - 0.5  # report -> pixel centres
         return cv2.getPerspectiveTransform(bev.astype(np.float32), front.astype(np.float32)).astype(np.float64)
 
-    def maps(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """float32 remap tables (map_u, map_v) from BEV pixels to image pixels, and the valid mask."""
-        key = (round(float(pitch_rad), 6), round(float(roll_rad), 6))
-        hit = self._cache.get(key)
-        if hit is not None:
-            return hit
+    def _image_coords(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         H = self.homography(pitch_rad)
-        uu, vv = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        q = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
-        p = H @ q
+        uu, vv = self._grid()
+        p = H @ np.stack([uu, vv, np.ones(uu.size)])
         # points behind the camera: the ground point's depth is p[2] up to the sign of H's scale
         g = ReportGeometry.from_intrinsics(self.intr, pitch_rad)
         s = g.metres_per_unit(self.height_m)
-        depth = g.depth((self.origin_px[1] - vv.ravel()) * self.cfg.gsd_m / s)
+        depth = g.depth((self.origin_px[1] - vv) * self.cfg.gsd_m / s)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = p[0] / p[2]
             v = p[1] / p[2]
@@ -190,23 +177,7 @@ class ReportIpm:
                 xy = intr.distort_normalized(xy)
             u = intr.fx * xy[:, 0] + intr.cx
             v = intr.fy * xy[:, 1] + intr.cy
-        mu = u.reshape(self.height, self.width).astype(np.float32)
-        mv = v.reshape(self.height, self.width).astype(np.float32)
-        valid = ((depth > 1e-9).reshape(self.height, self.width) & np.isfinite(mu) & np.isfinite(mv)
-                 & (mu >= 0) & (mu <= intr.width - 1) & (mv >= 0) & (mv <= intr.height - 1))
-        mu[~valid] = -1
-        mv[~valid] = -1
-        if len(self._cache) > 64:
-            self._cache.clear()
-        self._cache[key] = (mu, mv, valid)
-        return mu, mv, valid
-
-    def project(self, image: np.ndarray, pitch_rad: float, roll_rad: float) -> Bev:
-        """The metric BEV of ``image`` (HxW[x3] uint8, the camera's size) for the given pitch and roll."""
-        mu, mv, valid = self.maps(pitch_rad, roll_rad)
-        bev = cv2.remap(image, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                        borderValue=0)
-        return Bev(bev, valid, self.cfg.gsd_m, self.origin_px)
+        return u, v, depth > 1e-9
 
 
 IPMS: dict[str, Callable[[IpmConfig, Intrinsics, float], PinholeIpm | ReportIpm]] = {

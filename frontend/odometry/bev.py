@@ -31,6 +31,7 @@ from frontend.ipm import PinholeIpm
 from frontend.odometry.common import (
     OdometryFrame,
     OdometryResult,
+    PairwiseSource,
     fail,
     make_delta,
     rigid_fit_2d,
@@ -61,7 +62,7 @@ def _highpass(img: np.ndarray, mask: np.ndarray, sigma_px: float = 6.0) -> np.nd
     return (f - low) * m
 
 
-class BevOdometry:
+class BevOdometry(PairwiseSource):
     """``push(frame)`` with ``frame.image`` -> the planar delta since the previous frame (see module)."""
 
     name = "bev"
@@ -87,23 +88,6 @@ class BevOdometry:
         mask = cv2.erode(bev.valid.astype(np.uint8) * 255, self._kernel)
         uv, desc = self.feat.detect(bev.image, mask)
         return frame.frame, frame.t, bev.ground_from_px(uv) if len(uv) else np.zeros((0, 2)), desc, bev.image, mask
-
-    def push(self, frame: OdometryFrame) -> OdometryResult | None:
-        f = self.features(frame)
-        prev = self._prev
-        if f is not None:
-            self._prev = f
-        if prev is None:
-            return None
-        if f is None:
-            return fail(prev[0], frame.frame, "no-image")
-        return self.register(prev, f)
-
-    def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
-        fa, fb = self.features(a), self.features(b)
-        if fa is None or fb is None:
-            return fail(a.frame, b.frame, "no-image")
-        return self.register(fa, fb)
 
     def register(self, fi: _Feat, fj: _Feat) -> OdometryResult:
         """Features + RANSAC; then a dense ECC refinement from that fit (kept when it converges

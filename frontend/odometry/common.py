@@ -12,7 +12,7 @@ optical centre; the delta is the pose of frame j in the body frame of frame i.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -59,6 +59,38 @@ class OdometrySource(Protocol):
     def push(self, frame: OdometryFrame) -> OdometryResult | None: ...
 
     def reset(self) -> None: ...
+
+
+class PairwiseSource:
+    """The streaming half every two-frame source shares: ``push`` keeps the previous frame's features
+    and registers each new frame against them; ``register_pair`` registers any two frames.
+    Subclasses give ``features(frame) -> tuple | None`` (None: no usable image; element 0 is the
+    frame id) and ``register(features_i, features_j) -> OdometryResult``, and set ``self._prev = None``."""
+
+    _prev: Any
+
+    def features(self, frame: OdometryFrame) -> Any:
+        raise NotImplementedError
+
+    def register(self, fi: Any, fj: Any) -> OdometryResult:
+        raise NotImplementedError
+
+    def push(self, frame: OdometryFrame) -> OdometryResult | None:
+        f = self.features(frame)
+        prev = self._prev
+        if f is not None:
+            self._prev = f
+        if prev is None:
+            return None
+        if f is None:
+            return fail(prev[0], frame.frame, "no-image")
+        return self.register(prev, f)
+
+    def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
+        fa, fb = self.features(a), self.features(b)
+        if fa is None or fb is None:
+            return fail(a.frame, b.frame, "no-image")
+        return self.register(fa, fb)
 
 
 def fail(i: int, j: int, status: str, inliers: int = 0, residual: float = float("nan")) -> OdometryResult:

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from frontend.odometry.bev import frame_angles
-from frontend.odometry.common import OdometryFrame, OdometryResult, fail, make_delta
+from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSource, fail, make_delta
 from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_from_pixel
 from fusion.core.config import OdometryConfig
@@ -38,7 +38,7 @@ from fusion.core.config import OdometryConfig
 _Feat = tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None, float, float]
 
 
-class MonoVo:
+class MonoVo(PairwiseSource):
     """``push(frame)`` with ``frame.image`` -> the planar delta since the previous frame (see module);
     ``register_pair(a, b)`` for one pair without touching the stream's state."""
 
@@ -63,23 +63,6 @@ class MonoVo:
         uv, desc = self.feat.detect(to_gray(frame.image))
         ideal = (self.intr.rays(uv) @ self.K.T)[:, :2] if len(uv) else np.zeros((0, 2))
         return frame.frame, frame.t, uv, ideal, desc, pitch, roll
-
-    def push(self, frame: OdometryFrame) -> OdometryResult | None:
-        f = self.features(frame)
-        prev = self._prev
-        if f is not None:
-            self._prev = f
-        if prev is None:
-            return None
-        if f is None:
-            return fail(prev[0], frame.frame, "no-image")
-        return self.register(prev, f)
-
-    def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
-        fa, fb = self.features(a), self.features(b)
-        if fa is None or fb is None:
-            return fail(a.frame, b.frame, "no-image")
-        return self.register(fa, fb)
 
     def _pose(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         cv2.setRNGSeed(0)
