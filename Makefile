@@ -17,6 +17,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check fusion frontend backend tests benchmarks
+	$(VENV)/bin/mypy fusion/core backend
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)

@@ -142,7 +142,7 @@ class EkfFilter:
         bs = BatchSmoother(self.cfg)
         bs.build(ids, ts, gps, fixes, odometry, origin_xy=self.origin)
         bs.optimize(covariances=False)
-        assert bs.builder is not None and bs.result is not None
+        assert bs.builder is not None and bs.result is not None and bs.graph is not None
         start = bs.result.atPose2(fx.frame_key(0))
         yaw_var = gtsam.Marginals(bs.graph, bs.result).marginalCovariance(fx.frame_key(0))[2, 2]
         self._start_yaw_sigma = float(

@@ -55,5 +55,7 @@ class Recorder:
             return
         p = Path(path)
         data = json.loads(p.read_text()) if p.exists() else {"machine": machine(), "figures": []}
-        data["figures"].extend(self.figures)
+        figures: list[dict[str, Any]] = list(data["figures"])
+        figures.extend(self.figures)
+        data["figures"] = figures
         p.write_text(json.dumps(data, indent=1))

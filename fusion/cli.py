@@ -226,16 +226,16 @@ def _dispatch(args: argparse.Namespace) -> int:
     if c == "evaluate":
         from fusion.evaluate import evaluate_files
 
-        res = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
+        ev = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
                              est_format=args.est_format, ref_format=args.ref_format, crs=args.crs,
                              dims=args.dims, rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit,
                              interpolate=args.interpolate, max_gap_s=args.max_gap)
         if args.json:
             import json
 
-            print(json.dumps(res.to_json(), indent=2))
+            print(json.dumps(ev.to_json(), indent=2))
         else:
-            print(res.to_text())
+            print(ev.to_text())
         return 0
     if c == "import":
         from fusion.importer import import_video

@@ -197,7 +197,8 @@ def _delta_to_json(d: OdometryDelta | None, status: str) -> dict[str, Any]:
 def _delta_from_json(v: dict[str, Any]) -> OdometryDelta | None:
     if "v" not in v:
         return None
-    return OdometryDelta(int(v["i"]), int(v["j"]), *v["v"], cov=np.array(v["cov"]), source=v["src"])
+    dx, dy, dyaw = (float(a) for a in v["v"])
+    return OdometryDelta(int(v["i"]), int(v["j"]), dx, dy, dyaw, np.array(v["cov"]), str(v["src"]))
 
 
 def _status_to_json(s: FrameStatus) -> dict[str, Any]:
@@ -289,7 +290,7 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bo
             cache.put("att", f, _attitude_to_json(att))
             if res is not None:
                 odo_status[f] = res.status
-                if res.ok:
+                if res.ok and res.delta is not None:
                     deltas.append(res.delta)
                 cache.put("odo", f, _delta_to_json(res.delta if res.ok else None, res.status))
             advance(1)
@@ -350,7 +351,7 @@ def _localize_one(seq: Sequence, fe: _FrontEnd, cfg: Config, i: int, att: Any, p
         return FrameStatus(f, t, st)
     assert fe.localizer is not None
     res = fe.localizer.localize(f, t, img, prior[0], prior[1], prior[2], prior[3], attitude=att)
-    if debug_dir is not None and getattr(res, "debug", None):
+    if debug_dir is not None and res.debug:
         _write_debug(debug_dir, f, res.debug)
     if res.status == "ok" and res.fix is not None:
         return FrameStatus(f, t, "ok", res.fix)

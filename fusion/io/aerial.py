@@ -32,12 +32,12 @@ def _check_georef(path: Path, crs_text: str, transform: tuple[float, ...]) -> No
         raise InputError(path, f"CRS: {e}") from None
     if not crs.is_projected:
         raise InputError(path, f"CRS {crs_text!r} is not projected; expected a projected CRS in metres", field="crs")
-    x0, a, b, y0, d, e = transform
+    _, a, b, _, d, e_ = transform
     if b != 0 or d != 0:
         raise InputError(path, f"the orthophoto is rotated (transform {list(transform)}); expected north-up "
                          "(rotation terms 0)", field="transform")
-    if not (a > 0 and e < 0):
-        raise InputError(path, f"the orthophoto is not north-up (pixel width {a}, pixel height {e}); expected "
+    if not (a > 0 and e_ < 0):
+        raise InputError(path, f"the orthophoto is not north-up (pixel width {a}, pixel height {e_}); expected "
                          "a positive width and a negative height", field="transform")
 
 

@@ -72,8 +72,8 @@ def read_fixes_csv(path: Path) -> list[FrameStatus]:
         sx, sy = cols["sigma_x"][k], cols["sigma_y"][k]
         if sx <= 0 or sy <= 0:
             raise InputError(path, "sigmas must be positive", line=table.lines[k], field="sigma_x")
-        c = 0.0 if not math.isfinite(cxy[k]) else cxy[k]
-        cov = np.array([[sx * sx, c], [c, sy * sy]])
+        cv = 0.0 if not math.isfinite(cxy[k]) else float(cxy[k])
+        cov = np.array([[sx * sx, cv], [cv, sy * sy]])
         if np.linalg.det(cov) <= 0:
             raise InputError(path, "covariance is not positive definite", line=table.lines[k], field="cov_xy")
         q = FixQuality(matches=int(np.nan_to_num(extra["matches"][k])), inliers=int(np.nan_to_num(extra["inliers"][k])),
