@@ -344,6 +344,20 @@ def track_to_trajectory(track: GeoTrack, crs: str | None = None) -> Trajectory:
 SKYFIX_COLUMNS = ("frame", "t", "x", "y", "yaw", "sigma_x", "sigma_y", "lat", "lon")
 
 
+def _metric_columns(table: CsvTable, path: Path, crs: str | None, names: tuple[str, str],
+                    expected: str) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """Positions from the metric columns ``names`` or, failing those, from lat/lon converted once into
+    the working CRS (``crs``, else the UTM zone of the first row); returns x, y (m) and the CRS."""
+    if table.has(names[0]) and table.has(names[1]):
+        return table.floats(names[0]), table.floats(names[1]), crs
+    if table.has("lat") and table.has("lon"):
+        lat, lon = table.floats("lat"), table.floats("lon")
+        wf = _working_for(crs, float(lon[0]), float(lat[0]), path)
+        x, y = wf.to_xy(lon, lat)
+        return x, y, wf.name
+    raise InputError(path, f"{expected}; the header has {', '.join(table.header)}", line=1)
+
+
 def read_skyfix_csv(path: str | Path, crs: str | None = None) -> Trajectory:
     """skyfix trajectory.csv (columns by name: t and x, y — or lat, lon — required; frame, yaw,
     sigma_x, sigma_y optional; extra numeric columns kept in ``extra``). A run's fixes.csv reads too:
@@ -358,16 +372,7 @@ def read_skyfix_csv(path: str | Path, crs: str | None = None) -> Trajectory:
         table = CsvTable(table.path, table.header, [table.rows[k] for k in keep], [table.lines[k] for k in keep])
     t = table.floats("t")
     _check_increasing(path, t, table.lines)
-    if table.has("x") and table.has("y"):
-        x, y = table.floats("x"), table.floats("y")
-    elif table.has("lat") and table.has("lon"):
-        lat, lon = table.floats("lat"), table.floats("lon")
-        wf = _working_for(crs, float(lon[0]), float(lat[0]), path)
-        x, y = wf.to_xy(lon, lat)
-        crs = wf.name
-    else:
-        raise InputError(path, f"expected columns x,y (or lat,lon); the header has {', '.join(table.header)}",
-                         line=1)
+    x, y, crs = _metric_columns(table, path, crs, ("x", "y"), "expected columns x,y (or lat,lon)")
     z = table.floats("z") if table.has("z") else np.zeros(len(t))
     yaw = table.floats("yaw", optional_empty=True) if table.has("yaw") else None
     q = None
@@ -605,16 +610,8 @@ def read_reference(path: str | Path, crs: str | None = None) -> Trajectory:
     _check_increasing(path, t, table.lines)
     if crs is None:
         crs = _sequence_crs(path.parent)
-    if table.has("easting") and table.has("northing"):
-        x, y = table.floats("easting"), table.floats("northing")
-    elif table.has("lat") and table.has("lon"):
-        lat, lon = table.floats("lat"), table.floats("lon")
-        wf = _working_for(crs, float(lon[0]), float(lat[0]), path)
-        x, y = wf.to_xy(lon, lat)
-        crs = wf.name
-    else:
-        raise InputError(path, f"expected columns t,lat,lon or t,easting,northing; the header has "
-                         f"{', '.join(table.header)}", line=1)
+    x, y, crs = _metric_columns(table, path, crs, ("easting", "northing"),
+                                "expected columns t,lat,lon or t,easting,northing")
     return Trajectory(t, np.column_stack([x, y, np.zeros(len(t))]), None, None, None, None, crs, False, str(path))
 
 
