@@ -107,6 +107,8 @@ class MonoVo(PairwiseSource):
         rg = np.hypot(g[:, 0], g[:, 1])
         cand = inl & np.isfinite(rg) & (rg > 1.0) & (rg < cfg.vo_max_ground_m) & np.all(np.isfinite(P), axis=1)
         cand &= P[:, 2] > 0
+        if cfg.vo_max_lateral_m is not None:
+            cand &= np.abs(g[:, 1]) < cfg.vo_max_lateral_m
         s, rel_se, n_scale = self._scale(cand, rg, P)
         dt = t_j - t_i
         source = self.name

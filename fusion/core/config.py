@@ -233,6 +233,9 @@ class OdometryConfig(Section):
     vo_cv_scale: bool = True
     vo_cv_sigma_frac: float = Field(0.3, gt=0)
     vo_cv_sigma_yaw_deg: float = Field(2.0, gt=0)
+    # VO scale only from points this close to the path (m, left/right): the near road surface; points
+    # farther out (parked cars, poles, facades) biased the scale by up to 26 % on the simulator
+    vo_max_lateral_m: float | None = Field(5.0, gt=0)
     vo_fallback: bool = True  # auto: the other camera source registers the pairs the primary cannot
     camera_primary: Literal["vo", "bev"] = "vo"
     # --- kiss-icp ---
