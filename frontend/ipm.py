@@ -85,8 +85,8 @@ class RemapIpm:
                  & (mu <= self.intr.width - 1) & (mv >= 0) & (mv <= self.intr.height - 1))
         mu[~valid] = -1
         mv[~valid] = -1
-        if len(self._cache) > 64:
-            self._cache.clear()
+        if len(self._cache) >= 4:  # estimated angles change every frame: a few entries serve fixed ones
+            self._cache.pop(next(iter(self._cache)))
         self._cache[key] = (mu, mv, valid)
         return mu, mv, valid
 
