@@ -2,8 +2,8 @@
 
 Runs the per-frame localizer (``frontend.localize.FrameLocalizer``) on simulated sequences (the
 ``set-like`` preset of ``fusion.sim`` by default, several seeds) with the prior taken from the noisy GPS
-track exactly as the pipeline builds it (position interpolated at the frame time with the GPS sigma,
-heading from the track), and the true pitch/roll (``--attitude calibrated`` uses the calibrator).
+track alone (``fusion.pipeline.gps_at``: position interpolated at the frame time with the GPS sigma;
+heading from the track): a harder prior than the pipeline's, which smooths GPS with odometry first, and the true pitch/roll (``--attitude calibrated`` uses the calibrator).
 Errors are the distance from the fix to the true camera ground point (truth.csv), metres.
 
 As a baseline in the same run: plain SIFT matching of the whole report-style aerial window (no

@@ -111,7 +111,11 @@ def _prepare_out(out: Path, cfg: Config) -> None:
 
 
 def gps_at(gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """GPS position interpolated at time ``t`` and its covariance (m^2), or None without GPS nearby."""
+    """GPS position interpolated at time ``t`` and its covariance (m^2), or None without GPS nearby.
+
+    A GPS-only prior: the pipeline cuts its windows around smoothed (offline) or predicted (online)
+    estimates instead; this and :func:`heading_from_track` serve as the baseline prior of
+    benchmarks/bench_frontend.py."""
     if not gps:
         return None
     ts = np.array([g.t for g in gps])
@@ -144,7 +148,8 @@ def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tupl
     dist = float(np.hypot(*d))
     if dist < 1e-6:
         return 0.0, math.pi
-    sigma = min(math.pi, math.atan2(2.0 * math.sqrt(a.sigma_m * b.sigma_m) * 0.5, dist) + math.radians(10))
+    # the cross-track error of the difference of two fixes, over the distance between them, plus 10 deg
+    sigma = min(math.pi, math.atan2(math.hypot(a.sigma_m, b.sigma_m), dist) + math.radians(10))
     return math.atan2(d[1], d[0]), sigma
 
 
@@ -154,8 +159,7 @@ def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tupl
 class _FrontEnd:
     """Calibration, odometry and the visual localizer for one sequence."""
 
-    def __init__(self, seq: Sequence, cfg: Config, *, need_localizer: bool = True,
-                 debug_images: bool = False) -> None:
+    def __init__(self, seq: Sequence, cfg: Config, *, debug_images: bool = False) -> None:
         from frontend.calibration import make_calibrator
         from frontend.odometry import make_odometry
 
@@ -164,16 +168,28 @@ class _FrontEnd:
         self.calibrator = make_calibrator(cfg.calibration, seq.camera)
         self.odometry = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm,
                                       lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None)
-        self.localizer = None
-        if need_localizer:
-            from frontend.localize import FrameLocalizer
+        from frontend.localize import FrameLocalizer
 
-            if seq.aerial_path is None:
-                raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
-            self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
+        if seq.aerial_path is None:
+            raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
+        self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
 
-    def attitude(self, image: np.ndarray, prev: Any) -> Any:
-        return self.calibrator.estimate(image, prev=prev)
+    def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
+               prev_att: Any) -> tuple[Any, Any]:
+        """Row ``i``'s attitude (NaN angles with ``status`` where there is no image) and the odometry
+        from the previous frame pushed to the source (an OdometryResult, or None for the first)."""
+        from frontend.calibration import Attitude
+        from frontend.odometry import OdometryFrame
+
+        if image is not None:
+            att = self.calibrator.estimate(image, prev=prev_att)
+        else:
+            att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), status, "none")
+        known = bool(np.isfinite(att.pitch_rad))
+        res = self.odometry.push(OdometryFrame(
+            frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None))
+        return att, res
 
 
 def _attitude_to_json(att: Any) -> dict[str, Any]:
@@ -248,7 +264,6 @@ def _warn_once(seq: Sequence, msg: str) -> None:
 # ---------------------------------------------------------------------------------------------
 def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bool) -> tuple[list[Any], list[
         OdometryDelta], dict[int, str]]:
-    from frontend.odometry import OdometryFrame
 
     n = len(seq)
     attitudes: list[Any] = []
@@ -274,19 +289,10 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bo
                 advance(1)
                 continue
             img, scan, st = _read_frame(seq, i)
-            if img is not None:
-                att = fe.attitude(img, prev_att)
-            else:
-                from frontend.calibration import Attitude
-
-                att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), st, "none")
+            att, res = fe.motion(i, img, scan, st, prev_att)
             attitudes.append(att)
             if np.isfinite(att.pitch_rad):
                 prev_att = att
-            ofr = OdometryFrame(frame=f, t=float(seq.frames.t[i]), index=i, image=img, scan=scan,
-                                pitch_rad=att.pitch_rad if np.isfinite(att.pitch_rad) else None,
-                                roll_rad=att.roll_rad if np.isfinite(att.roll_rad) else None)
-            res = fe.odometry.push(ofr)
             cache.put("att", f, _attitude_to_json(att))
             if res is not None:
                 odo_status[f] = res.status
@@ -307,9 +313,8 @@ def _backend_smooth(seq: Sequence, gps: list[GpsFix], fixes: list[AbsoluteFix], 
     return smooth(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg.backend)
 
 
-def _localize_pass(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[Any], priors: list[Estimate] | None,
-                   gps: list[GpsFix], cache: StepCache, *, progress: bool,
-                   debug_dir: Path | None) -> list[FrameStatus]:
+def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: list[Estimate] | None,
+                   cache: StepCache, *, progress: bool, debug_dir: Path | None) -> list[FrameStatus]:
     out: list[FrameStatus] = []
     n = len(seq)
     with progress_bar("visual fixes", n, enabled=None if progress else False) as advance:
@@ -320,37 +325,30 @@ def _localize_pass(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[An
                 out.append(_status_from_json(f, c))
                 advance(1)
                 continue
-            st = _localize_one(seq, fe, cfg, i, attitudes[i], priors[i] if priors else None, gps, debug_dir)
+            st = _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir)
             cache.put("fix", f, _status_to_json(st))
             out.append(st)
             advance(1)
     return out
 
 
-def _prior_for(est: Estimate | None, gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
-    if est is not None:
-        cov = np.asarray(est.cov)
-        return est.xy, cov[:2, :2], float(est.yaw), float(math.sqrt(max(cov[2, 2], 1e-8)))
-    g = gps_at(gps, t)
-    if g is None:
-        return None
-    yaw, syaw = heading_from_track(gps, t)
-    return g[0], g[1], yaw, syaw
-
-
-def _localize_one(seq: Sequence, fe: _FrontEnd, cfg: Config, i: int, att: Any, prior_est: Estimate | None,
-                  gps: list[GpsFix], debug_dir: Path | None) -> FrameStatus:
+def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimate | None,
+                  debug_dir: Path | None, image: np.ndarray | None = None) -> FrameStatus:
+    """The visual fix of row ``i`` around ``prior`` (position, covariance and heading from the
+    fused or predicted estimate), or the reason there is none. ``image``: already decoded, if so."""
     f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
     if att.status != "ok":
         return FrameStatus(f, t, str(att.status))
-    prior = _prior_for(prior_est, gps, t)
     if prior is None:
         return FrameStatus(f, t, "no-prior")
-    img, _, st = _read_frame(seq, i)
+    img, st = image, "ok"
+    if img is None:
+        img, _, st = _read_frame(seq, i)
     if img is None:
         return FrameStatus(f, t, st)
-    assert fe.localizer is not None
-    res = fe.localizer.localize(f, t, img, prior[0], prior[1], prior[2], prior[3], attitude=att)
+    cov = np.asarray(prior.cov)
+    res = fe.localizer.localize(f, t, img, prior.xy, cov[:2, :2], float(prior.yaw),
+                                float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
     if debug_dir is not None and res.debug:
         _write_debug(debug_dir, f, res.debug)
     if res.status == "ok" and res.fix is not None:
@@ -403,8 +401,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         timings["prior_smoothing_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         debug_dir = out / "debug" if debug_images else None
-        statuses = _localize_pass(seq, fe, cfg, attitudes, priors, gps, cache, progress=progress,
-                                  debug_dir=debug_dir)
+        statuses = _localize_pass(seq, fe, attitudes, priors, cache, progress=progress, debug_dir=debug_dir)
         timings["visual_fixes_s"] = time.perf_counter() - t0
     finally:
         cache.close()
@@ -424,7 +421,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     timings["smoothing_s"] = time.perf_counter() - t0
     if cfg.registration.recheck_inconsistent and fixes:
         t0 = time.perf_counter()
-        n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates, gps)
+        n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates)
         if n_changed:
             fixes = [s.fix for s in statuses if s.fix is not None]
             summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
@@ -481,7 +478,7 @@ def _inconsistent(fix: AbsoluteFix, est: Estimate) -> bool:
 
 
 def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[Any],
-                          statuses: list[FrameStatus], estimates: list[Estimate], gps: list[GpsFix]) -> int:
+                          statuses: list[FrameStatus], estimates: list[Estimate]) -> int:
     """Offline only: a fix that the fused track (all the other fixes, GPS and odometry) contradicts
     is registered again with the fused estimate as its prior (covariance widened by
     ``registration.recheck_prior_sigma_m``). A re-registration that agrees with the track replaces
@@ -498,7 +495,7 @@ def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: 
         cov = np.array(e.cov, dtype=np.float64)
         cov[:2, :2] += widen * np.eye(2)
         prior = Estimate(e.frame, e.t, e.x, e.y, e.yaw, cov)
-        new = _localize_one(seq, fe, cfg, k, attitudes[k], prior, gps, None)
+        new = _localize_one(seq, fe, k, attitudes[k], prior, None)
         if new.fix is not None and not _inconsistent(new.fix, e):
             statuses[k] = new
         else:
@@ -514,8 +511,6 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     Per frame: GPS fixes up to its time enter the estimator; calibration and odometry run; the
     prior (the previous estimate moved by the odometry) cuts the aerial window; a visual fix, if
     any, enters; the frame's estimate is read. Latency is the wall time of all of that."""
-    from frontend.calibration import Attitude
-    from frontend.odometry import OdometryFrame
 
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
@@ -539,21 +534,15 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             while gi < len(gps) and gps[gi].t <= t:
                 est.add_gps(gps[gi])
                 gi += 1
-            if img is not None:
-                att = fe.attitude(img, prev_att)
-                prev_att = att if np.isfinite(att.pitch_rad) else prev_att
-            else:
-                att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), st, "none")
-            res = fe.odometry.push(OdometryFrame(frame=f, t=t, index=i, image=img, scan=scan,
-                                                 pitch_rad=att.pitch_rad if np.isfinite(att.pitch_rad) else None,
-                                                 roll_rad=att.roll_rad if np.isfinite(att.roll_rad) else None))
+            att, res = fe.motion(i, img, scan, st, prev_att)
+            if np.isfinite(att.pitch_rad):
+                prev_att = att
             delta = res.delta if (res is not None and res.ok) else None
             if delta is not None:
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
             prior = predict_prior(prev_est, delta, gps, gi, t, dt)
-            fs = _localize_one(seq, fe, cfg, i, att, prior, gps[:gi], None) if prior is not None else \
-                FrameStatus(f, t, "no-prior")
+            fs = _localize_one(seq, fe, i, att, prior, None, image=img)
             if fs.fix is not None:
                 est.add_fix(fs.fix)
             e = est.add_frame(f, t, delta)

@@ -234,11 +234,12 @@ class GpsTrack:
 
 @dataclass
 class Reference:
-    """Ground truth positions in the working CRS (evaluation only)."""
+    """Ground truth positions in the working CRS (evaluation only); ``crs`` names it where known."""
 
     t: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    crs: str | None = None
 
 
 def _check_times(table: CsvTable, t: np.ndarray, *, strict: bool = True) -> None:
@@ -297,15 +298,22 @@ def read_gps_csv(path: Path) -> GpsTrack:
     return GpsTrack(t, lat, lon, alt, sig)
 
 
-def read_reference_csv(path: Path, working: WorkingFrame) -> Reference:
+def read_reference_csv(path: Path, working: WorkingFrame | None = None) -> Reference:
+    """reference.csv: ``t,easting,northing`` (metres in the working CRS) or ``t,lat,lon`` (WGS84,
+    converted once into ``working``; without one, into the UTM zone of the first row, named in
+    ``Reference.crs``). The one parser of this file: evaluation reads it through here too."""
     table = read_csv(path, required=("t",))
     t = table.floats("t")
     _check_times(table, t)
+    crs = None if working is None else working.name
     if table.has("easting") and table.has("northing"):
-        return Reference(t, table.floats("easting"), table.floats("northing"))
+        return Reference(t, table.floats("easting"), table.floats("northing"), crs)
     if table.has("lat") and table.has("lon"):
-        x, y = working.to_xy(table.floats("lon"), table.floats("lat"))
-        return Reference(t, x, y)
+        lat, lon = table.floats("lat"), table.floats("lon")
+        if working is None:
+            working = WorkingFrame.utm_for(float(lon[0]), float(lat[0]))
+        x, y = working.to_xy(lon, lat)
+        return Reference(t, x, y, working.name)
     raise InputError(path, f"expected columns t,lat,lon or t,easting,northing; the header has "
                      f"{', '.join(table.header)}", line=1)
 

@@ -604,15 +604,14 @@ def read_reference(path: str | Path, crs: str | None = None) -> Trajectory:
 
     The working CRS is ``crs``, else the one of the sequence folder the file lies in, else the UTM
     zone of the first row."""
+    from fusion.io.sequence import read_reference_csv
+
     path = Path(path)
-    table = read_csv(path, required=("t",))
-    t = table.floats("t")
-    _check_increasing(path, t, table.lines)
     if crs is None:
         crs = _sequence_crs(path.parent)
-    x, y, crs = _metric_columns(table, path, crs, ("easting", "northing"),
-                                "expected columns t,lat,lon or t,easting,northing")
-    return Trajectory(t, np.column_stack([x, y, np.zeros(len(t))]), None, None, None, None, crs, False, str(path))
+    ref = read_reference_csv(path, WorkingFrame(crs) if crs else None)
+    xyz = np.column_stack([ref.x, ref.y, np.zeros(len(ref.t))])
+    return Trajectory(ref.t, xyz, None, None, None, None, ref.crs, False, str(path))
 
 
 # ---------------------------------------------------------------------------------------------

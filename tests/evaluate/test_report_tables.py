@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from report_helpers import make_series
 
 from fusion.report import (
     FixVsGps,
@@ -20,17 +21,6 @@ from fusion.report import (
     sequence_metrics,
     write_report,
 )
-
-
-def _series(name: str, n: int, seed: int, fix_every: int = 3) -> FrameSeries:
-    rng = np.random.default_rng(seed)
-    truth = np.column_stack([np.arange(n) * 1.0, np.zeros(n)])
-    gps = truth + rng.normal(0, 3.0, (n, 2))
-    fix = truth + rng.normal(0, 0.5, (n, 2))
-    status = ["ok" if k % fix_every == 0 else ("roll-gate" if k % 2 else "few-inliers") for k in range(n)]
-    fix[[s != "ok" for s in status]] = np.nan
-    off = truth + rng.normal(0, 0.3, (n, 2))
-    return FrameSeries(name, np.arange(n), 10.0 + np.arange(n) * 0.625, truth, gps, fix, status, off, None)
 
 
 def test_table_4_1_definition_by_hand() -> None:
@@ -65,7 +55,7 @@ def test_report_total_row_reproduces_the_published_table() -> None:
 
 
 def test_recall_counts_frames_without_fix_as_missed() -> None:
-    s = _series("s", 30, 0, fix_every=3)
+    s = make_series("s", 30, 0, fix_every=3)
     m = sequence_metrics(s)
     # fixes exist on 10 of 30 frames, so their recall can never exceed 1/3
     assert all(v <= 10 / 30 + 1e-12 for v in m.recall["fixes"].values())
@@ -81,7 +71,7 @@ def test_fix_vs_gps_needs_both() -> None:
 
 
 def test_metrics_json_has_units_and_is_valid_json(tmp_path: Path) -> None:
-    series = [_series("set1", 40, 1), _series("set2", 25, 2, fix_every=5)]
+    series = [make_series("set1", 40, 1), make_series("set2", 25, 2, fix_every=5)]
     mpath, rpath = write_report(tmp_path, series, title="t")
     js = json.loads(mpath.read_text())
     s1 = js["sequences"][0]
