@@ -31,7 +31,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from backend import factors as fx
 from backend.batch import BatchSmoother, check_frames
 from backend.graph import gps_white_sigma
-from backend.online import bootstrap_done
+from backend.online import CausalInputs, bootstrap_done
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -42,7 +42,7 @@ INITIAL_POSITION_SIGMA_M = 100.0
 START_HEADING_MIN_SIGMA_DEG = 2.0
 
 
-class EkfFilter:
+class EkfFilter(CausalInputs):
     """Causal EKF with the interface of :class:`backend.online.OnlineSmoother`
     (add_gps, add_fix, add_frame)."""
 
@@ -74,18 +74,6 @@ class EkfFilter:
         self._frame: int | None = None
 
     # -- inputs --------------------------------------------------------------------------------------
-
-    def add_gps(self, fix: GpsFix) -> None:
-        """Buffer a GPS fix; it is applied with the first frame at or after its time."""
-        if self.origin is None:
-            self.origin = np.round(fix.xy)
-        self._pending_gps.append(fix)
-
-    def add_fix(self, fix: AbsoluteFix) -> None:
-        """Buffer a visual fix; applied when its frame is added (later frames: counted as late)."""
-        if self.origin is None:
-            self.origin = np.round(fix.xy)
-        self._pending_fixes.append(fix)
 
     def add_frame(self, frame: int, t: float, odometry: OdometryDelta | None) -> Estimate:
         """Predict to the frame, apply its GPS and fixes; returns the filtered estimate (world frame)."""

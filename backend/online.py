@@ -55,7 +55,30 @@ def bootstrap_done(path_m: float, n_frames: int, yaw_sigma_rad: float) -> bool:
 EXTRA_ITERATIONS = 3
 
 
-class OnlineSmoother:
+class CausalInputs:
+    """The input side both causal estimators share: ``add_gps`` / ``add_fix`` buffer measurements
+    until ``add_frame`` takes those at or before the frame's time (the iSAM2 smoother also at
+    ``flush_fixes``); the first measurement seen fixes the local ``origin`` (working CRS, m, rounded)
+    that keeps gtsam's numbers small."""
+
+    origin: np.ndarray | None
+    _pending_gps: list[GpsFix]
+    _pending_fixes: list[AbsoluteFix]
+
+    def add_gps(self, fix: GpsFix) -> None:
+        """Buffer a GPS fix; it enters with the first frame at or after its time."""
+        if self.origin is None:
+            self.origin = np.round(fix.xy)
+        self._pending_gps.append(fix)
+
+    def add_fix(self, fix: AbsoluteFix) -> None:
+        """Buffer a visual fix; it enters (gated) once its frame is in the estimator."""
+        if self.origin is None:
+            self.origin = np.round(fix.xy)
+        self._pending_fixes.append(fix)
+
+
+class OnlineSmoother(CausalInputs):
     """Incremental smoother for a live system: feed ``add_gps``/``add_fix`` as measurements arrive and
     ``add_frame`` per camera frame; each ``add_frame`` returns the causal estimate of that frame.
 
@@ -70,7 +93,7 @@ class OnlineSmoother:
     ) -> None:
         self.cfg = cfg or BackendConfig()
         self.online = online or OnlineConfig()
-        self._origin = None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
+        self.origin = None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
         self.builder: GraphBuilder | None = None
         self._pending_gps: list[GpsFix] = []
         self._pending_fixes: list[AbsoluteFix] = []
@@ -87,18 +110,6 @@ class OnlineSmoother:
 
     # -- inputs --------------------------------------------------------------------------------------
 
-    def add_gps(self, fix: GpsFix) -> None:
-        """Buffer a GPS fix; it enters with the first frame at or after its time."""
-        if self._origin is None:
-            self._origin = np.round(fix.xy)
-        self._pending_gps.append(fix)
-
-    def add_fix(self, fix: AbsoluteFix) -> None:
-        """Buffer a visual fix; it is gated and enters once its frame is in the graph (at the next frame
-        update, or at once when :meth:`flush_fixes` is called)."""
-        if self._origin is None:
-            self._origin = np.round(fix.xy)
-        self._pending_fixes.append(fix)
 
     def add_frame(self, frame: int, t: float, odometry: OdometryDelta | None) -> Estimate:
         """Add a frame at time ``t`` (s) with the odometry from the previous frame (None: no odometry);
@@ -106,7 +117,7 @@ class OnlineSmoother:
         Odometry between other frames than (previous, this) is not used (counted in n_odometry_unmatched)."""
         if self.builder is None:
             self.builder = GraphBuilder(
-                self.cfg, self._origin if self._origin is not None else np.zeros(2), causal=True
+                self.cfg, self.origin if self.origin is not None else np.zeros(2), causal=True
             )
         b = self.builder
         if odometry is not None and not (
