@@ -85,8 +85,11 @@ def _map_figsize(bounds: tuple[float, float, float, float]) -> tuple[float, floa
     return 8.0, max(3.0, min(12.0, 8.0 * h / max(w, 1e-9) + 1.0))
 
 
-def _draw_ortho(ax: object, ortho: Orthophoto, bounds: tuple[float, float, float, float]) -> None:
-    """The orthophoto's pixels inside ``bounds`` (map metres), placed by its georeference."""
+def _draw_ortho(ax: object, ortho: Orthophoto, bounds: tuple[float, float, float, float],
+                max_px: int = 2000) -> None:
+    """The orthophoto's pixels inside ``bounds`` (map metres), placed by its georeference, taken every
+    k-th pixel so that the longer side has at most ``max_px`` (a figure is about 900 px wide: the full
+    crop of a long track made matplotlib hold ~650 MiB of resampling buffers for 2000 frames)."""
     g = ortho.georef
     x0, y0, x1, y1 = bounds
     uv = g.px_from_map(np.array([[x0, y0], [x1, y1], [x0, y1], [x1, y0]]))
@@ -96,7 +99,11 @@ def _draw_ortho(ax: object, ortho: Orthophoto, bounds: tuple[float, float, float
     r1 = int(np.clip(np.ceil(uv[:, 1].max()) + 1, 0, g.height))
     if c1 <= c0 or r1 <= r0:
         return  # the track lies outside the orthophoto
-    crop = ortho.image[r0:r1, c0:c1]
+    k = max(1, -(-max(r1 - r0, c1 - c0) // max_px))
+    c1, r1 = c0 + (c1 - c0) // k * k, r0 + (r1 - r0) // k * k  # whole strides, so the extent stays exact
+    if c1 <= c0 or r1 <= r0:
+        return
+    crop = ortho.image[r0:r1:k, c0:c1:k]
     rgb = crop[:, :, ::-1] if crop.ndim == 3 else np.repeat(crop[:, :, None], 3, axis=2)
     sub = g.sub(c0, r0, c1 - c0, r1 - r0)
     bx0, by0, bx1, by1 = sub.bounds

@@ -227,11 +227,15 @@ class OdometryConfig(Section):
     bev_dense_fallback: bool = True
     bev_min_ecc: float = Field(0.6, ge=-1, le=1)
     bev_refine_min_ecc: float = Field(0.93, ge=-1, le=1)
+    # the dense fallback aligns only the ground within this distance of the path (None: the whole BEV)
+    bev_max_lateral_m: float | None = Field(5.0, gt=0)
     vo_ransac_px: float = Field(1.0, gt=0)
     vo_max_ground_m: float = Field(30.0, gt=0)
     vo_min_ground: int = Field(4, ge=3)
     vo_cv_scale: bool = True
-    vo_cv_sigma_frac: float = Field(0.3, gt=0)
+    # constant-speed step length: errors measured on set-like seeds 11-13 (26 pairs): median 6 % of
+    # the step; with 0.3 the pairs' normalised errors had rms 0.33 along and 0.61 across the motion
+    vo_cv_sigma_frac: float = Field(0.15, gt=0)
     vo_cv_sigma_yaw_deg: float = Field(2.0, gt=0)
     # VO scale only from points this close to the path (m, left/right): the near road surface; points
     # farther out (parked cars, poles, facades) biased the scale by up to 26 % on the simulator

@@ -56,3 +56,27 @@ def test_plots_refuse_what_they_cannot_draw(tmp_path: Path) -> None:
         plot_sigma(s, tmp_path / "s.png")
 
 
+
+
+def test_orthophoto_is_decimated_to_the_figure_but_keeps_its_extent() -> None:
+    from fusion.plots import _draw_ortho
+
+    cx, cy = 690000.0, 5335000.0
+    ortho = quadrant_ortho(cx, cy)  # 400 x 400 px at 0.5 m
+    got: dict[str, object] = {}
+
+    class Ax:
+        def imshow(self, img, extent, **kw):  # noqa: ANN001
+            got["img"], got["extent"] = img, extent
+
+    bounds = (cx - 100.0, cy - 100.0, cx + 100.0, cy + 100.0)
+    _draw_ortho(Ax(), ortho, bounds, max_px=150)
+    img = np.asarray(got["img"])
+    assert max(img.shape[:2]) <= 150
+    # every kept pixel is an original pixel: the quadrant colours are intact, not blended
+    assert {tuple(p) for p in img.reshape(-1, 3)} <= {(255, 0, 0), (0, 255, 0), (0, 0, 255), (128, 128, 128)}
+    x0, x1, y0, y1 = got["extent"]  # whole strides: the extent is that of the pixels drawn, to 1e-9 m
+    k = -(-400 // 150)
+    n = 400 // k * k
+    assert abs((x1 - x0) - n * 0.5) < 1e-9 and abs((y1 - y0) - n * 0.5) < 1e-9
+    assert abs(x0 - (cx - 100.0)) < 1e-9 and abs(y1 - (cy + 100.0)) < 1e-9
