@@ -278,6 +278,8 @@ class BatchSmoother:
         self.builder: GraphBuilder | None = None
         self.report = SolveReport()
         self.graph: gtsam.NonlinearFactorGraph | None = None
+        #: the graph whose marginals are reported (``graph`` with the fixes' correlation counted)
+        self.cov_graph: gtsam.NonlinearFactorGraph | None = None
         self.result: gtsam.Values | None = None
         self.fix_outlier_slots: set[int] = set()
         self._gps_sigma = 0.0
@@ -379,6 +381,7 @@ class BatchSmoother:
         values = initial if initial is not None else b.initial_values()
         tt = time.perf_counter()
         g = b.graph("huber", cfg.gps_kernel)
+        g_kernel, g_out = "huber", set()
         values = self._lm(g, values)
         without: gtsam.Values | None = None
         if cfg.fix_kernel != "huber" and b.fix_slots and self._inlier_fraction(values) < 0.5:
@@ -390,6 +393,7 @@ class BatchSmoother:
             without = self._lm(b.graph(cfg.fix_kernel, cfg.gps_kernel, exclude=set(b.fix_slots)), values)
             from_without = self._lm(g, without)
             values = from_huber if g.error(from_huber) <= g.error(from_without) else from_without
+            g_kernel = cfg.fix_kernel
         n_in = len(b.fix_slots)
         out: set[int] = set()
         if cfg.refit_inliers and b.fix_slots:
@@ -413,6 +417,7 @@ class BatchSmoother:
                         out.add(slot)
             n_in = len(b.fix_slots) - len(out)
             g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
+            g_kernel, g_out = "gaussian", out
             values = self._refit(g, values)
         self.report.n_fix_inliers = n_in
         self.fix_outlier_slots = out if cfg.refit_inliers and b.fix_slots else set()
@@ -423,7 +428,17 @@ class BatchSmoother:
         covs = np.tile(np.eye(3), (n, 1, 1))
         poses = [values.atPose2(fx.frame_key(i)) for i in range(n)]
         if covariances:
-            marg = gtsam.Marginals(g, values)
+            g_cov = g
+            if cfg.fix_error_corr > 0 and b.fix_slots:
+                # the solution weighs each fix by its own covariance; the covariance reported counts the
+                # fixes' correlation in time (backend.factors.decorrelated_fixes): n fixes a second apart
+                # are not n independent measurements
+                kept = [s for s in b.fix_slots if s not in g_out]
+                scaled = fx.decorrelated_fixes([b.specs[s].fix for s in kept],  # type: ignore[union-attr]
+                                               cfg.fix_error_corr, cfg.fix_error_corr_tau_s)
+                g_cov = b.graph(g_kernel, cfg.gps_kernel, exclude=g_out, fixes=dict(zip(kept, scaled, strict=True)))
+            self.cov_graph = g_cov
+            marg = gtsam.Marginals(g_cov, values)
             for i in range(
                 n - 1, -1, -1
             ):  # from the end: nearer the Bayes tree's root, half the cost per call

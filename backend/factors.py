@@ -30,6 +30,9 @@ a prior on every node with precision (see :func:`gauss_markov_node_precision`)
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import C, G, X
@@ -160,6 +163,32 @@ def between_factor(
 def motion_prior_cov(sigma_m: float, sigma_yaw_rad: float) -> np.ndarray:
     """The 3x3 (x, y, theta) covariance of the zero-motion prior used where odometry is missing."""
     return np.diag([sigma_m**2, sigma_m**2, sigma_yaw_rad**2])
+
+
+def correlated_fix(fix: AbsoluteFix, gap_s: float | None, corr: float, tau_s: float) -> AbsoluteFix:
+    """``fix`` with its covariance scaled for the correlation of fix errors in time: with
+    rho = corr * exp(-gap_s / tau_s) to the nearest other fix, by the AR(1) factor (1 + rho) / (1 - rho)
+    (the variance of the mean of a long run of AR(1) errors, per measurement). ``gap_s`` None: no
+    neighbour, unchanged."""
+    if gap_s is None or corr <= 0.0:
+        return fix
+    rho = corr * math.exp(-max(gap_s, 0.0) / tau_s)
+    return replace(fix, cov=np.asarray(fix.cov, dtype=np.float64) * ((1.0 + rho) / (1.0 - rho)))
+
+
+def decorrelated_fixes(fixes: list[AbsoluteFix], corr: float, tau_s: float) -> list[AbsoluteFix]:
+    """Batch: every fix scaled by :func:`correlated_fix` for its nearest other fix in time (either side)."""
+    if corr <= 0.0 or len(fixes) < 2:
+        return list(fixes)
+    order = sorted(range(len(fixes)), key=lambda k: fixes[k].t)
+    ts = [fixes[k].t for k in order]
+    out = list(fixes)
+    for n, k in enumerate(order):
+        gaps = [ts[n] - ts[n - 1]] if n > 0 else []
+        if n + 1 < len(ts):
+            gaps.append(ts[n + 1] - ts[n])
+        out[k] = correlated_fix(fixes[k], min(gaps), corr, tau_s)
+    return out
 
 
 def fix_factor(

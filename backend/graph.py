@@ -380,10 +380,11 @@ class GraphBuilder:
         return self.specs[slot].make(fix_kernel, gps_kernel, self.cfg.kernel_k)
 
     def graph(
-        self, fix_kernel: str, gps_kernel: str, exclude: set[int] | None = None
+        self, fix_kernel: str, gps_kernel: str, exclude: set[int] | None = None,
+        fixes: dict[int, AbsoluteFix] | None = None,
     ) -> gtsam.NonlinearFactorGraph:
         """All factors, visual fixes with ``fix_kernel`` and GPS with ``gps_kernel``;
-        slots in ``exclude`` left out."""
+        slots in ``exclude`` left out; ``fixes`` (slot -> fix) replaces the fix of those slots."""
         g = gtsam.NonlinearFactorGraph()
         k = self.cfg.kernel_k
         ex = exclude or set()
@@ -391,6 +392,8 @@ class GraphBuilder:
             if slot in ex:
                 continue
             if isinstance(spec, FixSpec):
+                if fixes is not None and slot in fixes:
+                    spec = FixSpec(spec.key, fixes[slot], spec.origin, spec.kernel)
                 g.add(spec.make(fix_kernel, gps_kernel, k))
                 continue
             cached = self._factor_cache.get(slot)  # the other factors do not change between stages

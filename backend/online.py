@@ -62,8 +62,10 @@ class CausalInputs:
     that keeps gtsam's numbers small."""
 
     origin: np.ndarray | None
+    cfg: BackendConfig
     _pending_gps: list[GpsFix]
     _pending_fixes: list[AbsoluteFix]
+    _last_fix_t: float | None = None
 
     def add_gps(self, fix: GpsFix) -> None:
         """Buffer a GPS fix; it enters with the first frame at or after its time."""
@@ -72,10 +74,14 @@ class CausalInputs:
         self._pending_gps.append(fix)
 
     def add_fix(self, fix: AbsoluteFix) -> None:
-        """Buffer a visual fix; it enters (gated) once its frame is in the estimator."""
+        """Buffer a visual fix; it enters (gated) once its frame is in the estimator. Its covariance is
+        scaled for the correlation with the previous fix's error (backend.factors.correlated_fix)."""
         if self.origin is None:
             self.origin = np.round(fix.xy)
-        self._pending_fixes.append(fix)
+        last, self._last_fix_t = self._last_fix_t, fix.t
+        cfg = self.cfg
+        self._pending_fixes.append(fx.correlated_fix(fix, None if last is None else abs(fix.t - last),
+                                                     cfg.fix_error_corr, cfg.fix_error_corr_tau_s))
 
 
 class OnlineSmoother(CausalInputs):

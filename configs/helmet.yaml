@@ -5,3 +5,4 @@ calibration:
   method: fused
 odometry:
   source: auto
+  vo_cv_arc: false  # the head turns: the direction of travel is not the camera's heading

@@ -65,7 +65,11 @@ class CalibrationConfig(Section):
     pitch_deg: float | None = None
     roll_deg: float | None = None
     fixed_sigma_deg: float = Field(0.5, gt=0)
-    max_abs_roll_deg: float = Field(4.0, gt=0)
+    # the report gated at 4 deg because its IPM ignored roll; the pinhole IPM here projects with the
+    # frame's roll, so the gate only guards the calibration's search range (+-15 deg). Whole pipeline,
+    # set-like seeds 11-13 (478 frames): 4 -> 10 deg, fixes 58.6 -> 67.8 %, fix error median 0.21 m
+    # and p95 0.97 m either way, 0 % over 3 m
+    max_abs_roll_deg: float = Field(10.0, gt=0)
     min_pitch_deg: float = Field(-20.0, ge=-60, le=60)
     max_pitch_deg: float = Field(40.0, ge=-60, le=80)
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)
@@ -236,6 +240,9 @@ class OdometryConfig(Section):
     # constant-speed step length: errors measured on set-like seeds 11-13 (26 pairs): median 6 % of
     # the step; with 0.3 the pairs' normalised errors had rms 0.33 along and 0.61 across the motion
     vo_cv_sigma_frac: float = Field(0.15, gt=0)
+    # constant-speed steps along the arc of the measured rotation (a vehicle-fixed camera; the helmet
+    # preset turns it off: a head turns independently of the direction of travel)
+    vo_cv_arc: bool = True
     vo_cv_sigma_yaw_deg: float = Field(2.0, gt=0)
     # VO scale only from points this close to the path (m, left/right): the near road surface; points
     # farther out (parked cars, poles, facades) biased the scale by up to 26 % on the simulator
@@ -276,7 +283,10 @@ class BackendConfig(Section):
     disagree with that solution, then refits with the
     fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``; an
     inlier needs another inlier within ``fix_support_s`` (0: no such rule), since wrong fixes disagree
-    with each other while good ones agree along the odometry.
+    with each other while good ones agree along the odometry. Fix errors are correlated in time,
+    ``rho = fix_error_corr * exp(-gap / fix_error_corr_tau_s)`` to the nearest other fix (online: the
+    previous one); each fix's covariance is scaled by the AR(1) factor (1 + rho) / (1 - rho), so a run
+    of fixes is worth what its correlated errors allow, not n independent fixes.
     Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
     ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
     """
@@ -293,6 +303,10 @@ class BackendConfig(Section):
     refit_inliers: bool = True
     fix_gate_sigma: float = Field(3.5, gt=0)
     fix_support_s: float = Field(15.0, ge=0)
+    # errors of visual fixes close in time are correlated (the same calibration error, the same patch of
+    # orthophoto): set-like seeds 11 (two lengths), 0.36 at lags under 1.5 s, 0.21 at 1.5-3 s, 0.1 at 3-6 s
+    fix_error_corr: float = Field(0.5, ge=0, lt=1)
+    fix_error_corr_tau_s: float = Field(2.5, gt=0)
     no_odometry_sigma_m: float = Field(5.0, gt=0)
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)
     heading_prior_sigma_deg: float = Field(180.0, gt=0)

@@ -268,10 +268,30 @@ def test_estimate_covariances_are_the_world_rotated_marginals():
     bs = BatchSmoother(BackendConfig())
     bs.build(s.frame_ids, s.frame_t, s.gps, s.fixes, s.odometry)
     est = bs.optimize()
-    marg = gtsam.Marginals(bs.graph, bs.result)
+    marg = gtsam.Marginals(bs.cov_graph, bs.result)
     for i, e in enumerate(est):
         pose = bs.result.atPose2(fx.frame_key(i))
         ref = fx.world_covariance(pose, marg.marginalCovariance(fx.frame_key(i)))
         np.testing.assert_allclose(
             e.cov, ref, rtol=1e-9, atol=1e-12
         )  # (the helper is checked in test_factors)
+
+
+def test_fix_correlation_widens_the_covariance_but_not_the_solution():
+    s = make_sequence(np.random.default_rng(16), n_frames=60)
+    runs = {}
+    for corr in (0.0, 0.5):
+        bs = BatchSmoother(BackendConfig(fix_error_corr=corr))
+        bs.build(s.frame_ids, s.frame_t, s.gps, s.fixes, s.odometry)
+        runs[corr] = bs.optimize()
+    xy0 = np.array([[e.x, e.y] for e in runs[0.0]])
+    xy1 = np.array([[e.x, e.y] for e in runs[0.5]])
+    np.testing.assert_allclose(xy1, xy0, atol=1e-9)  # the mean weighs each fix by its own covariance
+    tr0 = np.array([np.trace(e.cov[:2, :2]) for e in runs[0.0]])
+    tr1 = np.array([np.trace(e.cov[:2, :2]) for e in runs[0.5]])
+    assert np.all(tr1 >= tr0 * (1 - 1e-9))
+    # frames 0.62 s apart, fixes on 34 of 60: a fix next to another has rho = 0.5 exp(-0.62 / 2.5) = 0.39,
+    # its variance x 2.3; the fused variance on the fix frames grows by most of that (measured 1.63)
+    fixed = {f.frame for f in s.fixes}
+    on_fix = np.array([e.frame in fixed for e in runs[0.0]])
+    assert np.median(tr1[on_fix] / tr0[on_fix]) > 1.5

@@ -120,13 +120,16 @@ def test_a_stale_prev_does_not_lock_the_estimate(street_frames) -> None:
 
 def test_roll_gate() -> None:
     img = StreetRenderer(Street(seed=2)).render(INTR, HEIGHT_M, D(10.0), D(6.0), x_m=5.0, supersample=1)
-    att = _horizon().estimate(img)
+    att = _horizon(max_abs_roll_deg=4.0).estimate(img)  # the report's gate
     assert att.status == "roll-gate"
     assert abs(att.roll_deg - 6.0) < 0.5  # the angles are still reported
-    assert _horizon(max_abs_roll_deg=8.0).estimate(img).ok
-    fixed = make_calibrator(CalibrationConfig(method="fixed", pitch_deg=10.0, roll_deg=-5.0), CAM)
+    assert _horizon().estimate(img).ok  # the default gate (10 deg): the IPM handles the roll
+    fixed = make_calibrator(CalibrationConfig(method="fixed", pitch_deg=10.0, roll_deg=-5.0, max_abs_roll_deg=4.0), CAM)
     assert fixed.estimate(img).status == "roll-gate"
-    assert make_calibrator(CalibrationConfig(method="fixed", pitch_deg=10.0, roll_deg=-3.0), CAM).estimate(img).ok
+    assert make_calibrator(CalibrationConfig(method="fixed", pitch_deg=10.0, roll_deg=-3.0, max_abs_roll_deg=4.0),
+                           CAM).estimate(img).ok
+    assert make_calibrator(CalibrationConfig(method="fixed", pitch_deg=10.0, roll_deg=-11.0), CAM).estimate(img).status \
+        == "roll-gate"
 
 
 def test_no_lines() -> None:

@@ -51,7 +51,7 @@ def test_roll_gate_and_no_aerial(setup) -> None:  # noqa: ANN001
     assert r.status == "roll-gate" and r.fix is None
     from fusion.core.camera import CameraMount
 
-    tilted = CameraMount(cam.intrinsics, cam.height_m, 12.0, 6.0)  # a fixed mount beyond max_abs_roll_deg
+    tilted = CameraMount(cam.intrinsics, cam.height_m, 12.0, 12.0)  # a fixed mount beyond max_abs_roll_deg
     r = FrameLocalizer(loc.cfg, tilted, w.ortho).localize(1, 0.0, img, xy, np.eye(2) * 9.0, yaw, 0.1)
     assert r.status == "roll-gate"
     r = loc.localize(1, 0.0, img, xy + [1000.0, 0.0], np.eye(2) * 9.0, yaw, 0.1)
