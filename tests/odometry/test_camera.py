@@ -159,3 +159,38 @@ def test_fallback_prefers_a_measured_step_over_a_constant_speed_guess():
     odo = FallbackOdometry(_Fixed("vo", 1.0), _Fixed("bev", 2.0))
     odo.push(OdometryFrame(0, 0.0))
     assert odo.push(OdometryFrame(1, 0.5)).delta.source == "vo"
+
+
+@pytest.mark.parametrize("arc", [True, False])
+def test_vo_without_ground_scale_keeps_the_speed_and_follows_the_arc(ground, arc):
+    """Pairs without ground points to scale them (here: the scale search is made to need more points
+    than any pair has, after the first pair) take the last measured speed (source ``vo-cv``); with
+    ``vo_cv_arc`` the step lies on the arc of the measured rotation: its direction is half the yaw."""
+    rng = np.random.default_rng(6)
+    poses = arc_trajectory(6, 2.0, 1.5, wiggle=0.0, rng=rng)
+    pitch, roll = np.full(len(poses), np.deg2rad(8.0)), np.zeros(len(poses))
+    cfg = OdometryConfig(vo_cv_arc=arc)
+    vo = MonoVo(cfg, default_camera())
+    cam = default_camera()
+    res = []
+    for k, p in enumerate(poses):
+        if k == 2:
+            vo.cfg = cfg.model_copy(update={"vo_min_ground": 10**6})  # from now on: no ground scale
+        img = render(ground, cam, *p, pitch[k], roll[k])
+        r = vo.push(OdometryFrame(k, 0.25 * k, index=k, image=img, pitch_rad=pitch[k], roll_rad=roll[k]))
+        if r is not None:
+            res.append(r)
+    assert res[0].ok and res[0].delta.source == "vo"
+    speed = np.hypot(res[0].delta.dx, res[0].delta.dy) / 0.25
+    for k, r in enumerate(res[1:], start=2):
+        assert r.ok and r.delta.source == "vo-cv"
+        step = np.hypot(r.delta.dx, r.delta.dy)
+        assert step == pytest.approx(speed * 0.25, rel=1e-3)  # the last measured speed (3-D step: ~planar)
+        tx, ty, tyaw = relative(poses[k - 1], poses[k])
+        assert abs(np.rad2deg(r.delta.dyaw - tyaw)) < 0.5
+        if arc:
+            assert np.arctan2(r.delta.dy, r.delta.dx) == pytest.approx(0.5 * r.delta.dyaw, abs=1e-9)
+        # on a circular arc the true direction of travel is half the turn, so both agree with it here
+        assert abs(np.rad2deg(np.arctan2(r.delta.dy, r.delta.dx) - np.arctan2(ty, tx))) < 1.0
+        # the step-length sigma is vo_cv_sigma_frac of the step (plus the floor), both axes
+        assert np.all(np.sqrt(np.diag(r.delta.cov)[:2]) >= cfg.vo_cv_sigma_frac * step * 0.999)
