@@ -5,4 +5,4 @@ calibration:
   method: fused
 odometry:
   source: auto
-  vo_cv_arc: false  # the head turns: the direction of travel is not the camera's heading
+  vo_cv_arc_deg: 20.0  # the head turns away from the direction of travel

@@ -13,9 +13,9 @@ The scale is the median of the samples consistent with the median (within 3 robu
 5 %); off-ground points (walls, cars) fall out as inconsistent. With fewer than ``vo_min_ground``
 consistent samples, or a robust spread above 25 %, the pair has no measured scale: with
 ``vo_cv_scale`` the unit translation is scaled to the last measured speed (source ``vo-cv``, a
-step-length sigma of ``vo_cv_sigma_frac``; with ``vo_cv_arc`` the step then follows the arc of the
-measured rotation instead of the essential matrix's direction, which such pairs get wrong), else the
-status is ``no-scale``.
+step-length sigma of ``vo_cv_sigma_frac``; a direction of travel more than ``vo_cv_arc_deg`` from
+the arc of the measured rotation is replaced by the arc's, as such pairs can get it very wrong), else
+the status is ``no-scale``.
 
 Body frame: ``R_body_from_cam(pitch, roll)`` per frame (body origin = optical centre), so the
 motion is ``t_body = R_bc_i @ (-R^T t) * s`` and ``R_bi_bj = R_bc_i @ R^T @ R_bc_j^T``; the planar
@@ -35,6 +35,7 @@ from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSour
 from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_from_pixel
 from fusion.core.config import OdometryConfig
+from fusion.core.types import wrap_angle
 
 # frame, t, raw pixels (N, 2), ideal (undistorted) pixels (N, 2), descriptors, pitch, roll
 _Feat = tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None, float, float]
@@ -126,11 +127,11 @@ class MonoVo(PairwiseSource):
         R_bb = Rbc_i @ R.T @ Rbc_j.T
         dx, dy, dyaw = float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
         step = float(np.hypot(dx, dy))
-        if source.endswith("-cv") and cfg.vo_cv_arc:
+        if (source.endswith("-cv") and cfg.vo_cv_arc_deg is not None and step > 0
+                and abs(wrap_angle(float(np.arctan2(dy, dx)) - 0.5 * dyaw)) > np.deg2rad(cfg.vo_cv_arc_deg)):
             # without ground points the essential matrix's direction of travel was off by up to 25 deg
-            # (lateral errors to 1.4 m on 3 m steps); a vehicle moves along its heading, so the step
-            # follows the arc of the measured rotation (set-like seeds 11-13, 18 pairs: lateral error
-            # p90 0.60 -> 0.25 m, max 1.38 -> 0.35 m). Off for a camera that turns with a head.
+            # (lateral errors to 1.4 m on 3 m steps); a camera moves roughly along its heading, so a
+            # direction further than vo_cv_arc_deg from the arc of the measured rotation is replaced by it
             dx, dy = step * float(np.cos(0.5 * dyaw)), step * float(np.sin(0.5 * dyaw))
         if dt > 0 and step / dt > cfg.max_speed_mps:
             return fail(i, j, "implausible-motion", n_in)

@@ -240,9 +240,11 @@ class OdometryConfig(Section):
     # constant-speed step length: errors measured on set-like seeds 11-13 (26 pairs): median 6 % of
     # the step; with 0.3 the pairs' normalised errors had rms 0.33 along and 0.61 across the motion
     vo_cv_sigma_frac: float = Field(0.15, gt=0)
-    # constant-speed steps along the arc of the measured rotation (a vehicle-fixed camera; the helmet
-    # preset turns it off: a head turns independently of the direction of travel)
-    vo_cv_arc: bool = True
+    # constant-speed steps whose direction is further than this from the arc of the measured rotation
+    # take the arc's (None: never). Always taking the arc cut the lateral error tail (set-like seeds
+    # 11-13, 18 pairs: p90 0.60 -> 0.25 m) but raised the drift where the camera's heading is not the
+    # direction of travel (a head, a crabbing vehicle): sim seed 2, 1.12 -> 1.40 %
+    vo_cv_arc_deg: float | None = Field(10.0, gt=0)
     vo_cv_sigma_yaw_deg: float = Field(2.0, gt=0)
     # VO scale only from points this close to the path (m, left/right): the near road surface; points
     # farther out (parked cars, poles, facades) biased the scale by up to 26 % on the simulator

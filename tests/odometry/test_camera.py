@@ -164,12 +164,13 @@ def test_fallback_prefers_a_measured_step_over_a_constant_speed_guess():
 @pytest.mark.parametrize("arc", [True, False])
 def test_vo_without_ground_scale_keeps_the_speed_and_follows_the_arc(ground, arc):
     """Pairs without ground points to scale them (here: the scale search is made to need more points
-    than any pair has, after the first pair) take the last measured speed (source ``vo-cv``); with
-    ``vo_cv_arc`` the step lies on the arc of the measured rotation: its direction is half the yaw."""
+    than any pair has, after the first pair) take the last measured speed (source ``vo-cv``); a
+    direction further than ``vo_cv_arc_deg`` from the arc of the measured rotation is replaced by the
+    arc's: its direction is then half the yaw (a threshold of ~0 replaces every one)."""
     rng = np.random.default_rng(6)
     poses = arc_trajectory(6, 2.0, 1.5, wiggle=0.0, rng=rng)
     pitch, roll = np.full(len(poses), np.deg2rad(8.0)), np.zeros(len(poses))
-    cfg = OdometryConfig(vo_cv_arc=arc)
+    cfg = OdometryConfig(vo_cv_arc_deg=1e-6 if arc else None)
     vo = MonoVo(cfg, default_camera())
     cam = default_camera()
     res = []
