@@ -29,16 +29,34 @@ from frontend.matchers import DenseAlignment, eroded
 from fusion.core.config import MatcherConfig
 
 
+#: rows per block when a whole orthophoto's field is computed (bounds the temporaries to a few MiB)
+_ROWS = 256
+
+
 def doubled_angle(grad: np.ndarray, valid: np.ndarray, noise_k: float) -> np.ndarray:
-    """HxWx2 gradient (d/du, d/dv) -> HxWx2 float32 doubled-angle field, zero outside ``valid``."""
-    gx, gy = grad[..., 0], grad[..., 1]
-    m2 = gx * gx + gy * gy
-    sel = valid & (m2 > 0)
-    med = float(np.median(np.sqrt(m2[sel]))) if np.any(sel) else 1.0
-    c2 = (noise_k * max(med, 1e-3)) ** 2
-    f = np.dstack([gx * gx - gy * gy, 2.0 * gx * gy]) / (m2 + c2)[..., None]
-    f[~valid] = 0.0
-    return f.astype(np.float32)
+    """HxWx2 gradient (d/du, d/dv) -> HxWx2 float32 doubled-angle field, zero outside ``valid``.
+    Computed in blocks of rows into one output array: for a whole orthophoto (63 Mpx at 0.1 m for a
+    600 x 1000 m area) the one-shot version held three HxWx2 temporaries, 1.5 GiB."""
+    h = grad.shape[0]
+    g32 = grad.astype(np.float32, copy=False)
+    mags = []
+    for r in range(0, h, _ROWS):
+        gx, gy = g32[r:r + _ROWS, :, 0], g32[r:r + _ROWS, :, 1]
+        m2 = gx * gx + gy * gy
+        mags.append(np.sqrt(m2[valid[r:r + _ROWS] & (m2 > 0)]))
+    all_mags = np.concatenate(mags) if mags else np.zeros(0, np.float32)
+    med = float(np.median(all_mags)) if all_mags.size else 1.0
+    del all_mags, mags
+    c2 = np.float32((noise_k * max(med, 1e-3)) ** 2)
+    out = np.empty(grad.shape[:2] + (2,), np.float32)
+    for r in range(0, h, _ROWS):
+        gx, gy = g32[r:r + _ROWS, :, 0], g32[r:r + _ROWS, :, 1]
+        den = gx * gx + gy * gy + c2
+        o = out[r:r + _ROWS]
+        np.divide(gx * gx - gy * gy, den, out=o[..., 0])
+        np.divide(np.float32(2.0) * gx * gy, den, out=o[..., 1])
+        o[~valid[r:r + _ROWS]] = 0.0
+    return out
 
 
 def _pad_to(a: np.ndarray, h: int, w: int) -> np.ndarray:
