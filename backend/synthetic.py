@@ -42,6 +42,10 @@ class SynthParams:
     fix_fraction: float = 0.6
     fix_sigma_m: tuple[float, float] = (0.15, 0.28)  # per-axis sigma range (anisotropic, random axes)
     wrong_fraction: float = 0.03  # share of the fixes replaced by wrong ones
+    # fix errors correlated in time (AR(1) in whitened units, rho = corr * exp(-dt / tau) between
+    # consecutive fixes), as measured on the pipeline's fixes (fusion.core.config BackendConfig)
+    fix_error_corr: float = 0.5
+    fix_error_corr_tau_s: float = 2.5
     wrong_m: tuple[float, float] = (5.0, 30.0)
     # odometry
     odo_frac: float = 0.015  # sigma per metre travelled, forward and lateral
@@ -182,11 +186,20 @@ def make_sequence(
     # visual fixes, a share of them wrong
     fixes: list[AbsoluteFix] = []
     wrong: set[int] = set()
+    z_prev: np.ndarray | None = None
+    t_prev = 0.0
     for i in range(p.n_frames):
         if rng.random() >= p.fix_fraction:
             continue
         cov = _random_cov2(rng, *p.fix_sigma_m)
         e = rng.multivariate_normal(np.zeros(2), cov)
+        L = np.linalg.cholesky(cov)
+        z = np.linalg.solve(L, e)  # whitened
+        if z_prev is not None and p.fix_error_corr > 0:
+            rho = p.fix_error_corr * np.exp(-(t_rel[i] - t_prev) / p.fix_error_corr_tau_s)
+            z = rho * z_prev + np.sqrt(1.0 - rho * rho) * z
+            e = L @ z
+        z_prev, t_prev = z, float(t_rel[i])
         if rng.random() < p.wrong_fraction:
             a = rng.uniform(-np.pi, np.pi)
             e = rng.uniform(*p.wrong_m) * np.array([np.cos(a), np.sin(a)])

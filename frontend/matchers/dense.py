@@ -28,7 +28,6 @@ from frontend.aerial import gradients
 from frontend.matchers import DenseAlignment, eroded
 from fusion.core.config import MatcherConfig
 
-
 #: rows per block when a whole orthophoto's field is computed (bounds the temporaries to a few MiB)
 _ROWS = 256
 

@@ -100,7 +100,9 @@ def test_sigmas_are_honest():
         s = make_sequence(np.random.default_rng(100 + seed), n_frames=150, gps_bias_tau_s=tau)
         inside.append(mahalanobis_2d(s, _run(s)) <= 1.5)
     frac = float(np.mean(np.concatenate(inside)))
-    assert 0.55 <= frac <= 0.85, f"{frac:.2f} of frames within 1.5 sigma (2-D Gaussian: 0.675)"
+    # the synthetic fixes' errors are correlated in time as the pipeline's are; measured 0.70, and 0.52
+    # with the back end's correlation model off (fix_error_corr 0), 0.81 with white synthetic fixes
+    assert 0.60 <= frac <= 0.78, f"{frac:.2f} of frames within 1.5 sigma (2-D Gaussian: 0.675)"
 
 
 def test_gps_bias_states_let_a_few_fixes_correct_the_gps_around_them():
