@@ -22,6 +22,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._common import Recorder  # noqa: E402
 from fusion.cli import parse_overrides  # noqa: E402
 
+#: --quick: one seed of this many frames, simulated to ``--cache``/set-like-11-q30 (bench_frontend --quick
+#: uses the same folder, so ``skyfix bench --quick`` simulates it once)
+QUICK_FRAMES = 30
+
 
 def _err(est, truth_xy: np.ndarray) -> np.ndarray:
     xy = np.array([[e.x, e.y] for e in est])
@@ -38,7 +42,7 @@ def _within(est, truth_xy: np.ndarray, k: float = 1.5) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="one seed, at most 60 frames")
+    ap.add_argument("--quick", action="store_true", help=f"one seed, {QUICK_FRAMES} frames")
     ap.add_argument("--seeds", type=int, nargs="*", default=None)
     ap.add_argument("--preset", default="set-like")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/skyfix-bench"))
@@ -50,7 +54,7 @@ def main() -> int:
     from fusion.sim import load_truth, simulate
 
     seeds = args.seeds if args.seeds is not None else ([11] if args.quick else [11, 12, 13])
-    sim_over = {"n_frames": 60} if args.quick else {}
+    sim_over = {"n_frames": QUICK_FRAMES} if args.quick else {}
     over = parse_overrides(args.overrides)
     rec = Recorder("accuracy")
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("fix", "gps", "off", "on", "pitch", "roll")}
@@ -58,7 +62,7 @@ def main() -> int:
     within = []
     fe_time = 0.0
     for s in seeds:
-        root = args.cache / f"{args.preset}-{s}{'-q' if args.quick else ''}"
+        root = args.cache / f"{args.preset}-{s}{f'-q{QUICK_FRAMES}' if args.quick else ''}"
         if not (root / "truth.csv").exists():
             simulate(root, args.preset, s, **sim_over)
         tr = load_truth(root)

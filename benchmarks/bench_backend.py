@@ -189,10 +189,12 @@ def main() -> None:
     cs = np.array([r["cpu_s"] for r in rows])
     rec.add("batch CPU time growth exponent", float(np.polyfit(np.log(ns), np.log(cs), 1)[0]), "")
     n_on = 500 if args.quick else 3000
+    online: dict[str, tuple[np.ndarray, float]] = {}
     for estimator, lag in (("isam2", None), ("isam2", 10.0), ("ekf", None)):
         lat, med = online_latency(n_on, estimator, lag)
         if lag is not None:
             estimator = f"isam2 fixed-lag {lag:g} s"
+        online[estimator] = (lat, med)
         rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms")
         rec.add(f"online {estimator}: latency per frame, median", 1e3 * np.median(lat), "ms")
         rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms")
@@ -200,6 +202,11 @@ def main() -> None:
             f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10 :].mean(), "ms"
         )
         rec.add(f"online {estimator}: median error", med, "m")
+    # the graph against the EKF, measured in this run on the same frames: ratios survive a noisy machine
+    (lat_g, med_g), (lat_e, med_e) = online["isam2"], online["ekf"]
+    rec.add("graph vs EKF: iSAM2 / EKF latency, mean", float(lat_g.mean() / lat_e.mean()), "x", frames=n_on)
+    rec.add("graph vs EKF: iSAM2 / EKF latency, p99", float(np.percentile(lat_g, 99) / np.percentile(lat_e, 99)), "x")
+    rec.add("graph vs EKF: iSAM2 / EKF median error", float(med_g / med_e), "x")
     rec.finish()
 
 

@@ -11,6 +11,10 @@ prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the headi
 
     .venv/bin/python benchmarks/bench_frontend.py --seeds 0 1 2 --matchers dense sift xfeat
     .venv/bin/python benchmarks/bench_frontend.py --seq /tmp/seq_a /tmp/seq_b   # existing folders
+    .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence, every 2nd frame
+
+The calibration and the odometry that every matcher shares are timed once on the same frames with the
+default config; "end to end" adds them to each matcher's localizer and the image decode.
 
 Prints figures with units; wall-clock times depend on the machine (2 shared CPU cores here).
 """
@@ -27,6 +31,7 @@ from fusion.core.config import load_config
 from fusion.io.sequence import load_sequence
 from fusion.pipeline import gps_at, heading_from_track
 
+DEFAULT_MATCHERS = ["dense", "sift", "orb", "xfeat", "sift-whole"]
 XFEAT = Path(__file__).resolve().parents[2] / "shared" / "data" / "xfeat_onnx" / "xfeat_mnn_480x640.onnx"
 
 
@@ -40,7 +45,7 @@ def _sequences(args: argparse.Namespace) -> list[Path]:
         p = Path(args.cache) / f"{args.preset}-seed{s}"
         if not (p / "truth.csv").exists():
             print(f"simulating {args.preset} seed {s} -> {p}")
-            simulate(p, preset=args.preset, seed=s)
+            simulate(p, preset=args.preset, seed=s, **({"n_frames": args.frames} if args.frames else {}))
         out.append(p)
     return out
 
@@ -133,35 +138,109 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
             "decode_ms": float(np.mean(decode_ms)) if decode_ms else float("nan")}
 
 
+def motion_costs(seqs: list[Path], stride: int = 1) -> dict[str, float]:
+    """The per-frame costs every matcher shares, with the default config on the same frames: the
+    calibration (``calibration.method``) and the odometry (``odometry.source``), ms per frame."""
+    from frontend.calibration import make_calibrator
+    from frontend.odometry import OdometryFrame, make_odometry
+
+    cfg = load_config()
+    cal_ms, odo_ms = [], []
+    for root in seqs:
+        seq = load_sequence(root)
+        cal = make_calibrator(cfg.calibration, seq.camera)
+        odo = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm, lidar=seq.meta.lidar,
+                            has_lidar=seq.frames.lidar is not None)
+        prev = None
+        for i in range(0, len(seq), stride):
+            img = seq.read_image(i)
+            t0 = time.perf_counter()
+            att = cal.estimate(img, prev=prev)
+            t1 = time.perf_counter()
+            ok = bool(np.isfinite(att.pitch_rad))
+            odo.push(OdometryFrame(int(seq.frames.frame[i]), float(seq.frames.t[i]), index=i, image=img,
+                                   pitch_rad=att.pitch_rad if ok else None, roll_rad=att.roll_rad if ok else None))
+            t2 = time.perf_counter()
+            prev = att
+            cal_ms.append(1e3 * (t1 - t0))
+            odo_ms.append(1e3 * (t2 - t1))
+    return {"calibration": float(np.mean(cal_ms)), "odometry": float(np.mean(odo_ms)),
+            "calibration_method": cfg.calibration.method, "odometry_source": cfg.odometry.source}  # type: ignore[dict-item]
+
+
 def main() -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from benchmarks._common import Recorder
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seq", nargs="*", help="existing sequence folders with truth.csv (else simulate)")
     ap.add_argument("--preset", default="set-like")
-    ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    ap.add_argument("--seeds", nargs="*", type=int, default=None)
+    ap.add_argument("--frames", type=int, default=None, help="simulate sequences of this many frames")
     ap.add_argument("--cache", default="/tmp/skyfix-bench-frontend")
-    ap.add_argument("--matchers", nargs="*", default=["dense", "sift", "xfeat", "sift-whole"])
+    ap.add_argument("--matchers", nargs="*", default=DEFAULT_MATCHERS)
     ap.add_argument("--attitude", choices=["truth", "calibrated"], default="truth")
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
+    ap.add_argument("--quick", action="store_true",
+                    help="bench_accuracy's quick sequence, every 2nd frame, dense / sift / whole-window sift")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
+    if args.quick:
+        args.stride = max(args.stride, 2)
+        if not args.seq:  # the sequence bench_accuracy --quick uses: simulated once for both
+            from bench_accuracy import QUICK_FRAMES
+
+            from fusion.sim import simulate
+
+            q = Path(f"/tmp/skyfix-bench/set-like-11-q{QUICK_FRAMES}")
+            if not (q / "truth.csv").exists():
+                simulate(q, "set-like", 11, n_frames=QUICK_FRAMES)
+            args.seq = [str(q)]
+        if args.matchers == DEFAULT_MATCHERS:
+            args.matchers = ["dense", "sift", "sift-whole"]
+    args.seeds = args.seeds if args.seeds is not None else [0, 1, 2]
+    if args.frames is not None and not args.seq:
+        args.cache = f"{args.cache}-{args.frames}f"
     seqs = _sequences(args)
-    rows = []
+    rec = Recorder("frontend")
+    shared = motion_costs(seqs, args.stride)
+    rec.add(f"calibration ({shared['calibration_method']}), per frame", shared["calibration"], "ms")
+    rec.add(f"odometry ({shared['odometry_source']}), per frame", shared["odometry"], "ms")
+    rows = {}
     for m in args.matchers:
         if m == "xfeat" and not XFEAT.exists():
             print(f"xfeat: skipped, {XFEAT} not found")
             continue
         res = run(seqs, m, attitude=args.attitude, stride=args.stride, verbose=args.verbose)
-        rows.append(res)
+        rows[m] = res
         st = ", ".join(f"{k} {v}" for k, v in sorted(res["statuses"].items(), key=lambda kv: -kv[1]))
-        stages = ", ".join(f"{k} {v:.1f} ms" for k, v in res["stage_ms"].items() if k != "total")
-        print(f"\n[{m}] {len(seqs)} sequences ({args.preset}, attitude {args.attitude}), {res['frames']} frames")
-        print(f"  fix rate {100 * res['fix_rate']:.1f} % ({res['fixes']} fixes); error median {res['median_m']:.3f} m, "
-              f"p95 {res['p95_m']:.3f} m, > 3 m: {100 * res['over3m']:.1f} % of fixes; "
-              f"median NEES {res['nees_median']:.2f} (1.39 expected for a consistent 2-D covariance)")
-        print(f"  statuses: {st}")
-        print(f"  per stage (median): {stages}; mean {res['ms_per_frame']:.1f} ms per frame = "
-              f"{1e3 / res['ms_per_frame']:.1f} frames per second (localizer only); with the image decode "
-              f"({res['decode_ms']:.1f} ms) {1e3 / (res['ms_per_frame'] + res['decode_ms']):.1f} frames per second")
+        tag = f"[{m}]"
+        rec.add(f"{tag} frames", res["frames"], "frames", sequences=len(seqs), attitude=args.attitude)
+        rec.add(f"{tag} fix rate", 100 * res["fix_rate"], "%", fixes=res["fixes"])
+        rec.add(f"{tag} fix error median", res["median_m"], "m")
+        rec.add(f"{tag} fix error p95", res["p95_m"], "m")
+        rec.add(f"{tag} fixes > 3 m", 100 * res["over3m"], "%")
+        rec.add(f"{tag} fix NEES median (1.39 for a consistent 2-D covariance)", res["nees_median"], "")
+        for k, v in res["stage_ms"].items():
+            if k != "total":
+                rec.add(f"{tag} stage {k}, median", v, "ms")
+        rec.add(f"{tag} localizer, per frame", res["ms_per_frame"], "ms", statuses=st)
+        rec.add(f"{tag} image decode, per frame", res["decode_ms"], "ms")
+        e2e = res["ms_per_frame"] + res["decode_ms"] + shared["calibration"] + shared["odometry"]
+        rec.add(f"{tag} end to end (decode + calibration + odometry + localizer)", 1e3 / e2e, "frames/s",
+                goal=">= 10 frames/s" if m in ("dense", "sift") else "")
+    base = rows.get("sift-whole")
+    if base is not None:  # the baseline of the same run: the report's whole-window SIFT
+        for m, res in rows.items():
+            if m == "sift-whole":
+                continue
+            rec.add(f"{m} vs whole-window SIFT: fix rate difference", 100 * (res["fix_rate"] - base["fix_rate"]),
+                    "percentage points")
+            rec.add(f"{m} vs whole-window SIFT: localizer time ratio", res["ms_per_frame"] / base["ms_per_frame"], "x")
+    rec.finish()
 
 
 if __name__ == "__main__":

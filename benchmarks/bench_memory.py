@@ -61,25 +61,37 @@ class Sampler:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="150 frames instead of 1200")
+    ap.add_argument("--quick", action="store_true",
+                    help="filter only, on the short set-like sequence of the other quick benchmarks "
+                         "instead of 1200 long frames")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/skyfix-bench"))
     ap.add_argument("--mode", choices=["smooth", "filter", "both"], default="both",
                     help="run one mode per process for a clean heap (both: one after the other)")
     args = ap.parse_args()
-    n = args.frames or (150 if args.quick else 1200)
     from fusion.pipeline import filter_sequence, smooth_sequence
     from fusion.sim import simulate
 
-    root = args.cache / f"long-{n}"
-    if not (root / "truth.csv").exists():
-        simulate(root, "long", 0, n_frames=n)
+    if args.quick and args.frames is None:
+        # a smoke run of the sampler on the sequence the other quick benchmarks share (no long simulation)
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_accuracy import QUICK_FRAMES
+
+        n = QUICK_FRAMES
+        root = args.cache / f"set-like-11-q{n}"
+        if not (root / "truth.csv").exists():
+            simulate(root, "set-like", 11, n_frames=n)
+    else:
+        n = args.frames or 1200
+        root = args.cache / f"long-{n}"
+        if not (root / "truth.csv").exists():
+            simulate(root, "long", 0, n_frames=n)
     rec = Recorder("memory")
     rec.add("long sequence frames", n, "frames")
-    modes = [m for m in (("smooth", smooth_sequence), ("filter", filter_sequence))
-             if args.mode in ("both", m[0])]
+    mode = "filter" if args.quick and args.mode == "both" else args.mode  # quick: one mode, the streaming one
+    modes = [m for m in (("smooth", smooth_sequence), ("filter", filter_sequence)) if mode in ("both", m[0])]
     for name, fn in modes:
-        run = args.cache / "runs" / f"long-{n}-{name}"
+        run = args.cache / "runs" / f"{root.name}-memory-{name}"
         shutil.rmtree(run, ignore_errors=True)  # no resume from an earlier run's cache
         with Sampler() as s:
             t0 = time.perf_counter()

@@ -134,7 +134,7 @@ def bench_external(seq_root: Path) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="one seed, at most 60 frames per sequence")
+    ap.add_argument("--quick", action="store_true", help="one seed, at most 30 frames per sequence")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--out", type=Path, default=None, help="keep the simulated sequences here")
     ap.add_argument("--sources", nargs="+", default=["auto", "bev", "vo", "kiss-icp"])
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     from fusion.sim import simulate
 
     seeds = args.seeds[:1] if args.quick else args.seeds
-    max_frames = 60 if args.quick else None
+    max_frames = 30 if args.quick else None
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_odometry_"))
     print(f"{'preset':9} {'seed':>4} {'source':9} {'frames':>6} {'ok':>7} {'dist m':>8} {'drift %':>8} "
           f"{'ATE se2 m':>10} {'ATE none m':>11} {'ms/frame':>9}")

@@ -36,6 +36,7 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
     failures = []
     t0 = time.perf_counter()
     raw: dict[str, str] = {}
+    elapsed: dict[str, float] = {}
     for s in scripts:
         text = s.read_text()
         q = quick and "--quick" in text
@@ -43,9 +44,12 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
             print(f"== {s.name}: skipped in --quick (it has no quick mode)", flush=True)
             continue
         print(f"== {s.name}{' --quick' if q else ''}", flush=True)
+        ts = time.perf_counter()
         r = subprocess.run([sys.executable, str(s)] + (["--quick"] if q else []), env=env, cwd=ROOT,
                            stdout=subprocess.PIPE, text=True)
         sys.stdout.write(r.stdout)
+        elapsed[s.name] = round(time.perf_counter() - ts, 1)
+        print(f"== {s.name}: {elapsed[s.name]} s", flush=True)
         if "Recorder(" not in text:
             raw[s.name] = r.stdout  # a script that prints its own table: kept verbatim
         if r.returncode != 0:
@@ -60,6 +64,7 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
     data["printed"] = raw
     data["quick"] = quick
     data["total_s"] = round(time.perf_counter() - t0, 1)
+    data["script_s"] = elapsed
     data["failed"] = failures
     if json_path is not None:
         from fusion.io.csvtable import atomic_write_text
