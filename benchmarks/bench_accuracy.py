@@ -22,9 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._common import Recorder  # noqa: E402
 from fusion.cli import parse_overrides  # noqa: E402
 
-#: --quick: one seed of this many frames, simulated to ``--cache``/set-like-11-q30 (bench_frontend --quick
-#: uses the same folder, so ``skyfix bench --quick`` simulates it once)
-QUICK_FRAMES = 30
+#: --quick: the three seeds, this many frames each, simulated to ``--cache``/set-like-<seed>-q20
+#: (bench_frontend and bench_odometry --quick use seed 11's folder, so it is simulated once)
+QUICK_FRAMES = 20
 
 
 def _err(est, truth_xy: np.ndarray) -> np.ndarray:
@@ -42,7 +42,7 @@ def _within(est, truth_xy: np.ndarray, k: float = 1.5) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help=f"one seed, {QUICK_FRAMES} frames")
+    ap.add_argument("--quick", action="store_true", help=f"the three seeds, {QUICK_FRAMES} frames each, online on the first only")
     ap.add_argument("--seeds", type=int, nargs="*", default=None)
     ap.add_argument("--preset", default="set-like")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/skyfix-bench"))
@@ -53,7 +53,7 @@ def main() -> int:
     from fusion.pipeline import filter_sequence, smooth_sequence
     from fusion.sim import load_truth, simulate
 
-    seeds = args.seeds if args.seeds is not None else ([11] if args.quick else [11, 12, 13])
+    seeds = args.seeds if args.seeds is not None else [11, 12, 13]
     sim_over = {"n_frames": QUICK_FRAMES} if args.quick else {}
     over = parse_overrides(args.overrides)
     rec = Recorder("accuracy")
@@ -96,7 +96,7 @@ def main() -> int:
         rec.add(f"seed {s}: offline error median", float(np.median(e_off)), "m")
         rec.add(f"seed {s}: offline error p95", float(np.percentile(e_off, 95)), "m")
         rec.add(f"seed {s}: smooth wall time", dt, "s")
-        if not args.no_online:
+        if not args.no_online and not (args.quick and s != seeds[0]):  # quick: online on the first seed only
             on = filter_sequence(root, args.cache / "runs" / args.tag / f"{root.name}-filter", preset="default",
                                  overrides=over, progress=False)
             e_on = _err(on.estimates, txy)

@@ -147,7 +147,7 @@ def accuracy(rec: Recorder, seeds: range) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="small sizes (1k, 2k, 5k frames; 500 online)")
+    ap.add_argument("--quick", action="store_true", help="3 accuracy seeds instead of 10; 500 online frames")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
@@ -155,7 +155,7 @@ def main() -> None:
         return
     rec = Recorder("backend")
     accuracy(rec, range(3) if args.quick else range(10))
-    sizes = [1000, 2000, 5000] if args.quick else [1000, 10_000, 50_000]
+    sizes = [1000, 10_000, 50_000]  # the sizes, quick too (about 9 s together)
     rows = []
     for n in sizes:
         out = subprocess.run(

@@ -11,7 +11,7 @@ prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the headi
 
     .venv/bin/python benchmarks/bench_frontend.py --seeds 0 1 2 --matchers dense sift xfeat
     .venv/bin/python benchmarks/bench_frontend.py --seq /tmp/seq_a /tmp/seq_b   # existing folders
-    .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence, every 2nd frame
+    .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence, three matchers
 
 The calibration and the odometry that every matcher shares are timed once on the same frames with the
 default config; "end to end" adds them to each matcher's localizer and the image decode.
@@ -42,7 +42,7 @@ def _sequences(args: argparse.Namespace) -> list[Path]:
 
     out = []
     for s in args.seeds:
-        p = Path(args.cache) / f"{args.preset}-seed{s}"
+        p = Path(args.cache) / f"{args.preset}-{s}"  # the naming of bench_accuracy's cache: shared sims
         if not (p / "truth.csv").exists():
             print(f"simulating {args.preset} seed {s} -> {p}")
             simulate(p, preset=args.preset, seed=s, **({"n_frames": args.frames} if args.frames else {}))
@@ -185,11 +185,10 @@ def main() -> None:
     ap.add_argument("--attitude", choices=["truth", "calibrated"], default="truth")
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--quick", action="store_true",
-                    help="bench_accuracy's quick sequence, every 2nd frame, dense / sift / whole-window sift")
+                    help="bench_accuracy's quick sequence of seed 11; dense / sift / whole-window sift")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     if args.quick:
-        args.stride = max(args.stride, 2)
         if not args.seq:  # the sequence bench_accuracy --quick uses: simulated once for both
             from bench_accuracy import QUICK_FRAMES
 

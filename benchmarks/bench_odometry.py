@@ -146,12 +146,23 @@ def main(argv: list[str] | None = None) -> int:
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_odometry_"))
     print(f"{'preset':9} {'seed':>4} {'source':9} {'frames':>6} {'ok':>7} {'dist m':>8} {'drift %':>8} "
           f"{'ATE se2 m':>10} {'ATE none m':>11} {'ms/frame':>9}")
+    first: Path | None = None  # the first set-like sequence, for the external-file benchmark
     for preset, sources in (("set-like", [s for s in args.sources if s in ("bev", "vo", "auto")]),
                             ("lidar", [s for s in args.sources if s == "kiss-icp"])):
         if not sources:
             continue
         for seed in seeds:
             root = work / f"{preset}-{seed}"
+            if args.quick and preset == "set-like" and args.out is None:
+                # the short sequence the other quick benchmarks share (simulated once)
+                sys.path.insert(0, str(Path(__file__).resolve().parent))
+                from bench_accuracy import QUICK_FRAMES
+
+                root = Path(f"/tmp/skyfix-bench/set-like-11-q{QUICK_FRAMES}")
+                if not (root / "truth.csv").exists():
+                    simulate(root, preset, 11, n_frames=QUICK_FRAMES)
+            if preset == "set-like" and first is None:
+                first = root
             if not (root / "frames.csv").exists():
                 over = {"n_frames": max_frames} if max_frames else {}
                 simulate(root, preset, seed, **over)
@@ -160,8 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset:9} {seed:>4} {src:9} {m['frames']:>6} {m['ok']:>3}/{m['pairs']:<3} "
                       f"{m['dist_m']:>8.1f} {m['drift_pct']:>8.2f} {m['ate_se2_m']:>10.2f} {m['ate_none_m']:>11.2f} "
                       f"{m['ms_per_frame']:>9.1f}   {m['statuses']}")
-    first = work / f"set-like-{seeds[0]}"
-    if (first / "truth.csv").exists():
+    if first is not None and (first / "truth.csv").exists():
         print(f"external (TUM file, interpolated at the frame times) on {first.name}: "
               f"{bench_external(first):.3f} ms/frame")
     ms = bench_kitti_scans()

@@ -18,6 +18,17 @@ from pathlib import Path
 from fusion.core.errors import SkyfixError
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the full run's arguments, sized for the fifteen-minute budget on a 2-core machine (each script run by
+#: hand keeps its own, larger defaults); the set-like seeds 11-13 are simulated once and shared
+FULL_ARGS = {
+    "bench_frontend.py": ["--seeds", "11", "12", "13", "--cache", "/tmp/skyfix-bench", "--stride", "4"],
+    "bench_odometry.py": ["--seeds", "0"],
+    "bench_memory.py": ["--frames", "200", "--mode", "filter"],
+}
+#: left out of the full run unless named with ``only``
+FULL_SKIP = {"bench_sim.py": "the simulator's own speed: `skyfix bench --only sim`"}
+#: left out of ``--quick`` (the two-minute budget) unless named with ``only``
+QUICK_SKIP = {"bench_memory.py": "memory over a long run says little in a minute: `skyfix bench --only memory`"}
 ORDER = ["bench_backend.py", "bench_frontend.py", "bench_calibration.py", "bench_odometry.py", "bench_sim.py",
          "bench_accuracy.py"]
 
@@ -43,9 +54,16 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
         if quick and not q:
             print(f"== {s.name}: skipped in --quick (it has no quick mode)", flush=True)
             continue
-        print(f"== {s.name}{' --quick' if q else ''}", flush=True)
+        if quick and s.name in QUICK_SKIP and not only:
+            print(f"== {s.name}: skipped in --quick ({QUICK_SKIP[s.name]})", flush=True)
+            continue
+        if not quick and s.name in FULL_SKIP and not only:
+            print(f"== {s.name}: skipped ({FULL_SKIP[s.name]})", flush=True)
+            continue
+        extra = [] if quick or only else FULL_ARGS.get(s.name, [])
+        print(f"== {s.name}{' --quick' if q else ''}{' ' + ' '.join(extra) if extra else ''}", flush=True)
         ts = time.perf_counter()
-        r = subprocess.run([sys.executable, str(s)] + (["--quick"] if q else []), env=env, cwd=ROOT,
+        r = subprocess.run([sys.executable, str(s)] + (["--quick"] if q else []) + extra, env=env, cwd=ROOT,
                            stdout=subprocess.PIPE, text=True)
         sys.stdout.write(r.stdout)
         elapsed[s.name] = round(time.perf_counter() - ts, 1)

@@ -130,8 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
 
     p = _cmd(sub, "bench", "speed, memory and accuracy figures, as JSON too")
-    p.add_argument("--quick", action="store_true")
+    p.add_argument("--quick", action="store_true", help="the two-minute version (bench_memory left out)")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--only", nargs="*", default=None, metavar="NAME",
+                   help="run only the benchmarks whose file name contains NAME (e.g. backend memory)")
 
     p = _cmd(sub, "config", "show the resolved configuration")
     p.add_argument("action", choices=["show", "list"])
@@ -269,5 +271,5 @@ def _dispatch(args: argparse.Namespace) -> int:
     if c == "bench":
         from fusion.bench import run_bench
 
-        return run_bench(quick=args.quick, json_path=args.json)
+        return run_bench(quick=args.quick, json_path=args.json, only=args.only or None)
     raise SkyfixError(f"unknown command {c!r}")
