@@ -8,6 +8,7 @@ sets it), writes every figure there. Machine facts are recorded once per run.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import resource
@@ -45,7 +46,10 @@ class Recorder:
         self.figures: list[dict[str, Any]] = []
 
     def add(self, name: str, value: float, unit: str, **extra: Any) -> None:
-        self.figures.append({"suite": self.suite, "name": name, "value": float(value), "unit": unit, **extra})
+        v = float(value)
+        # JSON has no NaN: a figure that does not exist (the error of no fixes) is null
+        self.figures.append({"suite": self.suite, "name": name, "value": v if math.isfinite(v) else None,
+                             "unit": unit, **extra})
         tail = "".join(f"  [{k}: {v}]" for k, v in extra.items())
         print(f"{self.suite:>10} | {name:<48} {value:>12.4g} {unit}{tail}", flush=True)
 
@@ -58,4 +62,4 @@ class Recorder:
         figures: list[dict[str, Any]] = list(data["figures"])
         figures.extend(self.figures)
         data["figures"] = figures
-        p.write_text(json.dumps(data, indent=1))
+        p.write_text(json.dumps(data, indent=1, allow_nan=False))

@@ -185,6 +185,7 @@ def main() -> None:
         slope,
         "",
         sizes=",".join(str(int(n)) for n in ns),
+        goal="< 1.2",
     )
     cs = np.array([r["cpu_s"] for r in rows])
     rec.add("batch CPU time growth exponent", float(np.polyfit(np.log(ns), np.log(cs), 1)[0]), "")
@@ -195,9 +196,9 @@ def main() -> None:
         if lag is not None:
             estimator = f"isam2 fixed-lag {lag:g} s"
         online[estimator] = (lat, med)
-        rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms")
+        rec.add(f"online {estimator}: latency per frame, mean ({n_on} frames)", 1e3 * lat.mean(), "ms", goal="< 5 ms")
         rec.add(f"online {estimator}: latency per frame, median", 1e3 * np.median(lat), "ms")
-        rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms")
+        rec.add(f"online {estimator}: latency per frame, p99", 1e3 * np.percentile(lat, 99), "ms", goal="< 20 ms")
         rec.add(
             f"online {estimator}: latency, last 10% of frames, mean", 1e3 * lat[-n_on // 10 :].mean(), "ms"
         )

@@ -11,7 +11,7 @@ prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the headi
 
     .venv/bin/python benchmarks/bench_frontend.py --seeds 0 1 2 --matchers dense sift xfeat
     .venv/bin/python benchmarks/bench_frontend.py --seq /tmp/seq_a /tmp/seq_b   # existing folders
-    .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence, three matchers
+    .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence
 
 The calibration and the odometry that every matcher shares are timed once on the same frames with the
 default config; "end to end" adds them to each matcher's localizer and the image decode.
@@ -185,7 +185,7 @@ def main() -> None:
     ap.add_argument("--attitude", choices=["truth", "calibrated"], default="truth")
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--quick", action="store_true",
-                    help="bench_accuracy's quick sequence of seed 11; dense / sift / whole-window sift")
+                    help="bench_accuracy's quick sequence of seed 11 (20 frames), every matcher")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     if args.quick:
@@ -198,8 +198,6 @@ def main() -> None:
             if not (q / "truth.csv").exists():
                 simulate(q, "set-like", 11, n_frames=QUICK_FRAMES)
             args.seq = [str(q)]
-        if args.matchers == DEFAULT_MATCHERS:
-            args.matchers = ["dense", "sift", "sift-whole"]
     args.seeds = args.seeds if args.seeds is not None else [0, 1, 2]
     if args.frames is not None and not args.seq:
         args.cache = f"{args.cache}-{args.frames}f"

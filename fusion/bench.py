@@ -87,7 +87,7 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
     if json_path is not None:
         from fusion.io.csvtable import atomic_write_text
 
-        atomic_write_text(Path(json_path), json.dumps(data, indent=1))
+        atomic_write_text(Path(json_path), json.dumps(data, indent=1, allow_nan=False))
         print(f"wrote {json_path}: {len(data['figures'])} figures in {data['total_s']} s")
     Path(tmp).unlink(missing_ok=True)
     if failures:
