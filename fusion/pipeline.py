@@ -504,6 +504,13 @@ def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: 
     return changed
 
 
+def online_frontend_config(cfg: Config) -> Config:
+    """The front end's config in causal mode: the dense matcher's prior floor raised to
+    ``online.dense_prior_floor_m`` (the causal prior can be off by more than it claims)."""
+    floor = max(cfg.matcher.dense_prior_floor_m, cfg.online.dense_prior_floor_m)
+    return cfg.model_copy(update={"matcher": cfg.matcher.model_copy(update={"dense_prior_floor_m": floor})})
+
+
 def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
                     overrides: dict[str, Any] | None = None, progress: bool = True) -> RunSummary:
     """Online: one causal pass; each frame's estimate uses only what arrived up to its time.
@@ -517,7 +524,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     out = Path(out)
     _prepare_out(out, cfg)
     gps = seq.gps.fixes(cfg.gps)
-    fe = _FrontEnd(seq, cfg)
+    fe = _FrontEnd(seq, online_frontend_config(cfg))
     est = make_online_estimator(cfg)
     gi = 0
     statuses: list[FrameStatus] = []

@@ -287,7 +287,8 @@ class DenseMatcher:
         pc = getattr(window, "prior_cov_px", None)
         if cfg.dense_use_prior and pc is not None:
             d0 = np.stack([cam_u - window.prior_px[0], cam_v - window.prior_px[1]], axis=-1)
-            Pi = np.linalg.inv(np.asarray(pc, dtype=np.float64))
+            floor_px = cfg.dense_prior_floor_m / window.gsd_m
+            Pi = np.linalg.inv(np.asarray(pc, dtype=np.float64) + floor_px**2 * np.eye(2))
             logp = logp - 0.5 * np.einsum("...i,ij,...j->...", d0, Pi, d0)[None]
         hs = float(getattr(window, "heading_sigma_rad", 0.0))
         if cfg.dense_use_prior and hs > 0:

@@ -165,6 +165,9 @@ class MatcherConfig(Section):
     dense_norm: Literal["local", "global"] = "global"
     dense_kappa: float = Field(50.0, gt=0)  # log-likelihood per unit of NCC (set-like: 100+ overconfident)
     dense_use_prior: bool = True  # the prior (position, heading) chooses among near-equal modes
+    # added (as sigma, per axis) to the prior's position covariance where it weighs modes: the prior can
+    # be off by more than it says (odometry through a gap), and must not pick an aliased dash for it
+    dense_prior_floor_m: float = Field(0.0, ge=0)
     dense_refine: Literal["ecc", "ncc"] = "ecc"  # sub-pixel refinement after the coarse search
     dense_ecc_iters: int = Field(50, ge=1)
 
@@ -329,6 +332,11 @@ class OnlineConfig(Section):
     relinearize_threshold: float = Field(0.05, gt=0)
     fix_gate_sigma: float = Field(4.0, gt=0)
     gps_gate_sigma: float = Field(6.0, gt=0)
+    # the dense matcher's prior floor (matcher.dense_prior_floor_m) in causal mode, where the prior is the
+    # last estimate moved by the odometry and claimed 0.9 m where it was 4 m off after a gap, so that the
+    # aliased dash next to it won (set-like seeds 11-13, online: median 0.19 -> 0.16 m, p95 3.9 -> 3.2 m;
+    # offline, whose prior is the smoothed GPS + odometry, lost fixes with it and keeps the matcher's 0)
+    dense_prior_floor_m: float = Field(2.0, ge=0)
 
 
 class EvaluateConfig(Section):
