@@ -135,6 +135,7 @@ def _gps_anchors(
 
 
 def _rigid(th: float, tr: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (xy (N, 2), yaw (N,)) rotated by ``th`` about the origin, then shifted by ``tr``."""
     c, s = math.cos(th), math.sin(th)
     return np.column_stack(
         [c * xy[:, 0] - s * xy[:, 1] + tr[0], s * xy[:, 0] + c * xy[:, 1] + tr[1]]
@@ -238,10 +239,7 @@ def initial_poses(
             else:
                 continue
             th = float(out_yaw[ref] - dr_yaw[at])
-            c, s_ = math.cos(th), math.sin(th)
-            tr = out_xy[ref] - np.array(
-                [c * dr_xy[at, 0] - s_ * dr_xy[at, 1], s_ * dr_xy[at, 0] + c * dr_xy[at, 1]]
-            )
+            tr = out_xy[ref] - _rigid(th, np.zeros(2), dr_xy[at : at + 1], dr_yaw[at : at + 1])[0][0]
             out_xy[fs], out_yaw[fs] = _rigid(th, tr, dr_xy[fs], dr_yaw[fs])
             placed[fs] = True
     out_xy[~placed], out_yaw[~placed] = dr_xy[~placed], dr_yaw[~placed]

@@ -160,11 +160,7 @@ class EkfFilter(CausalInputs):
         kf.x = np.zeros((self.dim, 1))
         kf.x[0, 0], kf.x[1, 0], kf.x[2, 0] = start.x(), start.y(), start.theta()
         sp = INITIAL_POSITION_SIGMA_M
-        diag = [
-            sp**2,
-            sp**2,
-            self._start_yaw_sigma**2,
-        ]
+        diag = [sp**2, sp**2, self._start_yaw_sigma**2]
         if self.dim == 5:
             diag += [self.cfg.gps_bias_sigma_m**2] * 2
         kf.P = np.diag(diag)

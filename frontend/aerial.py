@@ -123,13 +123,9 @@ class AerialWindow:
             return self.grad_
         if self.base is None:
             return gradients(self.gray)
-        gb = self._warp(self.base.grad)
-        # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px)
-        L = np.asarray(self.base_from_window)[:, :2]
-        out = np.empty_like(gb)
-        out[..., 0] = L[0, 0] * gb[..., 0] + L[1, 0] * gb[..., 1]
-        out[..., 1] = L[0, 1] * gb[..., 0] + L[1, 1] * gb[..., 1]
-        return out
+        # the gradient is a covector: d/d(window px) = A_lin^T d/d(base px), per pixel
+        L = np.asarray(self.base_from_window, dtype=np.float32)[:, :2]
+        return cv2.transform(self._warp(self.base.grad), np.ascontiguousarray(L.T))
 
     def _base(self) -> AerialBase:
         if self.base is None:

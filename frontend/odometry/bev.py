@@ -187,7 +187,7 @@ class BevOdometry(PairwiseSource):
             u0 = self.ipm.origin_px[0]
             u = np.arange(shape[1], dtype=np.float64)
             inside = np.abs((u0 - u) * self.ipm.cfg.gsd_m) < float(self.cfg.bev_max_lateral_m or np.inf)
-            self._corridor_mask = np.repeat((inside * 255).astype(np.uint8)[None, :], shape[0], axis=0)
+            self._corridor_mask = np.broadcast_to((inside * 255).astype(np.uint8), shape[:2]).copy()
         return self._corridor_mask
 
     def _predict(self, dt: float) -> tuple[float, float, float]:
@@ -209,8 +209,8 @@ class BevOdometry(PairwiseSource):
         i, t_i, _, _, img_i, m_i = fi
         j, t_j, _, _, img_j, m_j = fj
         if corridor and self.cfg.bev_max_lateral_m is not None:
-            corridor = self._corridor(m_i.shape)
-            m_i, m_j = m_i & corridor, m_j & corridor
+            lane = self._corridor(m_i.shape)
+            m_i, m_j = m_i & lane, m_j & lane
         g = self.ipm.cfg.gsd_m
         u0, v0 = self.ipm.origin_px
         A = np.array([[0.0, -g], [-g, 0.0]])  # ground (x fwd, y left) = A @ (u, v) + a0

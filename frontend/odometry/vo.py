@@ -112,14 +112,14 @@ class MonoVo(PairwiseSource):
         cand &= P[:, 2] > 0
         if cfg.vo_max_lateral_m is not None:
             cand &= np.abs(g[:, 1]) < cfg.vo_max_lateral_m
-        s, rel_se, n_scale = self._scale(cand, rg, P)
+        s, rel_se, _ = self._scale(cand, rg, P)
         dt = t_j - t_i
-        source = self.name
-        if s is None:
+        cv = s is None  # no measured scale: constant speed
+        if cv:
             if not (cfg.vo_cv_scale and self._speed is not None and dt > 0):
                 return fail(i, j, "no-scale", n_in)
-            # constant speed: the unit translation scaled to the last measured speed (a loose step length)
-            s, rel_se, source = self._speed * dt, cfg.vo_cv_sigma_frac, f"{self.name}-cv"
+            # the unit translation scaled to the last measured speed (a loose step length)
+            s, rel_se = self._speed * dt, cfg.vo_cv_sigma_frac
         elif dt > 0:
             self._speed = s / dt
         c_i = -R.T @ t * s  # camera j's centre in camera i's frame, metres
@@ -127,7 +127,7 @@ class MonoVo(PairwiseSource):
         R_bb = Rbc_i @ R.T @ Rbc_j.T
         dx, dy, dyaw = float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
         step = float(np.hypot(dx, dy))
-        if (source.endswith("-cv") and cfg.vo_cv_arc_deg is not None and step > 0
+        if (cv and cfg.vo_cv_arc_deg is not None and step > 0
                 and abs(wrap_angle(float(np.arctan2(dy, dx)) - 0.5 * dyaw)) > np.deg2rad(cfg.vo_cv_arc_deg)):
             # without ground points the essential matrix's direction of travel was off by up to 25 deg
             # (lateral errors to 1.4 m on 3 m steps); a camera moves roughly along its heading, so a
@@ -135,15 +135,17 @@ class MonoVo(PairwiseSource):
             dx, dy = step * float(np.cos(0.5 * dyaw)), step * float(np.sin(0.5 * dyaw))
         if dt > 0 and step / dt > cfg.max_speed_mps:
             return fail(i, j, "implausible-motion", n_in)
-        se = rel_se * step  # the step length's standard error, m, along the direction of motion
+        se = rel_se * step  # the step length's standard error, m
         u = np.array([dx, dy]) / max(step, 1e-9)
         fit = np.zeros((3, 3))
-        fit[:2, :2] = se**2 * np.outer(u, u)
-        if source.endswith("-cv"):
+        if cv:
             # no ground points to scale it: the pair's geometry is weak, and its rotation and direction
             # of motion were measured 1-2.5 deg off on the simulator where the step length was fine
             fit[:2, :2] = se**2 * np.eye(2)
             fit[2, 2] = np.deg2rad(cfg.vo_cv_sigma_yaw_deg) ** 2
+        else:
+            fit[:2, :2] = se**2 * np.outer(u, u)  # along the direction of motion
+        source = f"{self.name}-cv" if cv else self.name
         return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, fit, source), n_in, rel_se)
 
     def _scale(self, cand: np.ndarray, rg: np.ndarray, P: np.ndarray) -> tuple[float | None, float, int]:

@@ -290,8 +290,10 @@ class BackendConfig(Section):
     inlier needs another inlier within ``fix_support_s`` (0: no such rule), since wrong fixes disagree
     with each other while good ones agree along the odometry. Fix errors are correlated in time,
     ``rho = fix_error_corr * exp(-gap / fix_error_corr_tau_s)`` to the nearest other fix (online: the
-    previous one); each fix's covariance is scaled by the AR(1) factor (1 + rho) / (1 - rho), so a run
-    of fixes is worth what its correlated errors allow, not n independent fixes.
+    previous one), so a run of fixes is worth what its correlated errors allow, not n independent
+    fixes: batch, the marginals come from the graph with each fix's covariance scaled by the AR(1)
+    factor (1 + rho) / (1 - rho) while the solution keeps each fix's own covariance; online, where
+    iSAM2 and the EKF cannot keep the two apart, each fix enters with the scaled covariance.
     Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
     ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
     """
