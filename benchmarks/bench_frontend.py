@@ -140,30 +140,18 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
 
 def motion_costs(seqs: list[Path], stride: int = 1) -> dict[str, float]:
     """The per-frame costs every matcher shares, with the default config on the same frames: the
-    calibration (``calibration.method``) and the odometry (``odometry.source``), ms per frame."""
-    from frontend.calibration import make_calibrator
-    from frontend.odometry import OdometryFrame, make_odometry
+    pipeline's own calibration + odometry step (``fusion.pipeline._FrontEnd.motion``), ms per frame."""
+    from fusion.pipeline import _FrontEnd
 
     cfg = load_config()
     cal_ms, odo_ms = [], []
     for root in seqs:
         seq = load_sequence(root)
-        cal = make_calibrator(cfg.calibration, seq.camera)
-        odo = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm, lidar=seq.meta.lidar,
-                            has_lidar=seq.frames.lidar is not None)
-        prev = None
+        fe = _FrontEnd(seq, cfg)
         for i in range(0, len(seq), stride):
-            img = seq.read_image(i)
-            t0 = time.perf_counter()
-            att = cal.estimate(img, prev=prev)
-            t1 = time.perf_counter()
-            ok = bool(np.isfinite(att.pitch_rad))
-            odo.push(OdometryFrame(int(seq.frames.frame[i]), float(seq.frames.t[i]), index=i, image=img,
-                                   pitch_rad=att.pitch_rad if ok else None, roll_rad=att.roll_rad if ok else None))
-            t2 = time.perf_counter()
-            prev = att
-            cal_ms.append(1e3 * (t1 - t0))
-            odo_ms.append(1e3 * (t2 - t1))
+            fe.motion(i, seq.read_image(i), None, "ok")
+            cal_ms.append(fe.timings_ms["calibration"])
+            odo_ms.append(fe.timings_ms["odometry"])
     return {"calibration": float(np.mean(cal_ms)), "odometry": float(np.mean(odo_ms)),
             "calibration_method": cfg.calibration.method, "odometry_source": cfg.odometry.source}  # type: ignore[dict-item]
 
@@ -172,8 +160,7 @@ def main() -> None:
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from benchmarks._common import Recorder
+    from benchmarks._common import QUICK_FRAMES, Recorder, quick_sequence
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seq", nargs="*", help="existing sequence folders with truth.csv (else simulate)")
@@ -185,19 +172,12 @@ def main() -> None:
     ap.add_argument("--attitude", choices=["truth", "calibrated"], default="truth")
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--quick", action="store_true",
-                    help="bench_accuracy's quick sequence of seed 11 (20 frames), every matcher")
+                    help=f"the shared quick sequence (seed 11, {QUICK_FRAMES} frames), every matcher")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     if args.quick:
-        if not args.seq:  # the sequence bench_accuracy --quick uses: simulated once for both
-            from bench_accuracy import QUICK_FRAMES
-
-            from fusion.sim import simulate
-
-            q = Path(f"/tmp/skyfix-bench/set-like-11-q{QUICK_FRAMES}")
-            if not (q / "truth.csv").exists():
-                simulate(q, "set-like", 11, n_frames=QUICK_FRAMES)
-            args.seq = [str(q)]
+        if not args.seq:  # the short sequence every quick benchmark shares
+            args.seq = [str(quick_sequence())]
     args.seeds = args.seeds if args.seeds is not None else [0, 1, 2]
     if args.frames is not None and not args.seq:
         args.cache = f"{args.cache}-{args.frames}f"

@@ -173,22 +173,29 @@ class _FrontEnd:
         if seq.aerial_path is None:
             raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
         self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
+        self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
+        self.timings_ms: dict[str, float] = {}  # of the last motion() call
 
-    def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
-               prev_att: Any) -> tuple[Any, Any]:
+    def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str) -> tuple[Any, Any]:
         """Row ``i``'s attitude (NaN angles with ``status`` where there is no image) and the odometry
-        from the previous frame pushed to the source (an OdometryResult, or None for the first)."""
+        from the previous frame pushed to the source (an OdometryResult, or None for the first).
+        Rows come in order: each attitude is estimated with the last good one as its prior."""
         from frontend.calibration import Attitude
         from frontend.odometry import OdometryFrame
 
+        t0 = time.perf_counter()
         if image is not None:
-            att = self.calibrator.estimate(image, prev=prev_att)
+            att = self.calibrator.estimate(image, prev=self._prev_att)
         else:
             att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), status, "none")
         known = bool(np.isfinite(att.pitch_rad))
+        if known:
+            self._prev_att = att
+        t1 = time.perf_counter()
         res = self.odometry.push(OdometryFrame(
             frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
             pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None))
+        self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res
 
 
@@ -262,14 +269,12 @@ def _warn_once(seq: Sequence, msg: str) -> None:
 # ---------------------------------------------------------------------------------------------
 # pass 1: attitude and odometry
 # ---------------------------------------------------------------------------------------------
-def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bool) -> tuple[list[Any], list[
-        OdometryDelta], dict[int, str]]:
-
+def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
+                 progress: bool) -> tuple[list[Any], list[OdometryDelta]]:
+    """Pass 1: every row's attitude and the odometry deltas, from the cache when it holds all of them."""
     n = len(seq)
     attitudes: list[Any] = []
     deltas: list[OdometryDelta] = []
-    odo_status: dict[int, str] = {}
-    prev_att = None
     fids = seq.frames.frame
     all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
                      for k, f in enumerate(fids))
@@ -281,26 +286,21 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *, progress: bo
                 att = _attitude_from_json(ca)
                 if i > 0:
                     d = _delta_from_json(co)
-                    odo_status[f] = co["status"]
                     if d is not None:
                         deltas.append(d)
                 attitudes.append(att)
-                prev_att = att
                 advance(1)
                 continue
             img, scan, st = _read_frame(seq, i)
-            att, res = fe.motion(i, img, scan, st, prev_att)
+            att, res = fe.motion(i, img, scan, st)
             attitudes.append(att)
-            if np.isfinite(att.pitch_rad):
-                prev_att = att
             cache.put("att", f, _attitude_to_json(att))
             if res is not None:
-                odo_status[f] = res.status
                 if res.ok and res.delta is not None:
                     deltas.append(res.delta)
                 cache.put("odo", f, _delta_to_json(res.delta if res.ok else None, res.status))
             advance(1)
-    return attitudes, deltas, odo_status
+    return attitudes, deltas
 
 
 # ---------------------------------------------------------------------------------------------
@@ -394,7 +394,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     try:
         t0 = time.perf_counter()
         fe = _FrontEnd(seq, cfg, debug_images=debug_images)
-        attitudes, deltas, _ = _pass_motion(seq, fe, cache, progress=progress)
+        attitudes, deltas = _pass_motion(seq, fe, cache, progress=progress)
         timings["calibration+odometry_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         priors = _backend_smooth(seq, gps, [], deltas, cfg) if (gps or deltas) else None
@@ -531,7 +531,6 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     deltas: list[OdometryDelta] = []
     estimates: list[Estimate] = []
     latency = np.zeros(len(seq))
-    prev_att = None
     prev_est: Estimate | None = None
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
@@ -541,9 +540,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             while gi < len(gps) and gps[gi].t <= t:
                 est.add_gps(gps[gi])
                 gi += 1
-            att, res = fe.motion(i, img, scan, st, prev_att)
-            if np.isfinite(att.pitch_rad):
-                prev_att = att
+            att, res = fe.motion(i, img, scan, st)
             delta = res.delta if (res is not None and res.ok) else None
             if delta is not None:
                 deltas.append(delta)
