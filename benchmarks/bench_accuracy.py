@@ -19,12 +19,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import Recorder  # noqa: E402
+from benchmarks._common import CACHE, QUICK_FRAMES, Recorder, quick_sequence, simulated  # noqa: E402
 from fusion.cli import parse_overrides  # noqa: E402
-
-#: --quick: the three seeds, this many frames each, simulated to ``--cache``/set-like-<seed>-q20
-#: (bench_frontend and bench_odometry --quick use seed 11's folder, so it is simulated once)
-QUICK_FRAMES = 20
 
 
 def _err(est, truth_xy: np.ndarray) -> np.ndarray:
@@ -32,12 +28,12 @@ def _err(est, truth_xy: np.ndarray) -> np.ndarray:
     return np.linalg.norm(xy - truth_xy, axis=1)
 
 
-def _within(est, truth_xy: np.ndarray, k: float = 1.5) -> float:
-    inside = []
-    for e, t in zip(est, truth_xy, strict=True):
-        r = np.array([e.x, e.y]) - t
-        inside.append(float(r @ np.linalg.solve(np.asarray(e.cov)[:2, :2], r)) <= k * k)
-    return float(np.mean(inside))
+def _within(est, truth_xy: np.ndarray, k: float = 1.5) -> np.ndarray:
+    """Per frame: is its error within ``k`` sigmas (2-D) of its own covariance?"""
+    from fusion.evaluate import sigma_errors
+
+    xy = np.array([[e.x, e.y] for e in est])
+    return sigma_errors(xy - truth_xy, np.array([np.asarray(e.cov)[:2, :2] for e in est])) <= k
 
 
 def main() -> int:
@@ -45,16 +41,15 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help=f"the three seeds, {QUICK_FRAMES} frames each, online on the first only")
     ap.add_argument("--seeds", type=int, nargs="*", default=None)
     ap.add_argument("--preset", default="set-like")
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/skyfix-bench"))
+    ap.add_argument("--cache", type=Path, default=CACHE)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--no-online", action="store_true")
     ap.add_argument("--tag", default="default", help="names the run folders under --cache/runs")
     args = ap.parse_args()
     from fusion.pipeline import filter_sequence, smooth_sequence
-    from fusion.sim import load_truth, simulate
+    from fusion.sim import load_truth
 
     seeds = args.seeds if args.seeds is not None else [11, 12, 13]
-    sim_over = {"n_frames": QUICK_FRAMES} if args.quick else {}
     over = parse_overrides(args.overrides)
     rec = Recorder("accuracy")
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("fix", "gps", "off", "on", "pitch", "roll")}
@@ -62,9 +57,9 @@ def main() -> int:
     within = []
     fe_time = 0.0
     for s in seeds:
-        root = args.cache / f"{args.preset}-{s}{f'-q{QUICK_FRAMES}' if args.quick else ''}"
-        if not (root / "truth.csv").exists():
-            simulate(root, args.preset, s, **sim_over)
+        # --quick: the short sequences every quick benchmark shares (benchmarks._common)
+        root = (quick_sequence(s, args.cache) if args.quick and args.preset == "set-like"
+                else simulated(args.cache / f"{args.preset}-{s}", args.preset, s))
         tr = load_truth(root)
         txy = np.stack([tr.x, tr.y], axis=1)
         t0 = time.perf_counter()
@@ -114,7 +109,8 @@ def main() -> int:
     rec.add("pooled: GPS error median", float(np.median(np.concatenate(pooled["gps"]))), "m")
     rec.add("pooled: offline error median", float(np.median(off_all)), "m", goal="<= 0.3 m")
     rec.add("pooled: offline error p95", float(np.percentile(off_all, 95)), "m", goal="<= 1.0 m")
-    rec.add("pooled: frames within 1.5 sigma", 100.0 * float(np.mean(within)), "%", goal="about 68 %")
+    rec.add("pooled: frames within 1.5 sigma", 100.0 * float(np.mean(np.concatenate(within))), "%",
+            goal="about 68 %")
     if pooled["on"]:
         rec.add("pooled: online error median", float(np.median(np.concatenate(pooled["on"]))), "m",
                 goal="<= 0.6 m")

@@ -86,6 +86,7 @@ def accuracy(rec: Recorder, seeds: range) -> None:
     from backend import filter_online, smooth
     from backend.synthetic import make_sequence, replace_fixes_with_wrong
     from fusion.core.config import BackendConfig
+    from fusion.evaluate import sigma_errors
 
     rows: dict[str, list[float]] = {}
 
@@ -119,11 +120,7 @@ def accuracy(rec: Recorder, seeds: range) -> None:
         put("batch GPS+odometry+fixes: median", np.median(e))
         put("batch GPS+odometry+fixes: p95", np.percentile(e, 95))
         r = np.array([[x.x, x.y] for x in full]) - seq.truth_xy
-        inside.append(
-            np.array(
-                [np.sqrt(v @ np.linalg.solve(x.cov[:2, :2], v)) <= 1.5 for v, x in zip(r, full, strict=True)]
-            )
-        )
+        inside.append(sigma_errors(r, np.array([x.cov[:2, :2] for x in full])) <= 1.5)
         bad = replace_fixes_with_wrong(seq, np.random.default_rng(99), 0.2)
         eb = bad.errors_m(
             np.array(

@@ -292,6 +292,14 @@ def recall(errors_m: np.ndarray, thresholds: tuple[float, ...] = (0.5, 1.0, 2.0,
     return {float(th): float(np.count_nonzero(ok & (np.where(ok, e, np.inf) <= th)) / e.size) for th in thresholds}
 
 
+def sigma_errors(err_xy: np.ndarray, cov_xy: np.ndarray) -> np.ndarray:
+    """Per pose, the 2-D error in sigmas of its own covariance, sqrt(e^T C^-1 e): ``err_xy`` (N, 2) m,
+    ``cov_xy`` (N, 2, 2) m^2. For honest Gaussian sigmas 67.5 % of the poses fall within 1.5."""
+    e = np.asarray(err_xy, dtype=np.float64).reshape(-1, 2)
+    c = np.asarray(cov_xy, dtype=np.float64).reshape(-1, 2, 2)
+    return np.sqrt(np.einsum("ni,ni->n", e, np.linalg.solve(c, e[..., None])[..., 0]))
+
+
 def recall_json(r: dict[float, float]) -> dict[str, object]:
     return {f"{th:g}m": _q(100.0 * v, "%") for th, v in r.items()}
 

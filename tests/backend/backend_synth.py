@@ -6,6 +6,7 @@ import numpy as np
 
 from backend.synthetic import SyntheticSequence
 from fusion.core.types import Estimate
+from fusion.evaluate import sigma_errors
 
 
 def positions(est: list[Estimate]) -> np.ndarray:
@@ -20,7 +21,4 @@ def errors_m(seq: SyntheticSequence, est: list[Estimate]) -> np.ndarray:
 
 def mahalanobis_2d(seq: SyntheticSequence, est: list[Estimate]) -> np.ndarray:
     """Per frame, the 2-D error in sigmas of the estimate's own xy covariance."""
-    r = positions(est) - seq.truth_xy
-    return np.array(
-        [float(np.sqrt(v @ np.linalg.solve(e.cov[:2, :2], v))) for v, e in zip(r, est, strict=True)]
-    )
+    return sigma_errors(positions(est) - seq.truth_xy, np.array([e.cov[:2, :2] for e in est]))

@@ -205,3 +205,15 @@ def test_alignment_recovers_any_similarity(seed: int, scale: float, kind: str) -
     assert np.max(np.abs(al.apply(p) - ref)) < 1e-6
     # the estimate maps onto the reference: the recovered R, t, s are the ones applied
     assert np.allclose(al.R, R, atol=1e-9) and abs(al.scale - s) < 1e-9
+
+
+def test_sigma_errors_are_the_mahalanobis_distance_of_each_pose() -> None:
+    from fusion.evaluate import sigma_errors
+
+    cov = np.array([[[9.0, 0.0], [0.0, 1.0]]] * 3)
+    e = np.array([[3.0, 0.0], [0.0, 2.0], [3.0, 1.0]])
+    np.testing.assert_allclose(sigma_errors(e, cov), [1.0, 2.0, np.sqrt(2.0)], rtol=1e-12)
+    # invariant under a rotation of both the error and its covariance
+    a = 0.7
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    np.testing.assert_allclose(sigma_errors(e @ R.T, R @ cov @ R.T), sigma_errors(e, cov), rtol=1e-12)
