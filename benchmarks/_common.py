@@ -35,6 +35,26 @@ def machine() -> dict[str, Any]:
             "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
+#: where the benchmarks keep their simulated sequences (bench_accuracy's --cache default)
+CACHE = Path("/tmp/skyfix-bench")
+#: --quick: the set-like seeds' sequences are this many frames; seed 11's serves every quick benchmark
+QUICK_FRAMES = 20
+
+
+def simulated(root: Path, preset: str, seed: int, n_frames: int | None = None) -> Path:
+    """The simulated sequence at ``root``, simulated first if it is not there yet."""
+    if not (root / "truth.csv").exists():
+        from fusion.sim import simulate
+
+        simulate(root, preset, seed, **({"n_frames": n_frames} if n_frames else {}))
+    return root
+
+
+def quick_sequence(seed: int = 11, cache: Path = CACHE) -> Path:
+    """The short set-like sequence the quick benchmarks share (simulated once per machine)."""
+    return simulated(cache / f"set-like-{seed}-q{QUICK_FRAMES}", "set-like", seed, QUICK_FRAMES)
+
+
 def peak_rss_mib() -> float:
     """Peak resident memory of this process so far (MiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import Recorder, peak_rss_mib  # noqa: E402
+from benchmarks._common import CACHE, QUICK_FRAMES, Recorder, peak_rss_mib, quick_sequence, simulated  # noqa: E402
 
 
 def rss_mib() -> float:
@@ -65,27 +65,18 @@ def main() -> int:
                     help="filter only, on the short set-like sequence of the other quick benchmarks "
                          "instead of 1200 long frames")
     ap.add_argument("--frames", type=int, default=None)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/skyfix-bench"))
+    ap.add_argument("--cache", type=Path, default=CACHE)
     ap.add_argument("--mode", choices=["smooth", "filter", "both"], default="both",
                     help="run one mode per process for a clean heap (both: one after the other)")
     args = ap.parse_args()
     from fusion.pipeline import filter_sequence, smooth_sequence
-    from fusion.sim import simulate
 
     if args.quick and args.frames is None:
         # a smoke run of the sampler on the sequence the other quick benchmarks share (no long simulation)
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from bench_accuracy import QUICK_FRAMES
-
-        n = QUICK_FRAMES
-        root = args.cache / f"set-like-11-q{n}"
-        if not (root / "truth.csv").exists():
-            simulate(root, "set-like", 11, n_frames=n)
+        n, root = QUICK_FRAMES, quick_sequence(cache=args.cache)
     else:
         n = args.frames or 1200
-        root = args.cache / f"long-{n}"
-        if not (root / "truth.csv").exists():
-            simulate(root, "long", 0, n_frames=n)
+        root = simulated(args.cache / f"long-{n}", "long", 0, n)
     rec = Recorder("memory")
     rec.add("long sequence frames", n, "frames")
     mode = "filter" if args.quick and args.mode == "both" else args.mode  # quick: one mode, the streaming one

@@ -28,6 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import quick_sequence  # noqa: E402
 from frontend.odometry import make_odometry  # noqa: E402
 from frontend.odometry.common import OdometryFrame  # noqa: E402
 from fusion.core.config import IpmConfig, OdometryConfig  # noqa: E402
@@ -154,13 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         for seed in seeds:
             root = work / f"{preset}-{seed}"
             if args.quick and preset == "set-like" and args.out is None:
-                # the short sequence the other quick benchmarks share (simulated once)
-                sys.path.insert(0, str(Path(__file__).resolve().parent))
-                from bench_accuracy import QUICK_FRAMES
-
-                root = Path(f"/tmp/skyfix-bench/set-like-11-q{QUICK_FRAMES}")
-                if not (root / "truth.csv").exists():
-                    simulate(root, preset, 11, n_frames=QUICK_FRAMES)
+                root = quick_sequence()  # the short sequence the other quick benchmarks share
             if preset == "set-like" and first is None:
                 first = root
             if not (root / "frames.csv").exists():

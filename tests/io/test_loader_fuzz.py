@@ -17,20 +17,23 @@ CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.i
                   st.text(alphabet="0123456789.-eE,nai x\"", max_size=8), st.just(""))
 
 
-def _csv(header: list[str], rows: list[list[str]]) -> str:
-    return "\n".join([",".join(header)] + [",".join(r) for r in rows]) + "\n"
+def _load(p: Path, header: list[str], rows: list[list[str]], reader):  # noqa: ANN001, ANN202
+    """Write the CSV and read it back: the reader's result, or None when it refused with an
+    InputError that names the file (any other exception fails the test)."""
+    p.write_text("\n".join([",".join(header)] + [",".join(r) for r in rows]) + "\n")
+    try:
+        return reader(p)
+    except InputError as e:
+        assert str(p) in str(e)
+        return None
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(rows=st.lists(st.lists(CELLS, min_size=0, max_size=4), max_size=6),
        header=st.sampled_from([["frame", "t"], ["frame", "t", "image"], ["t", "frame"], ["frame"], ["x"]]))
 def test_frames_csv_never_crashes(tmp_path: Path, rows: list[list[str]], header: list[str]) -> None:
-    p = tmp_path / "frames.csv"
-    p.write_text(_csv(header, rows))
-    try:
-        fr = read_frames_csv(p)
-    except InputError as e:
-        assert str(p) in str(e)
+    fr = _load(tmp_path / "frames.csv", header, rows, read_frames_csv)
+    if fr is None:
         return
     assert np.all(np.diff(fr.t) > 0) and np.all(np.isfinite(fr.t)) and np.all(np.diff(fr.frame) > 0)
     assert len(fr.image) == len(fr)
@@ -40,12 +43,8 @@ def test_frames_csv_never_crashes(tmp_path: Path, rows: list[list[str]], header:
 @given(rows=st.lists(st.lists(CELLS, min_size=0, max_size=4), max_size=6),
        header=st.sampled_from([["t", "lat", "lon"], ["t", "lat", "lon", "sigma_h"], ["lat", "lon", "t", "alt"]]))
 def test_gps_csv_never_crashes(tmp_path: Path, rows: list[list[str]], header: list[str]) -> None:
-    p = tmp_path / "gps.csv"
-    p.write_text(_csv(header, rows))
-    try:
-        g = read_gps_csv(p)
-    except InputError as e:
-        assert str(p) in str(e)
+    g = _load(tmp_path / "gps.csv", header, rows, read_gps_csv)
+    if g is None:
         return
     assert np.all(np.abs(g.lat_deg) <= 90) and np.all(np.abs(g.lon_deg) <= 180) and np.all(np.diff(g.t) > 0)
 
@@ -61,9 +60,4 @@ def test_run_files_never_crash(tmp_path: Path, rows: list[list[str]], which: str
     else:
         header = ["frame_i", "frame_j", "dx", "dy", "dyaw", "sigma_dx", "sigma_dy", "sigma_dyaw"]
         reader = read_odometry_csv
-    p = tmp_path / f"{which}.csv"
-    p.write_text(_csv(header, rows))
-    try:
-        reader(p)
-    except InputError as e:
-        assert str(p) in str(e)
+    _load(tmp_path / f"{which}.csv", header, rows, reader)
