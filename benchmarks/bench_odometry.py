@@ -72,7 +72,7 @@ def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = No
     for i in range(n):
         f = int(seq.frames.frame[i])
         k = row[f]
-        img = seq.read_image(i) if source in ("bev", "vo", "auto") else None
+        img = seq.read_image(i) if source in ("ground", "bev", "vo", "auto") else None
         scan = seq.read_lidar(i) if source == "kiss-icp" else None
         fr = OdometryFrame(f, float(seq.frames.t[i]), index=i, image=img, scan=scan,
                            pitch_rad=float(tr.pitch_rad[k]), roll_rad=float(tr.roll_rad[k]))
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="one seed, at most 30 frames per sequence")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--out", type=Path, default=None, help="keep the simulated sequences here")
-    ap.add_argument("--sources", nargs="+", default=["auto", "bev", "vo", "kiss-icp"])
+    ap.add_argument("--sources", nargs="+", default=["auto", "ground", "bev", "vo", "kiss-icp"])
     args = ap.parse_args(argv)
     from fusion.sim import simulate
 
@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'preset':9} {'seed':>4} {'source':9} {'frames':>6} {'ok':>7} {'dist m':>8} {'drift %':>8} "
           f"{'ATE se2 m':>10} {'ATE none m':>11} {'ms/frame':>9}")
     first: Path | None = None  # the first set-like sequence, for the external-file benchmark
-    for preset, sources in (("set-like", [s for s in args.sources if s in ("bev", "vo", "auto")]),
+    for preset, sources in (("set-like", [s for s in args.sources if s in ("ground", "bev", "vo", "auto")]),
                             ("lidar", [s for s in args.sources if s == "kiss-icp"])):
         if not sources:
             continue

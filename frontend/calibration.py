@@ -43,9 +43,9 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from frontend.ipm import PinholeIpm
+from frontend.ground import GroundFeatures, GroundKeypoints, refit
 from fusion.core.camera import CameraMount, Intrinsics
-from fusion.core.config import CalibrationConfig, IpmConfig
+from fusion.core.config import CalibrationConfig
 from fusion.core.errors import ConfigError, InputError
 
 STATUS_OK = "ok"
@@ -367,20 +367,23 @@ def _refine(seg: Segments, family: np.ndarray, x0: np.ndarray, tau: float) -> tu
     n = len(x)
     w = np.sqrt(seg.weight)  # length-weighted least squares (as the support score)
     eps = 1e-6
+    rows = np.arange(len(seg))
 
-    def resid(xx: np.ndarray) -> np.ndarray:
-        dirs = atlanta_directions(xx)
-        out = np.zeros(len(seg))
-        for j, v in enumerate(dirs):
-            m = family == j
-            if np.any(m):
-                out[m] = vp_residual(seg.mid[m], seg.dir[m], v)
-        return out
+    def resid(X: np.ndarray) -> np.ndarray:
+        """Residuals (M, N) of each segment for its assigned direction, for M parameter vectors."""
+        V = np.stack([np.stack(v, axis=-1) for v in atlanta_directions(X.T)], axis=1)  # (M, 2K+1, 3)
+        v = V[:, family[rows]]  # (M, N, 3): each segment's vanishing direction
+        mx, my = seg.mid[:, 0], seg.mid[:, 1]
+        a = my * v[..., 2] - v[..., 1]
+        b = v[..., 0] - mx * v[..., 2]
+        return (seg.dir[:, 0] * a + seg.dir[:, 1] * b) / np.sqrt(a * a + b * b + 1e-18)
 
     def system(xx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        r0 = resid(xx)
+        # the point and its n forward perturbations in one evaluation
+        R = resid(np.concatenate([xx[None, :], xx[None, :] + eps * np.eye(n)], axis=0))
+        r0 = R[0]
         # the sign of each residual is arbitrary but fixed near xx: numerical derivatives are consistent
-        J = np.stack([(resid(xx + eps * e) - r0) / eps for e in np.eye(n)], axis=1)
+        J = ((R[1:] - r0) / eps).T
         rw = np.sqrt(1.0 / (1.0 + (r0 / tau) ** 2)) * w  # IRLS weights of the Cauchy loss
         return J * rw[:, None], r0 * rw, r0
 
@@ -437,150 +440,69 @@ def attitude_from_normal(n_cam: np.ndarray) -> tuple[float, float]:
     return float(np.arcsin(np.clip(n[2], -1.0, 1.0))), float(np.arctan2(-n[0], n[1]))
 
 
-def _plane_from_homography(Hp: np.ndarray, Kf: np.ndarray, xy0: np.ndarray, n_prior: np.ndarray,
-                           max_angle_deg: float = 25.0) -> tuple[float, float, float] | None:
-    """(pitch, roll, |t|/d) of the second camera from a ground homography ``Hp`` between two frames
-    (pixel units of ``Kf``), choosing among cv2's decompositions the one whose normal in the first
-    camera (towards the ground) is nearest ``n_prior`` and has the points ``xy0`` (N, 2, normalised)
-    in front; None when none is within ``max_angle_deg`` of the prior."""
-    _n, Rs, ts, ns = cv2.decomposeHomographyMat(Hp, Kf)
-    pts = np.concatenate([xy0, np.ones((len(xy0), 1))], axis=1)
-    best, best_cos = None, np.cos(np.deg2rad(max_angle_deg))
-    for R_, t_, n_ in zip(Rs, ts, ns, strict=True):
-        n_ = n_.ravel()
-        if np.median(pts @ n_) <= 0:  # the plane n . X = d > 0 must be in front of the camera
-            continue
-        c = float(n_prior @ n_ / (np.linalg.norm(n_) * np.linalg.norm(n_prior)))
-        if c > best_cos:
-            best, best_cos = (R_, t_.ravel(), n_), c
-    if best is None:
-        return None
-    R_, t_, n_ = best
-    pitch, roll = attitude_from_normal(R_ @ n_)
-    return pitch, roll, float(np.linalg.norm(t_))
-
-
 class GroundFlowCalibrator:
     """Pitch and roll from the ground's homography between the previous frame and this one.
 
     Ground points seen in frames k and k+1 satisfy x_{k+1} ~ K (R + t n^T / d) K^-1 x_k, with n the
     plane normal in camera k and d the camera height (it scales t only: the normal, hence pitch and
-    roll, needs no height). SIFT features below the predicted horizon are matched, the homography is
-    fitted with MAGSAC (buildings, cars and the sky are outliers), decomposed (cv2's four solutions,
-    the one whose normal is nearest the prior ground normal and whose scene is in front of the camera
-    is kept), and this frame's normal is ``R n``. The first frame, or one that shares too few ground
+    roll, needs no height). Features, fit and decomposition: frontend/ground.py (SIFT on the metric BEV
+    for the prior attitude, MAGSAC, the decomposition nearest the prior ground normal with the scene in
+    front); this frame's normal is ``R n``. The first frame, or one that shares too few ground
     features with the previous, gets status ``no-previous-frame`` / ``few-ground-matches``. The
-    calibrator remembers the previous frame's features: feed frames in order."""
+    calibrator remembers the previous frame's features (``last_keypoints``: this frame's, which the
+    ``ground`` odometry source can reuse): feed frames in order."""
 
     name = "ground-flow"
 
     def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
         self.cfg = cfg
         self.camera = camera
-        intr = camera.intrinsics
-        self.scale = min(1.0, cfg.max_width_px / intr.width)
-        self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
-        self.sift = cv2.SIFT_create(nfeatures=cfg.flow_features, contrastThreshold=0.01)
-        self._prev_feats: tuple[np.ndarray, np.ndarray] | None = None
+        self.ground = GroundFeatures(cfg, camera)
+        self.intr = self.ground.intr
+        self._prev_feats: GroundKeypoints | None = None
         self._prior = (float(np.deg2rad(0.5 * (cfg.min_pitch_deg + cfg.max_pitch_deg))), 0.0)
         self._rng = np.random.default_rng(0)
-        self._bev: PinholeIpm | None = None
-        if cfg.flow_bev:
-            self._bev = PinholeIpm(IpmConfig(gsd_m=cfg.flow_bev_gsd_m, near_m=cfg.flow_bev_near_m,
-                                             far_m=cfg.flow_bev_far_m, half_width_m=cfg.flow_bev_half_width_m),
-                                   self.intr, camera.height_m)
         self.last_fit: dict[str, object] = {}
+        #: the ground features of the frame measured last
+        self.last_keypoints: GroundKeypoints | None = None
 
     def reset(self) -> None:
         """Forget the previous frame (e.g. after a gap in the sequence)."""
         self._prev_feats = None
 
-    def _features(self, gray: np.ndarray, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """Undistorted normalised image positions (N, 2) and SIFT descriptors of ground features.
-
-        With ``flow_bev`` the features are found on the metric BEV of the frame for the prior attitude
-        (consecutive BEVs differ by little more than a rigid motion, where the perspective views differ
-        by scale and foreshortening) and mapped back to the image through the same prior: the positions
-        are exact image positions whatever the prior's error, which only affects the matching."""
-        intr = self.intr
-        if self._bev is not None:
-            mu, mv, valid = self._bev.maps(pitch_rad, roll_rad)
-            bev = cv2.remap(gray, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            mask = cv2.erode(valid.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
-            kp, des = self.sift.detectAndCompute(bev, mask)
-            if des is None or len(kp) == 0:
-                return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-            uv_b = np.array([k.pt for k in kp], dtype=np.float64)
-            # BEV pixel -> image pixel by the same tables (bilinear lookup keeps it exact to the warp)
-            u = cv2.remap(mu, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
-            v = cv2.remap(mv, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
-            uv = np.concatenate([u, v], axis=1).astype(np.float64)
-            ok = np.all(uv >= 0, axis=1)
-            return intr.rays(uv[ok])[:, :2], des[ok]
-        mask = np.zeros(gray.shape, np.uint8)
-        # the horizon row at the image centre for the prior pitch, with a margin of search-range degrees
-        margin = np.deg2rad(3.0) + abs(roll_rad) * intr.width / 2 / intr.fy
-        v_h = intr.cy - intr.fy * np.tan(pitch_rad - margin)
-        v0 = int(np.clip(v_h + 0.05 * intr.height + abs(np.tan(roll_rad)) * intr.width / 2, 0, intr.height - 8))
-        mask[v0:, :] = 255
-        kp, des = self.sift.detectAndCompute(gray, mask)
-        if des is None or len(kp) == 0:
-            return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-        uv = np.array([k.pt for k in kp], dtype=np.float64)
-        return intr.rays(uv)[:, :2], des
-
     def measure(self, image: np.ndarray, prior: tuple[float, float] | None = None) -> Attitude:
         """The raw fit for this frame against the remembered previous one (no smoothing, no gate)."""
-        gray = _check_image(image)
-        if self.scale < 1.0:
-            gray = cv2.resize(gray, (self.intr.width, self.intr.height), interpolation=cv2.INTER_AREA)
+        gray = self.ground.prepare(_check_image(image))
         p_prior, r_prior = prior if prior is not None else self._prior
-        xy, des = self._features(gray, p_prior, r_prior)
-        prev, self._prev_feats = self._prev_feats, (xy, des)
+        kp = self.ground.detect(gray, p_prior, r_prior)
+        self.last_keypoints = kp
+        prev, self._prev_feats = self._prev_feats, kp
         fail = Attitude(np.nan, np.nan, np.inf, np.inf, "no-previous-frame", self.name)
         if prev is None:
             return fail
-        xy0, des0 = prev
-        if len(xy0) < self.cfg.flow_min_inliers or len(xy) < self.cfg.flow_min_inliers:
-            return replace(fail, status="few-ground-matches")
-        knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(des0, des, k=2)
-        good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
-        if len(good) < self.cfg.flow_min_inliers:
-            return replace(fail, status="few-ground-matches")
-        a = xy0[[m.queryIdx for m in good]]
-        b = xy[[m.trainIdx for m in good]]
-        # homography of undistorted points in pixel units (K = diag(f, f, 1)): the threshold is in pixels
-        f = self.intr.fy
-        Kf = np.diag([f, f, 1.0])
-        Hp, inl = cv2.findHomography(a * f, b * f, cv2.USAC_MAGSAC, self.cfg.flow_ransac_px, maxIters=5000,
-                                     confidence=0.999)
-        if Hp is None or inl is None or int(inl.sum()) < self.cfg.flow_min_inliers:
-            return replace(fail, status="few-ground-matches")
-        inl = inl.ravel().astype(bool)
         # prior normal (towards the ground) in the previous camera
         up0 = np.array(cam_from_level(np.float64(p_prior), np.float64(r_prior), (0.0, 0.0, 1.0)), dtype=np.float64)
-        a_in, b_in = a[inl], b[inl]
-        sol = _plane_from_homography(Hp, Kf, a_in, -up0)
-        if sol is None:
-            return replace(fail, status="no-ground-plane")
-        pitch, roll, t_over_d = sol
+        fit = self.ground.fit(prev, kp, -up0, self.cfg.flow_min_inliers)
+        if isinstance(fit, str):
+            return replace(fail, status=fit)
+        pitch, roll = attitude_from_normal(fit.R @ fit.n)
+        t_over_d = float(np.linalg.norm(fit.t))
         if t_over_d < self.cfg.flow_min_baseline:  # (nearly) standing still: the normal is not observable
             return replace(fail, status="no-motion")
         # uncertainty: the spread of the same fit on bootstrap resamples of the inliers (seeded)
         draws = []
         for _ in range(self.cfg.flow_bootstrap):
-            idx = self._rng.integers(0, len(a_in), len(a_in))
-            Hb, _m = cv2.findHomography(a_in[idx] * f, b_in[idx] * f, 0)
-            sb = None if Hb is None else _plane_from_homography(Hb, Kf, a_in[idx], -up0)
+            idx = self._rng.integers(0, fit.inliers, fit.inliers)
+            sb = refit(fit, idx, -up0)
             if sb is not None:
-                draws.append(sb[:2])
+                draws.append(attitude_from_normal(sb[0] @ sb[2]))
         floor = np.deg2rad(self.cfg.min_sigma_deg)
         if len(draws) >= 3:
             sd = np.std(np.array(draws), axis=0, ddof=1)
             sp, sr = float(max(sd[0], floor)), float(max(sd[1], floor))
         else:
             sp = sr = float(np.deg2rad(1.0))
-        self.last_fit = {"inliers": int(inl.sum()), "matches": len(good), "t_over_d": t_over_d,
+        self.last_fit = {"inliers": fit.inliers, "matches": fit.matches, "t_over_d": t_over_d,
                          "pitch_rad": pitch, "roll_rad": roll}
         return Attitude(pitch, roll, sp, sr, STATUS_OK, self.name)
 
@@ -623,7 +545,8 @@ def _fuse(a: Attitude, b: Attitude, method: str) -> Attitude:
 
 class FusedCalibrator:
     """``horizon`` and ``ground-flow`` on every frame, fused by inverse variance where they agree
-    (within 3 sigma + ``fuse_slack_deg``). Where they disagree, the one nearer the previous estimate
+    (within 3 sigma + ``fuse_slack_deg``). The ground-flow BEV is drawn for this frame's horizon fit
+    where there is one (``flow_prior_from_horizon``), else for the previous estimate. Where they disagree, the one nearer the previous estimate
     wins, or, on a first frame, the horizon fit if it saw enough verticals (``min_vertical_segments``),
     else ground-flow. Then the causal smoothing and the roll gate, as the single stages do. Feed frames
     in order (ground-flow remembers the previous one)."""
@@ -641,9 +564,10 @@ class FusedCalibrator:
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
         h = self.horizon.measure_tracked(self.horizon.segments(image), prior)
-        if prior is None and np.isfinite(h.pitch_rad):
-            prior = (h.pitch_rad, h.roll_rad)
-        g = self.flow.measure(image, prior)
+        flow_prior = prior
+        if np.isfinite(h.pitch_rad) and (prior is None or self.cfg.flow_prior_from_horizon):
+            flow_prior = (h.pitch_rad, h.roll_rad)
+        g = self.flow.measure(image, flow_prior)
         self.last_parts = (h, g)
         h_ok, g_ok = np.isfinite(h.pitch_rad), np.isfinite(g.pitch_rad)
         if not h_ok and not g_ok:

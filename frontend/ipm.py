@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from fusion.core.camera import Intrinsics, pixel_from_ground
+from fusion.core.camera import Intrinsics, R_body_from_cam
 from fusion.core.config import IpmConfig
 
 
@@ -106,9 +106,28 @@ class PinholeIpm(RemapIpm):
     """
 
     def _image_coords(self, pitch_rad: float, roll_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        uu, vv = self._grid()
+        """pixel_from_ground of every BEV pixel centre, by rows and columns: the ground x of a pixel
+        depends on its row only and y on its column only, so the camera-frame point is a row term plus
+        a column term (the same arithmetic as pixel_from_ground, without (H*W, 3) temporaries)."""
         u0, v0 = self.origin_px
         g = self.cfg.gsd_m
-        xy = np.stack([(v0 - vv) * g, (u0 - uu) * g], axis=1)
-        uv = pixel_from_ground(self.intr, self.height_m, pitch_rad, roll_rad, xy)
-        return uv[:, 0], uv[:, 1], np.ones(len(uv), dtype=bool)
+        x = (v0 - np.arange(self.height, dtype=np.float64)) * g  # forward, per row
+        y = (u0 - np.arange(self.width, dtype=np.float64)) * g  # left, per column
+        R = R_body_from_cam(pitch_rad, roll_rad)  # p_cam = R^T p_body = x R[0] + y R[1] - h R[2]
+        rows = x[:, None] * R[0] - self.height_m * R[2]  # (H, 3)
+        cols = y[:, None] * R[1]  # (W, 3)
+        z = rows[:, None, 2] + cols[None, :, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(z > 1e-9, 1.0 / z, np.nan)
+            xn = (rows[:, None, 0] + cols[None, :, 0]) * inv
+            yn = (rows[:, None, 1] + cols[None, :, 1]) * inv
+        intr = self.intr
+        if intr.has_distortion:
+            k1, k2, p1, p2, k3 = intr.distortion
+            r2 = xn * xn + yn * yn
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xn, yn = (xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn),
+                      yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn)
+        u = (intr.fx * xn + intr.cx).ravel()
+        v = (intr.fy * yn + intr.cy).ravel()
+        return u, v, np.ones(len(u), dtype=bool)

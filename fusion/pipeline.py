@@ -167,7 +167,12 @@ class _FrontEnd:
         self.cfg = cfg
         self.calibrator = make_calibrator(cfg.calibration, seq.camera)
         self.odometry = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm,
-                                      lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None)
+                                      lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None,
+                                      calibration=cfg.calibration)
+        # the ground-flow calibrator's features of each frame, which the ground odometry reuses
+        self._flow = getattr(self.calibrator, "flow", self.calibrator)
+        if not hasattr(self._flow, "last_keypoints"):
+            self._flow = None
         from frontend.localize import FrameLocalizer
 
         if seq.aerial_path is None:
@@ -184,8 +189,11 @@ class _FrontEnd:
         from frontend.odometry import OdometryFrame
 
         t0 = time.perf_counter()
+        ground = None
         if image is not None:
             att = self.calibrator.estimate(image, prev=self._prev_att)
+            if self._flow is not None:  # this frame's, taken so that it cannot serve another
+                ground, self._flow.last_keypoints = self._flow.last_keypoints, None
         else:
             att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), status, "none")
         known = bool(np.isfinite(att.pitch_rad))
@@ -194,7 +202,7 @@ class _FrontEnd:
         t1 = time.perf_counter()
         res = self.odometry.push(OdometryFrame(
             frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
-            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None))
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None, ground=ground))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res
 

@@ -7,14 +7,16 @@ at a time; a source holds only the previous frame's features / pose.
 
 | name | input per frame | method |
 | --- | --- | --- |
+| ``ground`` | image or the calibrator's ground features (+ pitch/roll) | homography of the road between frames, metric from the camera height |
 | ``bev`` | image (+ pitch/roll) | rigid fit (dx, dy, dyaw) between consecutive metric BEVs (frontend/ipm.py) |
 | ``vo`` | image (+ pitch/roll) | essential matrix (MAGSAC) + recoverPose, scale from the camera height |
 | ``kiss-icp`` | LiDAR scan | KISS-ICP poses through the LiDAR-to-body extrinsic |
 | ``external`` | time / row index | a TUM or KITTI pose file from another system |
 
 ``auto`` picks ``kiss-icp`` when the sequence has LiDAR, else the camera chain: ``cfg.camera_primary``
-(``vo`` by default: on the simulator's set-like sequences its per-pair errors were about half of
-bev's, see benchmarks/bench_odometry.py) with the other as the per-pair fallback
+(``ground`` by default: on the simulator's set-like sequences its per-pair errors were less than half
+of vo's, which were about half of bev's, see benchmarks/bench_odometry.py, and it reuses the
+calibrator's features) with the others, in the order ground, vo, bev, as per-pair fallbacks
 (``cfg.vo_fallback``; False: the primary alone). Heavy imports (kiss_icp) happen inside the factories.
 """
 
@@ -34,12 +36,19 @@ from frontend.odometry.common import (
     planar_from_T,
 )
 from fusion.core.camera import CameraMount
-from fusion.core.config import IpmConfig, OdometryConfig
+from fusion.core.config import CalibrationConfig, IpmConfig, OdometryConfig
 
 __all__ = ["ODOMETRY", "OdometryFrame", "OdometryResult", "OdometrySource", "FallbackOdometry", "NoOdometry", "make_odometry",
            "run_source", "integrate", "planar_from_T", "T_from_planar"]
 
 Factory = Callable[[OdometryConfig, CameraMount, IpmConfig, "np.ndarray | None"], OdometrySource]
+
+
+def _ground(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig, T_bl: np.ndarray | None,
+            calibration: CalibrationConfig | None = None) -> OdometrySource:
+    from frontend.odometry.ground import GroundOdometry
+
+    return GroundOdometry(cfg, camera, calibration)
 
 
 def _bev(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig, T_bl: np.ndarray | None) -> OdometrySource:
@@ -67,19 +76,24 @@ def _external(cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig,
     return ExternalOdometry(cfg, camera)
 
 
-ODOMETRY: dict[str, Factory] = {"bev": _bev, "vo": _vo, "kiss-icp": _kiss, "external": _external}
+ODOMETRY: dict[str, Factory] = {"ground": _ground, "bev": _bev, "vo": _vo, "kiss-icp": _kiss, "external": _external}
 
 
 class FallbackOdometry:
     """``primary`` on every pair; where it fails, or gives only a constant-speed step length
-    (source ``*-cv``), ``secondary.register_pair(prev, cur)`` on the same pair (the secondary runs
-    only then; this holds the previous frame). The result names its
-    producer in ``delta.source``; when both fail, the primary's reason is returned."""
+    (source ``*-cv``), each of ``secondaries`` in turn registers the same pair
+    (``register_pair(prev, cur)``; they run only then; this holds the previous frame) until one gives a
+    full result. The result names its producer in ``delta.source``; a constant-speed result is kept
+    when nothing better comes; when all fail, the primary's reason is returned."""
 
-    def __init__(self, primary: OdometrySource, secondary) -> None:  # secondary: has register_pair
-        self.primary, self.secondary = primary, secondary
-        self.name = f"{primary.name}+{secondary.name}"
+    def __init__(self, primary: OdometrySource, *secondaries: Any) -> None:  # secondaries: have register_pair
+        self.primary, self.secondaries = primary, secondaries
+        self.name = "+".join([primary.name] + [s.name for s in secondaries])
         self._prev: OdometryFrame | None = None
+
+    @staticmethod
+    def _weak(r: OdometryResult) -> bool:
+        return r.ok and r.delta is not None and r.delta.source.endswith("-cv")
 
     def reset(self) -> None:
         self.primary.reset()
@@ -88,11 +102,16 @@ class FallbackOdometry:
     def push(self, frame: OdometryFrame) -> OdometryResult | None:
         prev, self._prev = self._prev, frame
         a = self.primary.push(frame)
-        weak = a is not None and a.ok and a.delta is not None and a.delta.source.endswith("-cv")
-        if a is None or (a.ok and not weak) or prev is None:
+        if a is None or (a.ok and not self._weak(a)) or prev is None:
             return a
-        b = self.secondary.register_pair(prev, frame)
-        return b if b.ok else a
+        best = a
+        for s in self.secondaries:
+            b = s.register_pair(prev, frame)
+            if b.ok and not self._weak(b):
+                return b
+            if b.ok and not best.ok:
+                best = b
+        return best
 
 
 class NoOdometry:
@@ -113,11 +132,12 @@ class NoOdometry:
 
 def make_odometry(cfg: OdometryConfig, camera: CameraMount, *, ipm_cfg: IpmConfig | None = None,
                   lidar: Any = None, T_body_from_lidar: np.ndarray | None = None,
-                  has_lidar: bool = False) -> OdometrySource:
+                  has_lidar: bool = False, calibration: CalibrationConfig | None = None) -> OdometrySource:
     """The source ``cfg.source`` names. ``ipm_cfg``: the BEV grid for ``bev`` (default IpmConfig());
     the LiDAR extrinsic (4x4) comes from ``T_body_from_lidar`` or from ``lidar.T_body_from_lidar``
     (sequence.yaml's lidar section, e.g. fusion.io.sequence.LidarMeta; None: identity);
-    ``has_lidar``: the sequence has scans (for ``auto``). ``none`` gives a source whose every pair is
+    ``has_lidar``: the sequence has scans (for ``auto``); ``calibration``: the section whose ``flow_*``
+    settings the ``ground`` source detects its features with (default CalibrationConfig()). ``none`` gives a source whose every pair is
     ``disabled``. Unknown names raise ValueError listing the supported ones."""
     ipm = ipm_cfg or IpmConfig()
     if T_body_from_lidar is None and lidar is not None:
@@ -128,12 +148,21 @@ def make_odometry(cfg: OdometryConfig, camera: CameraMount, *, ipm_cfg: IpmConfi
     if name == "auto":
         if has_lidar:
             return ODOMETRY["kiss-icp"](cfg, camera, ipm, T_body_from_lidar)
-        first, second = ("vo", "bev") if cfg.camera_primary == "vo" else ("bev", "vo")
-        primary = ODOMETRY[first](cfg, camera, ipm, None)
-        return FallbackOdometry(primary, ODOMETRY[second](cfg, camera, ipm, None)) if cfg.vo_fallback else primary
+        order = [cfg.camera_primary] + [n for n in ("ground", "vo", "bev") if n != cfg.camera_primary]
+        chain = [_camera_source(n, cfg, camera, ipm, calibration) for n in order]
+        return FallbackOdometry(chain[0], *chain[1:]) if cfg.vo_fallback else chain[0]
     if name not in ODOMETRY:
         raise ValueError(f"unknown odometry source {name!r}; supported: {', '.join(sorted(ODOMETRY))}, auto, none")
+    if name == "ground":
+        return _ground(cfg, camera, ipm, None, calibration)
     return ODOMETRY[name](cfg, camera, ipm, T_body_from_lidar)
+
+
+def _camera_source(name: str, cfg: OdometryConfig, camera: CameraMount, ipm: IpmConfig,
+                   calibration: CalibrationConfig | None) -> OdometrySource:
+    if name == "ground":
+        return _ground(cfg, camera, ipm, None, calibration)
+    return ODOMETRY[name](cfg, camera, ipm, None)
 
 
 def run_source(source: OdometrySource, frames: Iterable[OdometryFrame]) -> Iterator[OdometryResult]:

@@ -39,7 +39,10 @@ class CalibrationConfig(Section):
     at least ``flow_min_inliers``, a baseline of at least ``flow_min_baseline`` camera heights,
     ``flow_bootstrap`` resamples for the uncertainty; with ``flow_bev`` the features are matched on
     ``flow_bev_*`` metric BEVs of the frames for the prior attitude), ``fused`` (both on every frame, averaged where they
-    agree within 3 sigma + ``fuse_slack_deg``), ``auto`` (fixed where the config or the sequence gives
+    agree within 3 sigma + ``fuse_slack_deg``; with ``flow_prior_from_horizon`` the ground-flow BEV is
+    drawn for this frame's horizon fit rather than the previous frame's estimate: the same features
+    then serve the ``ground`` odometry, whose yaw error on sim set-like seed 11 fell from 0.30 to
+    0.17 deg rms with it, the calibration's own errors unchanged within 10 %), ``auto`` (fixed where the config or the sequence gives
     the pitch, else fused). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
@@ -94,6 +97,7 @@ class CalibrationConfig(Section):
     flow_bev_near_m: float = Field(2.5, ge=0)
     flow_bev_far_m: float = Field(16.0, gt=0)
     flow_bev_half_width_m: float = Field(7.0, gt=0)
+    flow_prior_from_horizon: bool = True
     fuse_slack_deg: float = Field(0.3, ge=0)
     min_vertical_segments: int = Field(10, ge=0)
     few_verticals_inflation: float = Field(2.0, ge=0)
@@ -198,11 +202,12 @@ class RegistrationConfig(Section):
 
 
 class OdometryConfig(Section):
-    """Relative motion between frames (frontend.odometry.ODOMETRY). ``source``: ``bev`` (rigid fit of
-    consecutive metric BEVs), ``vo`` (monocular essential matrix, scale from the camera height),
+    """Relative motion between frames (frontend.odometry.ODOMETRY). ``source``: ``ground`` (homography
+    of the road's features between consecutive frames, metric from the camera height), ``bev`` (rigid
+    fit of consecutive metric BEVs), ``vo`` (monocular essential matrix, scale from the camera height),
     ``kiss-icp`` (LiDAR), ``external`` (a TUM/KITTI pose file at ``external_path``), ``auto``
-    (kiss-icp where the sequence has LiDAR, else ``camera_primary`` with the other camera source as
-    the per-pair fallback) or ``none``.
+    (kiss-icp where the sequence has LiDAR, else ``camera_primary`` with the other camera sources as
+    per-pair fallbacks) or ``none``.
 
     Covariance floor of every source, added to the fit's own covariance: sigma of dx, dy is
     ``max(min_sigma_m, sigma_frac * step_m)``; sigma of dyaw is ``sigma_yaw_deg``, plus
@@ -212,7 +217,7 @@ class OdometryConfig(Section):
     on 0.5 m steps (lidar: the floor is conservative there).
     """
 
-    source: Literal["auto", "bev", "vo", "kiss-icp", "external", "none"] = "auto"
+    source: Literal["auto", "ground", "bev", "vo", "kiss-icp", "external", "none"] = "auto"
     external_path: Path | None = None
     voxel_size_m: float = Field(1.0, gt=0)
     max_range_m: float = Field(80.0, gt=0)
@@ -252,8 +257,12 @@ class OdometryConfig(Section):
     # VO scale only from points this close to the path (m, left/right): the near road surface; points
     # farther out (parked cars, poles, facades) biased the scale by up to 26 % on the simulator
     vo_max_lateral_m: float | None = Field(5.0, gt=0)
-    vo_fallback: bool = True  # auto: the other camera source registers the pairs the primary cannot
-    camera_primary: Literal["vo", "bev"] = "vo"
+    # auto: the other camera sources register the pairs the primary cannot (in the order ground, vo, bev)
+    vo_fallback: bool = True
+    camera_primary: Literal["ground", "vo", "bev"] = "ground"
+    # ground: a homography whose inliers are fewer than this share of its matches is not trusted
+    ground_min_inlier_ratio: float = Field(0.25, ge=0, le=1)
+    ground_bootstrap: int = Field(16, ge=0)
     # --- kiss-icp ---
     deskew: bool = False
     threads: int = Field(2, ge=1)

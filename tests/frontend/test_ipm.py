@@ -178,3 +178,21 @@ def test_ipm_registry() -> None:
     assert isinstance(make_ipm(IpmConfig(), INTR, HEIGHT_M), PinholeIpm)
     with pytest.raises(ConfigError, match="supported: pinhole, report"):
         make_ipm(IpmConfig().model_copy(update={"method": "learned"}), INTR, HEIGHT_M)
+
+
+@pytest.mark.parametrize("intr", [INTR, DIST], ids=["centred", "distorted"])
+@pytest.mark.parametrize("pitch_deg,roll_deg", [(10.0, 0.0), (-4.0, 0.0), (12.0, -3.5)])
+def test_pinhole_tables_are_pixel_from_ground_of_each_bev_pixel(intr: Intrinsics, pitch_deg: float,
+                                                                roll_deg: float) -> None:
+    """The tables are built by rows and columns; each entry equals pixel_from_ground of its pixel
+    centre's ground point to 1e-9 px (before the float32 cast)."""
+    ipm = PinholeIpm(IpmConfig(), intr, HEIGHT_M)
+    pa, pr = np.deg2rad(pitch_deg), np.deg2rad(roll_deg)
+    u, v, _ok = ipm._image_coords(pa, pr)
+    uu, vv = ipm._grid()
+    g = ipm.cfg.gsd_m
+    xy = np.stack([(ipm.origin_px[1] - vv) * g, (ipm.origin_px[0] - uu) * g], axis=1)
+    ref = pixel_from_ground(intr, HEIGHT_M, pa, pr, xy)
+    fin = np.isfinite(ref[:, 0])
+    assert fin.sum() > 1000 and np.array_equal(fin, np.isfinite(u))
+    assert np.abs(u[fin] - ref[fin, 0]).max() < 1e-9 and np.abs(v[fin] - ref[fin, 1]).max() < 1e-9

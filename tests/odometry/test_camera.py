@@ -115,17 +115,17 @@ def test_fallback_uses_vo_where_the_primary_fails(ground):
 
 def test_registry_and_factory():
     cam = default_camera()
-    assert set(ODOMETRY) == {"bev", "vo", "kiss-icp", "external"}
+    assert set(ODOMETRY) == {"ground", "bev", "vo", "kiss-icp", "external"}
     assert isinstance(make_odometry(OdometryConfig(source="bev"), cam), BevOdometry)
     assert isinstance(make_odometry(OdometryConfig(source="vo"), cam), MonoVo)
     auto = make_odometry(OdometryConfig(source="auto"), cam, ipm_cfg=IpmConfig(), has_lidar=False)
-    assert isinstance(auto, FallbackOdometry)
+    assert isinstance(auto, FallbackOdometry) and auto.name == "ground+vo+bev"
     none = make_odometry(OdometryConfig(source="none"), cam)
     assert isinstance(none, NoOdometry)
     assert none.push(OdometryFrame(0, 0.0)) is None and none.push(OdometryFrame(1, 1.0)).status == "disabled"
     cfg = OdometryConfig()
     object.__setattr__(cfg, "source", "warp-drive")  # bypass validation to reach the factory's own check
-    with pytest.raises(ValueError, match="bev, external, kiss-icp, vo"):
+    with pytest.raises(ValueError, match="bev, external, ground, kiss-icp, vo"):
         make_odometry(cfg, cam)
 
 
@@ -159,6 +159,28 @@ def test_fallback_prefers_a_measured_step_over_a_constant_speed_guess():
     odo = FallbackOdometry(_Fixed("vo", 1.0), _Fixed("bev", 2.0))
     odo.push(OdometryFrame(0, 0.0))
     assert odo.push(OdometryFrame(1, 0.5)).delta.source == "vo"
+
+
+def test_fallback_chain_tries_each_secondary_in_turn():
+    """ground fails, vo gives only a constant-speed step, bev measures it: bev's; without bev the
+    constant-speed step is kept rather than the failure; with every source failing, the primary's reason."""
+    odo = FallbackOdometry(_Failing(), _Fixed("vo-cv", 1.0), _Fixed("bev", 2.0))
+    odo.push(OdometryFrame(0, 0.0))
+    r = odo.push(OdometryFrame(1, 0.5))
+    assert r.delta.source == "bev" and r.delta.dx == 2.0 and odo.name == "stub+vo-cv+bev"
+    odo = FallbackOdometry(_Failing(), _Fixed("vo-cv", 1.0))
+    odo.push(OdometryFrame(0, 0.0))
+    assert odo.push(OdometryFrame(1, 0.5)).delta.source == "vo-cv"
+
+    class _FailingPair(_Failing):
+        name = "failing-pair"
+
+        def register_pair(self, a, b):
+            return fail(a.frame, b.frame, "no-scale")
+
+    odo = FallbackOdometry(_Failing(), _FailingPair())
+    odo.push(OdometryFrame(0, 0.0))
+    assert odo.push(OdometryFrame(1, 0.5)).status == "few-inliers"
 
 
 @pytest.mark.parametrize("arc", [True, False])

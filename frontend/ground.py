@@ -1,0 +1,168 @@
+"""The ground plane seen from two consecutive frames: features, their homography, its decomposition.
+
+Shared by the ground-flow calibrator (frontend/calibration.py: the plane's normal gives pitch and roll)
+and the ``ground`` odometry source (frontend/odometry/ground.py: the same decomposition's rotation and
+translation, metric through the camera height). The features of a frame are computed once and can be
+handed from the calibrator to the odometry (``OdometryFrame.ground``).
+
+Ground points seen in frames k and k+1 satisfy x_{k+1} ~ K (R + t n^T / d) K^-1 x_k, with n the plane's
+unit normal in camera k (pointing towards the ground), d the camera's height above it and
+X_{k+1} = R X_k + t. SIFT features are found on the metric BEV of each frame for a prior attitude
+(consecutive BEVs differ by little more than a rigid motion, where perspective views differ by scale and
+foreshortening) and mapped back to the image through the same tables: their image positions are exact
+whatever the prior's error, which only affects the matching. The homography is fitted with MAGSAC
+(buildings, cars and the sky are outliers) and decomposed (cv2's four solutions); the one whose normal is
+nearest the prior normal and whose scene is in front of the camera is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from frontend.ipm import PinholeIpm
+from fusion.core.camera import CameraMount
+from fusion.core.config import CalibrationConfig, IpmConfig
+
+
+@dataclass(frozen=True)
+class GroundKeypoints:
+    """One frame's ground features: undistorted normalised image positions (N, 2) and SIFT
+    descriptors (N, 128) float32."""
+
+    xy: np.ndarray
+    des: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+@dataclass(frozen=True)
+class GroundFit:
+    """The ground homography between two frames and the decomposition kept: ``R`` (3x3), ``t`` (3,)
+    in units of the first camera's height above the plane, ``n`` (3,) the plane's normal in the first
+    camera; ``a``, ``b`` the inlier positions (normalised) in the first and second frame; ``matches``
+    the ratio-test matches it was fitted to; ``f`` the pixel scale of the MAGSAC threshold."""
+
+    R: np.ndarray
+    t: np.ndarray
+    n: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    matches: int
+    f: float
+
+    @property
+    def inliers(self) -> int:
+        return len(self.a)
+
+
+class GroundFeatures:
+    """SIFT on the metric BEV of a frame (``flow_bev``, the default) or below the predicted horizon of
+    the image, with the ``flow_*`` settings of :class:`~fusion.core.config.CalibrationConfig`. The
+    image is first reduced to at most ``max_width_px`` wide."""
+
+    def __init__(self, cfg: CalibrationConfig, camera: CameraMount) -> None:
+        self.cfg = cfg
+        intr = camera.intrinsics
+        self.full_size = (intr.width, intr.height)
+        self.scale = min(1.0, cfg.max_width_px / intr.width)
+        self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
+        self.sift = cv2.SIFT_create(nfeatures=cfg.flow_features, contrastThreshold=0.01)
+        self.bev: PinholeIpm | None = None
+        if cfg.flow_bev:
+            self.bev = PinholeIpm(IpmConfig(gsd_m=cfg.flow_bev_gsd_m, near_m=cfg.flow_bev_near_m,
+                                            far_m=cfg.flow_bev_far_m, half_width_m=cfg.flow_bev_half_width_m),
+                                  self.intr, camera.height_m)
+        self._kernel = np.ones((5, 5), np.uint8)
+
+    def prepare(self, gray: np.ndarray) -> np.ndarray:
+        """The camera-size uint8 gray image reduced to the analysed size."""
+        if self.scale < 1.0:
+            return cv2.resize(gray, (self.intr.width, self.intr.height), interpolation=cv2.INTER_AREA)
+        return gray
+
+    def detect(self, gray: np.ndarray, pitch_rad: float, roll_rad: float) -> GroundKeypoints:
+        """Ground features of an already :meth:`prepare`-d gray image, for the prior attitude."""
+        intr = self.intr
+        if self.bev is not None:
+            mu, mv, valid = self.bev.maps(pitch_rad, roll_rad)
+            bev = cv2.remap(gray, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            mask = cv2.erode(valid.astype(np.uint8) * 255, self._kernel)
+            kp, des = self.sift.detectAndCompute(bev, mask)
+            if des is None or len(kp) == 0:
+                return GroundKeypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+            uv_b = np.array([k.pt for k in kp], dtype=np.float64)
+            # BEV pixel -> image pixel by the same tables (bilinear lookup keeps it exact to the warp)
+            u = cv2.remap(mu, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
+            v = cv2.remap(mv, uv_b[:, 0:1].astype(np.float32), uv_b[:, 1:2].astype(np.float32), cv2.INTER_LINEAR)
+            uv = np.concatenate([u, v], axis=1).astype(np.float64)
+            ok = np.all(uv >= 0, axis=1)
+            return GroundKeypoints(intr.rays(uv[ok])[:, :2], des[ok])
+        mask = np.zeros(gray.shape, np.uint8)
+        # the horizon row at the image centre for the prior pitch, with a margin of search-range degrees
+        margin = np.deg2rad(3.0) + abs(roll_rad) * intr.width / 2 / intr.fy
+        v_h = intr.cy - intr.fy * np.tan(pitch_rad - margin)
+        v0 = int(np.clip(v_h + 0.05 * intr.height + abs(np.tan(roll_rad)) * intr.width / 2, 0, intr.height - 8))
+        mask[v0:, :] = 255
+        kp, des = self.sift.detectAndCompute(gray, mask)
+        if des is None or len(kp) == 0:
+            return GroundKeypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+        uv = np.array([k.pt for k in kp], dtype=np.float64)
+        return GroundKeypoints(intr.rays(uv)[:, :2], des)
+
+    def fit(self, k0: GroundKeypoints, k1: GroundKeypoints, n_prior: np.ndarray, min_inliers: int
+            ) -> GroundFit | str:
+        """The ground homography from frame 0's features to frame 1's and its decomposition nearest
+        ``n_prior`` (the normal towards the ground in camera 0), or the reason there is none:
+        ``few-ground-matches`` (fewer than ``min_inliers`` features, matches or inliers) or
+        ``no-ground-plane`` (no decomposition within 25 deg of the prior with the scene in front)."""
+        if len(k0) < min_inliers or len(k1) < min_inliers:
+            return "few-ground-matches"
+        knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(k0.des, k1.des, k=2)
+        good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+        if len(good) < min_inliers:
+            return "few-ground-matches"
+        a = k0.xy[[m.queryIdx for m in good]]
+        b = k1.xy[[m.trainIdx for m in good]]
+        # homography of undistorted points in pixel units (K = diag(f, f, 1)): the threshold is in pixels
+        f = float(self.intr.fy)
+        Hp, inl = cv2.findHomography(a * f, b * f, cv2.USAC_MAGSAC, self.cfg.flow_ransac_px, maxIters=5000,
+                                     confidence=0.999)
+        if Hp is None or inl is None or int(inl.sum()) < min_inliers:
+            return "few-ground-matches"
+        inl = inl.ravel().astype(bool)
+        a_in, b_in = a[inl], b[inl]
+        sol = plane_from_homography(Hp, f, a_in, n_prior)
+        if sol is None:
+            return "no-ground-plane"
+        R, t, n = sol
+        return GroundFit(R, t, n, a_in, b_in, len(good), f)
+
+
+def plane_from_homography(Hp: np.ndarray, f: float, xy0: np.ndarray, n_prior: np.ndarray,
+                          max_angle_deg: float = 25.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(R, t, n) of a ground homography ``Hp`` between two frames (pixel units of K = diag(f, f, 1)):
+    among cv2's decompositions the one whose normal (in the first camera, towards the ground) is
+    nearest ``n_prior`` and has the points ``xy0`` (N, 2, normalised) in front; None when none is
+    within ``max_angle_deg`` of the prior."""
+    _n, Rs, ts, ns = cv2.decomposeHomographyMat(Hp, np.diag([f, f, 1.0]))
+    pts = np.concatenate([xy0, np.ones((len(xy0), 1))], axis=1)
+    best, best_cos = None, np.cos(np.deg2rad(max_angle_deg))
+    for R_, t_, n_ in zip(Rs, ts, ns, strict=True):
+        n_ = n_.ravel()
+        if np.median(pts @ n_) <= 0:  # the plane n . X = d > 0 must be in front of the camera
+            continue
+        c = float(n_prior @ n_ / (np.linalg.norm(n_) * np.linalg.norm(n_prior)))
+        if c > best_cos:
+            best, best_cos = (R_, t_.ravel(), n_), c
+    return best
+
+
+def refit(fit: GroundFit, idx: np.ndarray, n_prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The decomposition of the least-squares homography of the inliers ``idx`` (a bootstrap draw)."""
+    a, b = fit.a[idx], fit.b[idx]
+    Hb, _m = cv2.findHomography(a * fit.f, b * fit.f, 0)
+    return None if Hb is None else plane_from_homography(Hb, fit.f, a, n_prior)

@@ -1,0 +1,102 @@
+"""Ground-plane (homography) odometry on rendered views of a textured ground plane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from odo_synth import arc_trajectory, default_camera, make_ground, relative, render
+
+from frontend.calibration import GroundFlowCalibrator
+from frontend.odometry import FallbackOdometry, make_odometry
+from frontend.odometry.common import OdometryFrame, integrate
+from frontend.odometry.ground import GroundOdometry
+from fusion.core.config import CalibrationConfig, OdometryConfig
+
+
+@pytest.fixture(scope="module")
+def ground():
+    return make_ground(np.random.default_rng(7), size_m=100.0, res_m=0.05)
+
+
+@pytest.fixture(scope="module")
+def drive(ground):
+    """An arc with pitch and roll varying by 1 deg: poses, angles and the rendered frames."""
+    rng = np.random.default_rng(21)
+    poses = arc_trajectory(12, 2.0, 2.0, wiggle=1.5, rng=rng) + [-20.0, -10.0, 0.3]
+    pitch = np.deg2rad(8.0 + rng.normal(0, 1.0, len(poses)))
+    roll = np.deg2rad(rng.normal(0, 1.0, len(poses)))
+    cam = default_camera()
+    images = [render(ground, cam, *p, pitch[k], roll[k]) for k, p in enumerate(poses)]
+    return poses, pitch, roll, images
+
+
+def _frames(drive, keypoints=None):
+    poses, pitch, roll, images = drive
+    return [OdometryFrame(k, 0.25 * k, index=k, image=img, pitch_rad=pitch[k], roll_rad=roll[k],
+                          ground=None if keypoints is None else keypoints[k]) for k, img in enumerate(images)]
+
+
+def _run(odo, frames):
+    return [r for r in (odo.push(f) for f in frames) if r is not None]
+
+
+def test_ground_odometry_metric_steps_and_drift_below_half_percent(drive):
+    poses = drive[0]
+    res = _run(GroundOdometry(OdometryConfig(), default_camera()), _frames(drive))
+    assert len(res) == len(poses) - 1 and all(r.ok and r.delta.source == "ground" for r in res)
+    errs = []
+    for k, r in enumerate(res, start=1):
+        tx, ty, tyaw = relative(poses[k - 1], poses[k])
+        errs.append((r.delta.dx - tx, r.delta.dy - ty, r.delta.dyaw - tyaw))
+        assert np.all(np.abs(errs[-1]) < 4 * np.sqrt(np.diag(r.delta.cov)))  # the covariance covers it
+        assert r.residual < 1.5  # px, the inliers' transfer error
+    errs = np.array(errs)
+    assert np.abs(errs[:, :2]).max() < 0.03  # m per 2 m step: the scale comes from the camera height
+    assert np.rad2deg(np.abs(errs[:, 2]).max()) < 0.15
+    track = integrate([r.delta for r in res], *poses[0])
+    assert np.hypot(*(track[-1, :2] - poses[-1, :2])) < 0.005 * 2.0 * (len(poses) - 1)
+
+
+def test_the_calibrators_features_are_reused_exactly(drive, monkeypatch):
+    """Keypoints handed over in ``OdometryFrame.ground`` (the ground-flow calibrator's, found for the
+    same attitude) give the deltas of the source's own detection to 1e-9, and no detection runs."""
+    poses, pitch, roll, images = drive
+    cal = GroundFlowCalibrator(CalibrationConfig(), default_camera())
+    kps = []
+    for k, img in enumerate(images):
+        cal.measure(img, (pitch[k], roll[k]))
+        kps.append(cal.last_keypoints)
+    own = _run(GroundOdometry(OdometryConfig(), default_camera()), _frames(drive))
+    odo = GroundOdometry(OdometryConfig(), default_camera())
+    monkeypatch.setattr(odo.features_of, "detect", lambda *a: pytest.fail("detected again"))
+    shared = _run(odo, _frames(drive, kps))
+    for a, b in zip(own, shared, strict=True):
+        assert np.allclose([a.delta.dx, a.delta.dy, a.delta.dyaw], [b.delta.dx, b.delta.dy, b.delta.dyaw],
+                           atol=1e-9, rtol=0)
+        assert np.allclose(a.delta.cov, b.delta.cov, atol=1e-12, rtol=0)
+
+
+def test_ground_odometry_reasons(drive):
+    cam = default_camera()
+    flat = np.full((cam.intrinsics.height, cam.intrinsics.width, 3), 128, np.uint8)
+    odo = GroundOdometry(OdometryConfig(), cam)
+    assert odo.push(OdometryFrame(0, 0.0, image=flat)) is None
+    assert odo.push(OdometryFrame(1, 0.1, image=flat)).status == "few-ground-matches"
+    r = odo.push(OdometryFrame(2, 0.2, image=None))
+    assert r.status == "no-image" and (r.frame_i, r.frame_j) == (1, 2)
+    frames = _frames(drive)[:2]
+    odo = GroundOdometry(OdometryConfig(max_speed_mps=1.0), cam)  # 2 m in 0.25 s is 8 m/s
+    assert _run(odo, frames)[0].status == "implausible-motion"
+    odo = GroundOdometry(OdometryConfig(ground_min_inlier_ratio=1.0), cam)  # every match an inlier: never
+    assert _run(odo, frames)[0].status == "few-ground-matches"
+
+
+def test_auto_is_the_ground_source_first(drive):
+    """``auto`` without LiDAR: ground, then vo, then bev per pair (the order is tested with stubs in
+    test_camera.py); on textured road the ground homography answers every pair."""
+    cam = default_camera()
+    auto = make_odometry(OdometryConfig(source="auto"), cam)
+    assert isinstance(auto, FallbackOdometry)
+    frames = _frames(drive)[:3]
+    res = _run(auto, frames)
+    assert all(r.ok and r.delta.source == "ground" for r in res)
