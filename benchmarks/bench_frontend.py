@@ -13,8 +13,9 @@ prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the headi
     .venv/bin/python benchmarks/bench_frontend.py --seq /tmp/seq_a /tmp/seq_b   # existing folders
     .venv/bin/python benchmarks/bench_frontend.py --quick   # one short sequence
 
-The calibration and the odometry that every matcher shares are timed once on the same frames with the
-default config; "end to end" adds them to each matcher's localizer and the image decode.
+The calibration and the odometry that every matcher shares are timed once with the default config, on
+consecutive frames as the pipeline runs them (with ``--stride`` n: the first 1/n of each sequence);
+"end to end" adds them to each matcher's localizer and the image decode.
 
 Prints figures with units; wall-clock times depend on the machine (2 shared CPU cores here).
 """
@@ -139,8 +140,10 @@ def run(seqs: list[Path], matcher: str, *, attitude: str = "truth", stride: int 
 
 
 def motion_costs(seqs: list[Path], stride: int = 1) -> dict[str, float]:
-    """The per-frame costs every matcher shares, with the default config on the same frames: the
-    pipeline's own calibration + odometry step (``fusion.pipeline._FrontEnd.motion``), ms per frame."""
+    """The per-frame costs every matcher shares, with the default config: the pipeline's own
+    calibration + odometry step (``fusion.pipeline._FrontEnd.motion``), ms per frame. On consecutive
+    frames, as the pipeline runs it (the odometry registers each frame with the previous one): with
+    ``stride`` n, the first 1/n of each sequence, as many frames as the strided localizer sees."""
     from fusion.pipeline import _FrontEnd
 
     cfg = load_config()
@@ -148,7 +151,7 @@ def motion_costs(seqs: list[Path], stride: int = 1) -> dict[str, float]:
     for root in seqs:
         seq = load_sequence(root)
         fe = _FrontEnd(seq, cfg)
-        for i in range(0, len(seq), stride):
+        for i in range(max(len(seq) // stride, 2)):
             fe.motion(i, seq.read_image(i), None, "ok")
             cal_ms.append(fe.timings_ms["calibration"])
             odo_ms.append(fe.timings_ms["odometry"])

@@ -90,10 +90,20 @@ class PairwiseSource:
         return self.register(prev, f)
 
     def register_pair(self, a: OdometryFrame, b: OdometryFrame) -> OdometryResult:
-        fa, fb = self.features(a), self.features(b)
+        fa, fb = self._pair_features(a), self._pair_features(b)
         if fa is None or fb is None:
             return fail(a.frame, b.frame, "no-image")
         return self.register(fa, fb)
+
+    def _pair_features(self, frame: OdometryFrame) -> Any:
+        """``features(frame)``, remembering the last frame's: a fallback source asked for pair after
+        pair (k-1, k), (k, k+1) detects each frame once, not twice."""
+        last = getattr(self, "_pair_last", None)
+        if last is not None and last[0] is frame:
+            return last[1]
+        f = self.features(frame)
+        self._pair_last = (frame, f)
+        return f
 
 
 def fail(i: int, j: int, status: str, inliers: int = 0, residual: float = float("nan")) -> OdometryResult:

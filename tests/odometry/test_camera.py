@@ -217,3 +217,20 @@ def test_vo_without_ground_scale_keeps_the_speed_and_follows_the_arc(ground, arc
         assert abs(np.rad2deg(np.arctan2(r.delta.dy, r.delta.dx) - np.arctan2(ty, tx))) < 1.0
         # the step-length sigma is vo_cv_sigma_frac of the step (plus the floor), both axes
         assert np.all(np.sqrt(np.diag(r.delta.cov)[:2]) >= cfg.vo_cv_sigma_frac * step * 0.999)
+
+
+def test_a_fallback_source_detects_each_frame_once(ground):
+    """Where the primary fails on every pair, the secondary registers pair after pair: each frame's
+    features are computed once (the later frame of one pair is the earlier of the next), and the
+    deltas equal those of the secondary run on its own."""
+    cam = default_camera()
+    poses = arc_trajectory(4, 2.0, 1.0)
+    pitch, roll = np.full(4, np.deg2rad(8.0)), np.zeros(4)
+    vo = MonoVo(OdometryConfig(), cam)
+    calls = []
+    orig = vo.features
+    vo.features = lambda f: calls.append(f.frame) or orig(f)  # type: ignore[method-assign]
+    res = _run(FallbackOdometry(_Failing(), vo), ground, poses, pitch, roll)
+    alone = _run(MonoVo(OdometryConfig(), cam), ground, poses, pitch, roll)
+    assert calls == [0, 1, 2, 3]
+    assert [r.delta.dx for r in res] == [r.delta.dx for r in alone]
