@@ -69,6 +69,7 @@ def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = No
     ok = 0
     t_push = 0.0
     statuses: dict[str, int] = {}
+    pair_err: list[tuple[float, float, float]] = []
     for i in range(n):
         f = int(seq.frames.frame[i])
         k = row[f]
@@ -85,6 +86,8 @@ def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = No
         if r.ok:
             ok += 1
             dx, dy, dyaw = r.delta.dx, r.delta.dy, r.delta.dyaw
+            tx, ty, tyaw = _true_rel(tr, row[r.frame_i], k)
+            pair_err.append((dx - tx, dy - ty, (dyaw - tyaw + np.pi) % (2 * np.pi) - np.pi))
         else:
             dx, dy, dyaw = _true_rel(tr, row[r.frame_i], k)
         c, s = np.cos(yaw), np.sin(yaw)
@@ -97,7 +100,10 @@ def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = No
     return {"frames": n, "pairs": n - 1, "ok": ok, "dist_m": dist,
             "drift_pct": 100.0 * float(np.hypot(*(e[-1] - ref[-1]))) / max(dist, 1e-9),
             "ate_se2_m": _se2_align_rmse(e, ref), "ate_none_m": float(np.sqrt(np.mean(np.sum((e - ref) ** 2, 1)))),
-            "ms_per_frame": 1000.0 * t_push / n, "statuses": statuses}  # type: ignore[dict-item]
+            "ms_per_frame": 1000.0 * t_push / n, "statuses": statuses,  # type: ignore[dict-item]
+            # per registered pair: the position error's p95 (m) and the yaw error's RMS (deg)
+            "pair_p95_m": float(np.percentile(np.hypot(*np.array(pair_err)[:, :2].T), 95)) if pair_err else float("nan"),
+            "pair_yaw_rms_deg": float(np.rad2deg(np.sqrt(np.mean(np.array(pair_err)[:, 2] ** 2)))) if pair_err else float("nan")}
 
 
 def bench_kitti_scans() -> float | None:
@@ -146,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     max_frames = 30 if args.quick else None
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_odometry_"))
     print(f"{'preset':9} {'seed':>4} {'source':9} {'frames':>6} {'ok':>7} {'dist m':>8} {'drift %':>8} "
-          f"{'ATE se2 m':>10} {'ATE none m':>11} {'ms/frame':>9}")
+          f"{'ATE se2 m':>10} {'ATE none m':>11} {'ms/frame':>9} {'pair p95 m':>10} {'yaw rms':>8}")
     first: Path | None = None  # the first set-like sequence, for the external-file benchmark
     for preset, sources in (("set-like", [s for s in args.sources if s in ("ground", "bev", "vo", "auto")]),
                             ("lidar", [s for s in args.sources if s == "kiss-icp"])):
@@ -165,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 m = evaluate_source(root, src, max_frames=max_frames)
                 print(f"{preset:9} {seed:>4} {src:9} {m['frames']:>6} {m['ok']:>3}/{m['pairs']:<3} "
                       f"{m['dist_m']:>8.1f} {m['drift_pct']:>8.2f} {m['ate_se2_m']:>10.2f} {m['ate_none_m']:>11.2f} "
-                      f"{m['ms_per_frame']:>9.1f}   {m['statuses']}")
+                      f"{m['ms_per_frame']:>9.1f} {m['pair_p95_m']:>10.3f} {m['pair_yaw_rms_deg']:>8.3f}   {m['statuses']}")
     if first is not None and (first / "truth.csv").exists():
         print(f"external (TUM file, interpolated at the frame times) on {first.name}: "
               f"{bench_external(first):.3f} ms/frame")
