@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from frontend.ground import GroundFeatures, GroundKeypoints, refit
+from frontend.ground import GroundFeatures, GroundKeypoints, GroundPair
 from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.config import CalibrationConfig
 from fusion.core.errors import ConfigError, InputError
@@ -250,7 +250,7 @@ class HorizonCalibrator:
         self.cfg = cfg
         self.camera = camera
         intr = camera.intrinsics
-        self.scale = min(1.0, cfg.max_width_px / intr.width)
+        self.scale = min(1.0, cfg.max_width_px / intr.width, cfg.lines_max_width_px / intr.width)
         self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
         self.min_length_px = cfg.min_segment_frac * float(np.hypot(self.intr.width, self.intr.height))
         #: the last frame's raw (unsmoothed) fit, for diagnostics: (pitch, roll, yaw) rad and inlier counts
@@ -449,8 +449,9 @@ class GroundFlowCalibrator:
     for the prior attitude, MAGSAC, the decomposition nearest the prior ground normal with the scene in
     front); this frame's normal is ``R n``. The first frame, or one that shares too few ground
     features with the previous, gets status ``no-previous-frame`` / ``few-ground-matches``. The
-    calibrator remembers the previous frame's features (``last_keypoints``: this frame's, which the
-    ``ground`` odometry source can reuse): feed frames in order."""
+    calibrator remembers the previous frame's features (``last_keypoints``: this frame's, and
+    ``last_pair``: their fit with the previous frame's, which the ``ground`` odometry source reuses):
+    feed frames in order."""
 
     name = "ground-flow"
 
@@ -463,8 +464,9 @@ class GroundFlowCalibrator:
         self._prior = (float(np.deg2rad(0.5 * (cfg.min_pitch_deg + cfg.max_pitch_deg))), 0.0)
         self._rng = np.random.default_rng(0)
         self.last_fit: dict[str, object] = {}
-        #: the ground features of the frame measured last
+        #: the ground features of the frame measured last, and their fit with the previous frame's
         self.last_keypoints: GroundKeypoints | None = None
+        self.last_pair: GroundPair | None = None
 
     def reset(self) -> None:
         """Forget the previous frame (e.g. after a gap in the sequence)."""
@@ -476,26 +478,24 @@ class GroundFlowCalibrator:
         p_prior, r_prior = prior if prior is not None else self._prior
         kp = self.ground.detect(gray, p_prior, r_prior)
         self.last_keypoints = kp
+        self.last_pair = None
         prev, self._prev_feats = self._prev_feats, kp
         fail = Attitude(np.nan, np.nan, np.inf, np.inf, "no-previous-frame", self.name)
         if prev is None:
             return fail
         # prior normal (towards the ground) in the previous camera
         up0 = np.array(cam_from_level(np.float64(p_prior), np.float64(r_prior), (0.0, 0.0, 1.0)), dtype=np.float64)
-        fit = self.ground.fit(prev, kp, -up0, self.cfg.flow_min_inliers)
-        if isinstance(fit, str):
-            return replace(fail, status=fit)
+        pair = self.ground.pair(prev, kp, -up0, self.cfg.flow_min_inliers, self.cfg.flow_bootstrap, self._rng)
+        if isinstance(pair, str):
+            return replace(fail, status=pair)
+        self.last_pair = pair
+        fit = pair.fit
         pitch, roll = attitude_from_normal(fit.R @ fit.n)
         t_over_d = float(np.linalg.norm(fit.t))
         if t_over_d < self.cfg.flow_min_baseline:  # (nearly) standing still: the normal is not observable
             return replace(fail, status="no-motion")
         # uncertainty: the spread of the same fit on bootstrap resamples of the inliers (seeded)
-        draws = []
-        for _ in range(self.cfg.flow_bootstrap):
-            idx = self._rng.integers(0, fit.inliers, fit.inliers)
-            sb = refit(fit, idx, -up0)
-            if sb is not None:
-                draws.append(attitude_from_normal(sb[0] @ sb[2]))
+        draws = [attitude_from_normal(R @ n) for R, _t, n in pair.for_prior(-up0)[1]]
         floor = np.deg2rad(self.cfg.min_sigma_deg)
         if len(draws) >= 3:
             sd = np.std(np.array(draws), axis=0, ddof=1)

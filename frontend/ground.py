@@ -119,6 +119,18 @@ class GroundFeatures:
         ``n_prior`` (the normal towards the ground in camera 0), or the reason there is none:
         ``few-ground-matches`` (fewer than ``min_inliers`` features, matches or inliers) or
         ``no-ground-plane`` (no decomposition within 25 deg of the prior with the scene in front)."""
+        out = self._homography(k0, k1, min_inliers)
+        if isinstance(out, str):
+            return out
+        Hp, a_in, b_in, matches, f = out
+        sol = select(decompose(Hp, f, a_in), n_prior)
+        if sol is None:
+            return "no-ground-plane"
+        R, t, n = sol
+        return GroundFit(R, t, n, a_in, b_in, matches, f)
+
+    def _homography(self, k0: GroundKeypoints, k1: GroundKeypoints, min_inliers: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float] | str:
         if len(k0) < min_inliers or len(k1) < min_inliers:
             return "few-ground-matches"
         knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(k0.des, k1.des, k=2)
@@ -129,17 +141,89 @@ class GroundFeatures:
         b = k1.xy[[m.trainIdx for m in good]]
         # homography of undistorted points in pixel units (K = diag(f, f, 1)): the threshold is in pixels
         f = float(self.intr.fy)
+        cv2.setRNGSeed(0)  # MAGSAC's sampling: the same pair gives the same fit, whoever asks
         Hp, inl = cv2.findHomography(a * f, b * f, cv2.USAC_MAGSAC, self.cfg.flow_ransac_px, maxIters=5000,
                                      confidence=0.999)
         if Hp is None or inl is None or int(inl.sum()) < min_inliers:
             return "few-ground-matches"
         inl = inl.ravel().astype(bool)
-        a_in, b_in = a[inl], b[inl]
-        sol = plane_from_homography(Hp, f, a_in, n_prior)
+        return Hp, a[inl], b[inl], len(good), f
+
+    def pair(self, k0: GroundKeypoints, k1: GroundKeypoints, n_prior: np.ndarray, min_inliers: int,
+             n_boot: int, rng: np.random.Generator) -> GroundPair | str:
+        """:meth:`fit`, with the decompositions of ``n_boot`` bootstrap resamples of its inliers (drawn
+        from ``rng``), kept for every consumer of the same two frames (:class:`GroundPair`)."""
+        out = self._homography(k0, k1, min_inliers)
+        if isinstance(out, str):
+            return out
+        Hp, a_in, b_in, matches, f = out
+        main = decompose(Hp, f, a_in)
+        sol = select(main, n_prior)
         if sol is None:
             return "no-ground-plane"
-        R, t, n = sol
-        return GroundFit(R, t, n, a_in, b_in, len(good), f)
+        fit = GroundFit(sol[0], sol[1], sol[2], a_in, b_in, matches, f)
+        boot = []
+        for _ in range(n_boot):
+            idx = rng.integers(0, fit.inliers, fit.inliers)
+            a, b = a_in[idx], b_in[idx]
+            Hb, _m = cv2.findHomography(a * f, b * f, 0)
+            if Hb is not None:
+                boot.append(decompose(Hb, f, a))
+        return GroundPair(k0, k1, fit, main, boot)
+
+
+@dataclass(frozen=True)
+class GroundPair:
+    """The ground homography of two frames' features (``k0`` -> ``k1``), fitted and decomposed once:
+    ``fit`` with the decomposition nearest the prior of whoever fitted it, ``main`` every decomposition
+    of that homography with the scene in front, ``boot`` the same for each bootstrap resample of the
+    inliers. Another consumer of the same two frames (the ground calibrator fits, the ground odometry
+    reuses) picks with its own prior normal (:meth:`for_prior`); the result equals its own fit of the same
+    homographies."""
+
+    k0: GroundKeypoints
+    k1: GroundKeypoints
+    fit: GroundFit
+    main: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+    boot: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
+
+    def for_prior(self, n_prior: np.ndarray, n_boot: int | None = None
+                  ) -> tuple[GroundFit | None, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """The fit's decomposition nearest ``n_prior`` (None: none within 25 deg) and that of the first
+        ``n_boot`` (all: None) bootstrap resamples that have one."""
+        sol = select(self.main, n_prior)
+        fit = None if sol is None else GroundFit(sol[0], sol[1], sol[2], self.fit.a, self.fit.b, self.fit.matches,
+                                                 self.fit.f)
+        draws = [s for c in self.boot[:n_boot] if (s := select(c, n_prior)) is not None]
+        return fit, draws
+
+
+def decompose(Hp: np.ndarray, f: float, xy0: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """cv2's decompositions (R, t, n) of a ground homography ``Hp`` between two frames (pixel units of
+    K = diag(f, f, 1)) that have the points ``xy0`` (N, 2, normalised, first frame) in front: the plane
+    n . X = d > 0."""
+    _n, Rs, ts, ns = cv2.decomposeHomographyMat(Hp, np.diag([f, f, 1.0]))
+    pts = np.concatenate([xy0, np.ones((len(xy0), 1))], axis=1)
+    out = []
+    for R_, t_, n_ in zip(Rs, ts, ns, strict=True):
+        n_ = n_.ravel()
+        if 2 * np.count_nonzero(pts @ n_ > 0) > len(pts):  # most points in front (a median test, cheaper)
+            out.append((R_, t_.ravel(), n_))
+    return out
+
+
+def select(cands: list[tuple[np.ndarray, np.ndarray, np.ndarray]], n_prior: np.ndarray,
+           max_angle_deg: float = 25.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The decomposition whose normal (first camera, towards the ground) is nearest ``n_prior``; None
+    when none is within ``max_angle_deg``."""
+    best, best_cos = None, np.cos(np.deg2rad(max_angle_deg))
+    npr = np.asarray(n_prior, dtype=np.float64)
+    npr = npr / np.linalg.norm(npr)
+    for R_, t_, n_ in cands:
+        c = float(npr @ n_ / np.linalg.norm(n_))
+        if c > best_cos:
+            best, best_cos = (R_, t_, n_), c
+    return best
 
 
 def plane_from_homography(Hp: np.ndarray, f: float, xy0: np.ndarray, n_prior: np.ndarray,
@@ -148,21 +232,5 @@ def plane_from_homography(Hp: np.ndarray, f: float, xy0: np.ndarray, n_prior: np
     among cv2's decompositions the one whose normal (in the first camera, towards the ground) is
     nearest ``n_prior`` and has the points ``xy0`` (N, 2, normalised) in front; None when none is
     within ``max_angle_deg`` of the prior."""
-    _n, Rs, ts, ns = cv2.decomposeHomographyMat(Hp, np.diag([f, f, 1.0]))
-    pts = np.concatenate([xy0, np.ones((len(xy0), 1))], axis=1)
-    best, best_cos = None, np.cos(np.deg2rad(max_angle_deg))
-    for R_, t_, n_ in zip(Rs, ts, ns, strict=True):
-        n_ = n_.ravel()
-        if np.median(pts @ n_) <= 0:  # the plane n . X = d > 0 must be in front of the camera
-            continue
-        c = float(n_prior @ n_ / (np.linalg.norm(n_) * np.linalg.norm(n_prior)))
-        if c > best_cos:
-            best, best_cos = (R_, t_.ravel(), n_), c
-    return best
+    return select(decompose(Hp, f, xy0), n_prior, max_angle_deg)
 
-
-def refit(fit: GroundFit, idx: np.ndarray, n_prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The decomposition of the least-squares homography of the inliers ``idx`` (a bootstrap draw)."""
-    a, b = fit.a[idx], fit.b[idx]
-    Hb, _m = cv2.findHomography(a * fit.f, b * fit.f, 0)
-    return None if Hb is None else plane_from_homography(Hb, fit.f, a, n_prior)

@@ -169,7 +169,7 @@ class _FrontEnd:
         self.odometry = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm,
                                       lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None,
                                       calibration=cfg.calibration)
-        # the ground-flow calibrator's features of each frame, which the ground odometry reuses
+        # the ground-flow calibrator's features of each frame and their fit, which the ground odometry reuses
         self._flow = getattr(self.calibrator, "flow", self.calibrator)
         if not hasattr(self._flow, "last_keypoints"):
             self._flow = None
@@ -189,11 +189,12 @@ class _FrontEnd:
         from frontend.odometry import OdometryFrame
 
         t0 = time.perf_counter()
-        ground = None
+        ground = pair = None
         if image is not None:
             att = self.calibrator.estimate(image, prev=self._prev_att)
-            if self._flow is not None:  # this frame's, taken so that it cannot serve another
+            if self._flow is not None:  # this frame's, taken so that they cannot serve another
                 ground, self._flow.last_keypoints = self._flow.last_keypoints, None
+                pair, self._flow.last_pair = self._flow.last_pair, None
         else:
             att = Attitude(float("nan"), float("nan"), float("nan"), float("nan"), status, "none")
         known = bool(np.isfinite(att.pitch_rad))
@@ -202,7 +203,8 @@ class _FrontEnd:
         t1 = time.perf_counter()
         res = self.odometry.push(OdometryFrame(
             frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
-            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None, ground=ground))
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None, ground=ground,
+            ground_pair=pair))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res
 

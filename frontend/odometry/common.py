@@ -26,7 +26,8 @@ class OdometryFrame:
     ``image``: HxW[x3] uint8 BGR; ``scan``: (N, >=3) LiDAR points in the LiDAR frame (m);
     ``pitch_rad``/``roll_rad``: the camera's per-frame angles (None: the mount's, else 0);
     ``ground``: this frame's ground features (frontend.ground.GroundKeypoints) where the calibrator has
-    already found them, which the ``ground`` source then does not detect again."""
+    already found them, which the ``ground`` source then does not detect again; ``ground_pair``: their
+    fit with the previous frame's (frontend.ground.GroundPair), which it does not fit again."""
 
     frame: int
     t: float
@@ -36,6 +37,7 @@ class OdometryFrame:
     pitch_rad: float | None = None
     roll_rad: float | None = None
     ground: Any = None
+    ground_pair: Any = None
 
 
 @dataclass(frozen=True)

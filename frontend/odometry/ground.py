@@ -23,18 +23,17 @@ the fused calibrator has already computed.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
-from frontend.ground import GroundFeatures, GroundFit, GroundKeypoints, refit
+from frontend.ground import GroundFeatures, GroundFit, GroundKeypoints, GroundPair
 from frontend.odometry.bev import frame_angles
 from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSource, fail, make_delta
 from frontend.odometry.features import to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam
 from fusion.core.config import CalibrationConfig, OdometryConfig
 
-# frame, t, keypoints, pitch, roll
-_Feat = tuple[int, float, GroundKeypoints, float, float]
+# frame, t, keypoints, pitch, roll, the calibrator's fit of these keypoints with the previous frame's
+_Feat = tuple[int, float, GroundKeypoints, float, float, GroundPair | None]
 
 
 class GroundOdometry(PairwiseSource):
@@ -55,12 +54,12 @@ class GroundOdometry(PairwiseSource):
 
     def features(self, frame: OdometryFrame) -> _Feat | None:
         pitch, roll = frame_angles(frame, self.camera)
-        kp = frame.ground
+        kp, pair = frame.ground, frame.ground_pair
         if kp is None:
             if frame.image is None:
                 return None
-            kp = self.features_of.detect(self.features_of.prepare(to_gray(frame.image)), pitch, roll)
-        return frame.frame, frame.t, kp, pitch, roll
+            kp, pair = self.features_of.detect(self.features_of.prepare(to_gray(frame.image)), pitch, roll), None
+        return frame.frame, frame.t, kp, pitch, roll, pair
 
     @staticmethod
     def _planar(R: np.ndarray, t: np.ndarray, h: float, Rbc_i: np.ndarray, Rbc_j: np.ndarray
@@ -71,16 +70,20 @@ class GroundOdometry(PairwiseSource):
         return float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
 
     def register(self, fi: _Feat, fj: _Feat) -> OdometryResult:
-        i, t_i, k_i, pitch_i, roll_i = fi
-        j, t_j, k_j, pitch_j, roll_j = fj
+        i, t_i, k_i, pitch_i, roll_i, _ = fi
+        j, t_j, k_j, pitch_j, roll_j, pair = fj
         cfg = self.cfg
         Rbc_i, Rbc_j = R_body_from_cam(pitch_i, roll_i), R_body_from_cam(pitch_j, roll_j)
         n_prior = -Rbc_i[2]  # the body's down axis in camera i: (R_bc^T e_z) negated
-        cv2.setRNGSeed(0)
-        fit = self.features_of.fit(k_i, k_j, n_prior, cfg.min_inliers)
-        if isinstance(fit, str):
-            return fail(i, j, fit)
-        if fit.inliers < cfg.ground_min_inlier_ratio * fit.matches:
+        if pair is None or pair.k0 is not k_i or pair.k1 is not k_j:  # no fit of these two frames to reuse
+            pair = self.features_of.pair(k_i, k_j, n_prior, cfg.min_inliers, cfg.ground_bootstrap,
+                                         np.random.default_rng(0))
+            if isinstance(pair, str):
+                return fail(i, j, pair)
+        fit, draws = pair.for_prior(n_prior, cfg.ground_bootstrap)
+        if fit is None:
+            return fail(i, j, "no-ground-plane", pair.fit.inliers)
+        if fit.inliers < cfg.min_inliers or fit.inliers < cfg.ground_min_inlier_ratio * fit.matches:
             return fail(i, j, "few-ground-matches", fit.inliers)
         h = self.camera.height_m
         dx, dy, dyaw = self._planar(fit.R, fit.t, h, Rbc_i, Rbc_j)
@@ -90,22 +93,16 @@ class GroundOdometry(PairwiseSource):
         dt = t_j - t_i
         if dt > 0 and step / dt > cfg.max_speed_mps:
             return fail(i, j, "implausible-motion", fit.inliers)
-        cov = self._bootstrap(fit, n_prior, h, Rbc_i, Rbc_j, np.array([dx, dy, dyaw]))
+        cov = self._bootstrap(draws, h, Rbc_i, Rbc_j, np.array([dx, dy, dyaw]))
         residual = self._residual(fit)
         return OdometryResult(i, j, "ok", make_delta(cfg, i, j, dx, dy, dyaw, cov, self.name), fit.inliers, residual)
 
-    def _bootstrap(self, fit: GroundFit, n_prior: np.ndarray, h: float, Rbc_i: np.ndarray, Rbc_j: np.ndarray,
-                   x0: np.ndarray) -> np.ndarray | None:
-        """Covariance (dx, dy, dyaw) from the spread over bootstrap resamples of the inliers."""
-        rng = np.random.default_rng(0)
-        draws = []
-        for _ in range(self.cfg.ground_bootstrap):
-            sol = refit(fit, rng.integers(0, fit.inliers, fit.inliers), n_prior)
-            if sol is not None:
-                draws.append(self._planar(sol[0], sol[1], h, Rbc_i, Rbc_j))
+    def _bootstrap(self, draws: list[tuple[np.ndarray, np.ndarray, np.ndarray]], h: float, Rbc_i: np.ndarray,
+                   Rbc_j: np.ndarray, x0: np.ndarray) -> np.ndarray | None:
+        """Covariance (dx, dy, dyaw) from the spread over the bootstrap resamples' decompositions."""
         if len(draws) < 3:
             return None  # the floor alone
-        d = np.array(draws) - x0
+        d = np.array([self._planar(R, t, h, Rbc_i, Rbc_j) for R, t, _n in draws]) - x0
         d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
         return d.T @ d / (len(d) - 1)
 

@@ -47,7 +47,8 @@ class CalibrationConfig(Section):
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;
     segments shorter than ``min_segment_frac`` of the image diagonal are ignored, images wider than
-    ``max_width_px`` are downscaled first; a segment supports a vanishing point when its direction is
+    ``max_width_px`` are downscaled first (for the line segments, to at most ``lines_max_width_px``:
+    the detector's cost grows with the pixels); a segment supports a vanishing point when its direction is
     within ``inlier_deg``; up to ``road_directions`` horizontal direction pairs (roads, junctions,
     buildings at other angles) share the horizon with the vertical; with the previous frame's estimate
     the search narrows to +-``prior_window_deg`` of pitch (1.5 times that of roll) around it; when that
@@ -77,6 +78,7 @@ class CalibrationConfig(Section):
     max_pitch_deg: float = Field(40.0, ge=-60, le=80)
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)
     max_width_px: int = Field(960, ge=64)
+    lines_max_width_px: int = Field(640, ge=64)
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)

@@ -30,10 +30,11 @@ def drive(ground):
     return poses, pitch, roll, images
 
 
-def _frames(drive, keypoints=None):
+def _frames(drive, keypoints=None, pairs=None):
     poses, pitch, roll, images = drive
     return [OdometryFrame(k, 0.25 * k, index=k, image=img, pitch_rad=pitch[k], roll_rad=roll[k],
-                          ground=None if keypoints is None else keypoints[k]) for k, img in enumerate(images)]
+                          ground=None if keypoints is None else keypoints[k],
+                          ground_pair=None if pairs is None else pairs[k]) for k, img in enumerate(images)]
 
 
 def _run(odo, frames):
@@ -74,6 +75,37 @@ def test_the_calibrators_features_are_reused_exactly(drive, monkeypatch):
         assert np.allclose([a.delta.dx, a.delta.dy, a.delta.dyaw], [b.delta.dx, b.delta.dy, b.delta.dyaw],
                            atol=1e-9, rtol=0)
         assert np.allclose(a.delta.cov, b.delta.cov, atol=1e-12, rtol=0)
+
+
+def test_the_calibrators_fit_is_reused(drive, monkeypatch):
+    """With the calibrator's fit of the same two frames (``OdometryFrame.ground_pair``) the odometry
+    fits nothing: its deltas equal those of its own fit to 1e-9 (the same MAGSAC homography, the
+    decomposition picked with the odometry's own prior) and their covariances still cover the truth.
+    A fit of other keypoints is not taken."""
+    poses, pitch, roll, images = drive
+    cal = GroundFlowCalibrator(CalibrationConfig(), default_camera())
+    kps, pairs = [], []
+    for k, img in enumerate(images):
+        cal.measure(img, (pitch[k] + 0.01, roll[k] - 0.01))  # another prior than the odometry's
+        kps.append(cal.last_keypoints)
+        pairs.append(cal.last_pair)
+    assert pairs[0] is None and all(p is not None for p in pairs[1:])
+    own = _run(GroundOdometry(OdometryConfig(), default_camera()), _frames(drive, kps))
+    odo = GroundOdometry(OdometryConfig(), default_camera())
+    monkeypatch.setattr(odo.features_of, "pair", lambda *a: pytest.fail("fitted again"))
+    shared = _run(odo, _frames(drive, kps, pairs))
+    for k, (a, b) in enumerate(zip(own, shared, strict=True), start=1):
+        assert np.allclose([a.delta.dx, a.delta.dy, a.delta.dyaw], [b.delta.dx, b.delta.dy, b.delta.dyaw],
+                           atol=1e-9, rtol=0)
+        e = np.subtract([b.delta.dx, b.delta.dy, b.delta.dyaw], relative(poses[k - 1], poses[k]))
+        assert np.all(np.abs(e) < 4 * np.sqrt(np.diag(b.delta.cov)))
+    # pairs shifted by one frame: their keypoints are not this pair's, so the odometry fits its own
+    calls = []
+    odo = GroundOdometry(OdometryConfig(), default_camera())
+    real = odo.features_of.pair
+    monkeypatch.setattr(odo.features_of, "pair", lambda *a: calls.append(1) or real(*a))
+    _run(odo, _frames(drive, kps, [None] + pairs[:-1]))
+    assert len(calls) == len(images) - 1
 
 
 def test_ground_odometry_reasons(drive):
