@@ -23,10 +23,10 @@ update.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gtsam
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from backend import factors as fx
 from backend.batch import BatchSmoother, check_frames
@@ -58,7 +58,7 @@ class EkfFilter(CausalInputs):
             None if origin_xy is None else np.round(np.asarray(origin_xy, dtype=np.float64))
         )
         self.dim = 5 if self.cfg.gps_bias else 3
-        self.kf: ExtendedKalmanFilter | None = None
+        self.kf: Any = None  # filterpy.kalman.ExtendedKalmanFilter, made on the first frame
         self._pending_gps: list[GpsFix] = []
         self._pending_fixes: list[AbsoluteFix] = []
         self._history: list[tuple[int, float, OdometryDelta | None, list[GpsFix], list[AbsoluteFix]]] = []
@@ -156,6 +156,8 @@ class EkfFilter(CausalInputs):
             )
 
     def _init(self, start: gtsam.Pose2) -> None:
+        from filterpy.kalman import ExtendedKalmanFilter  # here: its import (scipy, matplotlib) takes ~1.4 s
+
         kf = ExtendedKalmanFilter(dim_x=self.dim, dim_z=2)
         kf.x = np.zeros((self.dim, 1))
         kf.x[0, 0], kf.x[1, 0], kf.x[2, 0] = start.x(), start.y(), start.theta()
