@@ -122,7 +122,12 @@ class FixedCalibrator:
         self._att = _gate(Attitude(float(np.deg2rad(pitch)), float(np.deg2rad(roll or 0.0)), s, s,
                                    STATUS_OK, self.name), cfg.max_abs_roll_deg)
 
-    def estimate(self, image: np.ndarray | None = None, *, prev: Attitude | None = None) -> Attitude:
+    def prepare(self, image: np.ndarray) -> None:
+        """Nothing depends on the image alone (see :meth:`HorizonCalibrator.prepare`)."""
+        return None
+
+    def estimate(self, image: np.ndarray | None = None, *, prev: Attitude | None = None,
+                 prepared: object = None) -> Attitude:
         return self._att
 
 
@@ -346,12 +351,19 @@ class HorizonCalibrator:
         return meas
 
     # --- the stage ----------------------------------------------------------------------------------
-    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+    def prepare(self, image: np.ndarray) -> Segments:
+        """The part of :meth:`estimate` that depends on the image alone (its line segments): it needs no
+        previous frame, so a caller may compute it ahead, in another thread, and pass it as ``prepared``."""
+        return self.segments(image)
+
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None, prepared: object = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
-        previous frame's result, for causal smoothing."""
+        previous frame's result, for causal smoothing; ``prepared``: :meth:`prepare` of ``image``, if
+        already computed."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
-        meas = self.measure_tracked(self.segments(image), prior)
+        seg = prepared if isinstance(prepared, Segments) else self.segments(image)
+        meas = self.measure_tracked(seg, prior)
         att = meas
         if self.cfg.smooth and prev is not None and have_prev:
             att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),
@@ -506,7 +518,11 @@ class GroundFlowCalibrator:
                          "pitch_rad": pitch, "roll_rad": roll}
         return Attitude(pitch, roll, sp, sr, STATUS_OK, self.name)
 
-    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+    def prepare(self, image: np.ndarray) -> None:
+        """Nothing: the ground features are found on a BEV drawn for the prior attitude."""
+        return None
+
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None, prepared: object = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8), from its ground homography with
         the previous frame given to this calibrator; ``prev``: that frame's result (prior, smoothing)."""
         prior = None
@@ -559,11 +575,16 @@ class FusedCalibrator:
         self.flow = GroundFlowCalibrator(cfg, camera)
         self.last_parts: tuple[Attitude, Attitude] | None = None
 
-    def measure(self, image: np.ndarray, prev: Attitude | None = None) -> Attitude:
+    def prepare(self, image: np.ndarray) -> Segments:
+        """The horizon's line segments of ``image`` (see :meth:`HorizonCalibrator.prepare`)."""
+        return self.horizon.segments(image)
+
+    def measure(self, image: np.ndarray, prev: Attitude | None = None, prepared: object = None) -> Attitude:
         """This frame's fused measurement (no smoothing, no gate)."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
         prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
-        h = self.horizon.measure_tracked(self.horizon.segments(image), prior)
+        seg = prepared if isinstance(prepared, Segments) else self.horizon.segments(image)
+        h = self.horizon.measure_tracked(seg, prior)
         flow_prior = prior
         if np.isfinite(h.pitch_rad) and (prior is None or self.cfg.flow_prior_from_horizon):
             flow_prior = (h.pitch_rad, h.roll_rad)
@@ -585,10 +606,10 @@ class FusedCalibrator:
             pick = h if counts[2] >= self.cfg.min_vertical_segments else g  # type: ignore[index]
         return replace(pick, method=self.name)
 
-    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None) -> Attitude:
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None, prepared: object = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
-        previous frame's result."""
-        meas = self.measure(image, prev)
+        previous frame's result; ``prepared``: :meth:`prepare` of ``image``, if already computed."""
+        meas = self.measure(image, prev, prepared)
         att = meas
         if self.cfg.smooth and prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
             att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
-from collections.abc import Callable
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -181,17 +181,26 @@ class _FrontEnd:
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
         self.timings_ms: dict[str, float] = {}  # of the last motion() call
 
-    def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str) -> tuple[Any, Any]:
+    def read(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str, Any]:
+        """Row ``i``'s image, scan and read status (:func:`_read_frame`) and the calibrator's work on the
+        image alone (``prepare``): nothing in it depends on another frame, so pass 1 runs it a few rows
+        ahead in a thread (:func:`_prefetched`)."""
+        img, scan, st = _read_frame(self.seq, i)
+        return img, scan, st, (self.calibrator.prepare(img) if img is not None else None)
+
+    def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
+               prepared: Any = None) -> tuple[Any, Any]:
         """Row ``i``'s attitude (NaN angles with ``status`` where there is no image) and the odometry
         from the previous frame pushed to the source (an OdometryResult, or None for the first).
-        Rows come in order: each attitude is estimated with the last good one as its prior."""
+        Rows come in order: each attitude is estimated with the last good one as its prior.
+        ``prepared``: the calibrator's ``prepare`` of ``image``, if computed ahead (:meth:`read`)."""
         from frontend.calibration import Attitude
         from frontend.odometry import OdometryFrame
 
         t0 = time.perf_counter()
         ground = pair = None
         if image is not None:
-            att = self.calibrator.estimate(image, prev=self._prev_att)
+            att = self.calibrator.estimate(image, prev=self._prev_att, prepared=prepared)
             if self._flow is not None:  # this frame's, taken so that they cannot serve another
                 ground, self._flow.last_keypoints = self._flow.last_keypoints, None
                 pair, self._flow.last_pair = self._flow.last_pair, None
@@ -272,6 +281,24 @@ def _read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | 
 _WARNED: dict[str, list[str]] = {}
 
 
+def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2) -> Iterator[Any]:
+    """``fn(0)``, ..., ``fn(n - 1)`` in order, each computed in one background thread up to ``ahead``
+    rows before it is asked for. For the offline passes only: the image decode and the calibrator's
+    per-image work (OpenCV releases the GIL) overlap the main thread's work on the previous row. An
+    exception in ``fn`` is raised where its row is asked for. (The online loop does not read ahead: a
+    frame's latency there includes its own decode and line detection.)"""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="skyfix-read") as ex:
+        pending: deque[Future[Any]] = deque()
+        nxt = 0
+        for i in range(n):
+            while nxt < n and nxt <= i + ahead:
+                pending.append(ex.submit(fn, nxt))
+                nxt += 1
+            yield pending.popleft().result()
+
+
 def _warn_once(seq: Sequence, msg: str) -> None:
     _WARNED.setdefault(str(seq.root), []).append(msg)
 
@@ -289,6 +316,7 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
     all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
                      for k, f in enumerate(fids))
     with progress_bar("calibration + odometry", n, enabled=None if progress else False) as advance:
+        rows = iter(()) if all_cached else _prefetched(fe.read, n)
         for i in range(n):
             f = int(fids[i])
             ca, co = cache.get("att", f), cache.get("odo", f)
@@ -301,8 +329,8 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
                 attitudes.append(att)
                 advance(1)
                 continue
-            img, scan, st = _read_frame(seq, i)
-            att, res = fe.motion(i, img, scan, st)
+            img, scan, st, prepared = next(rows)
+            att, res = fe.motion(i, img, scan, st, prepared)
             attitudes.append(att)
             cache.put("att", f, _attitude_to_json(att))
             if res is not None:

@@ -240,3 +240,20 @@ def test_fused_uses_both_estimators_on_a_moving_camera() -> None:
         h, g = cal.last_parts
         assert np.isfinite(h.pitch_rad) and (k == 0 or np.isfinite(g.pitch_rad))
         prev = att
+
+
+@pytest.mark.parametrize("method", ["fused", "horizon", "ground-flow", "fixed"])
+def test_prepared_ahead_gives_the_same_estimate(method: str) -> None:
+    """``prepare`` (the work on the image alone, which the offline pass runs ahead in a thread) handed
+    to ``estimate`` gives exactly the estimate of a calibrator that does it itself."""
+    r = StreetRenderer(Street(seed=6))
+    cfg = CalibrationConfig(method=method, pitch_deg=10.0 if method == "fixed" else None)
+    a, b = make_calibrator(cfg, CAM), make_calibrator(cfg, CAM)
+    pa = pb = None
+    for k, (p, ro) in enumerate([(10.0, 1.0), (10.4, -1.5), (9.8, 2.0)]):
+        img = r.render(INTR, HEIGHT_M, D(p), D(ro), x_m=2.8 * k, y_m=-1.0, supersample=1)
+        pa = a.estimate(img, prev=pa)
+        pb = b.estimate(img, prev=pb, prepared=b.prepare(img))
+        assert (pa.pitch_rad, pa.roll_rad, pa.sigma_pitch_rad, pa.status) == \
+            (pb.pitch_rad, pb.roll_rad, pb.sigma_pitch_rad, pb.status) or not np.isfinite(pa.pitch_rad)
+    assert np.isfinite(pb.pitch_rad)
