@@ -20,6 +20,8 @@ Policies (``AerialConfig.policy``):
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -59,6 +61,15 @@ class AerialBase:
     source: str = ""
     cache: dict[str, object] = field(default_factory=dict)
     valid_u8: np.ndarray | None = None  # ``valid`` as 0/1 uint8, for warping
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def cached(self, key: str, make: Callable[[], object]) -> object:
+        """``cache[key]``, made by ``make()`` on first use; one thread makes it while the others wait
+        (localizers in several threads share one base: a whole orthophoto's features are made once)."""
+        with self._lock:
+            if key not in self.cache:
+                self.cache[key] = make()
+            return self.cache[key]
 
     @classmethod
     def from_orthophoto(cls, ortho: Orthophoto, gsd_m: float) -> AerialBase:

@@ -8,6 +8,7 @@ CCW from east; covariances m^2 in the world frame.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,13 +53,23 @@ class FrameLocalizer:
     def __init__(self, cfg: Config, camera: CameraMount, ortho: Orthophoto, *, debug_images: bool = False) -> None:
         self.cfg = cfg
         self.camera = camera
-        ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
+        self._ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
             update={"far_m": cfg.ipm.localize_far_m})
-        self.ipm = make_ipm(ipm_cfg, camera.intrinsics, camera.height_m)
+        self.ipm = make_ipm(self._ipm_cfg, camera.intrinsics, camera.height_m)
         self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
         self.matcher = make_matcher(cfg.matcher)
         self.registrar = Registrar(cfg.registration)
         self.debug_images = debug_images
+
+    def clone(self) -> FrameLocalizer:
+        """A localizer for another thread: the same aerial windower (the orthophoto's frame-independent
+        features, made once and shared; :meth:`AerialBase.cached`) with its own IPM, matcher and
+        registrar (their per-call state: remap tables, timings). Its fixes equal this one's."""
+        c = copy.copy(self)
+        c.ipm = make_ipm(self._ipm_cfg, self.camera.intrinsics, self.camera.height_m)
+        c.matcher = make_matcher(self.cfg.matcher)
+        c.registrar = Registrar(self.cfg.registration)
+        return c
 
     def _angles(self, attitude: Any) -> tuple[float, float, str]:
         """(pitch_rad, roll_rad, status) from the calibration's Attitude, else the fixed mount."""

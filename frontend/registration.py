@@ -162,6 +162,7 @@ class Registrar:
         src = m.xy_bev_px.astype(np.float64)
         dst = m.xy_window_px.astype(np.float64)
         o = np.asarray(bev.origin_px, dtype=np.float64)
+        cv2.setRNGSeed(0)  # the sampling (cv2's RNG, one per thread): a frame's fit does not depend on earlier calls
         if cfg.model == "similarity":
             M, mask = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=cfg.reproj_px,
                                                   maxIters=cfg.max_iters, confidence=cfg.confidence)

@@ -281,15 +281,16 @@ def _read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | 
 _WARNED: dict[str, list[str]] = {}
 
 
-def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2) -> Iterator[Any]:
-    """``fn(0)``, ..., ``fn(n - 1)`` in order, each computed in one background thread up to ``ahead``
-    rows before it is asked for. For the offline passes only: the image decode and the calibrator's
-    per-image work (OpenCV releases the GIL) overlap the main thread's work on the previous row. An
-    exception in ``fn`` is raised where its row is asked for. (The online loop does not read ahead: a
-    frame's latency there includes its own decode and line detection.)"""
+def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2, workers: int = 1) -> Iterator[Any]:
+    """``fn(0)``, ..., ``fn(n - 1)`` in order, computed by ``workers`` background threads up to
+    ``ahead`` rows before each is asked for. For the offline passes only: pass 1 decodes and finds
+    line segments ahead (OpenCV releases the GIL) while the main thread works on the previous row;
+    pass 3 localizes independent rows side by side. An exception in ``fn`` is raised where its row is
+    asked for. (The online loop does not read ahead: a frame's latency there includes its own decode
+    and line detection.)"""
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="skyfix-read") as ex:
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix") as ex:
         pending: deque[Future[Any]] = deque()
         nxt = 0
         for i in range(n):
@@ -353,27 +354,39 @@ def _backend_smooth(seq: Sequence, gps: list[GpsFix], fixes: list[AbsoluteFix], 
 
 def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: list[Estimate] | None,
                    cache: StepCache, *, progress: bool, debug_dir: Path | None) -> list[FrameStatus]:
+    """Pass 3: every row's visual fix around its prior, in ``localize_threads`` threads (each with its
+    own clone of the localizer), handed out and cached in row order."""
+    import threading
+
     out: list[FrameStatus] = []
     n = len(seq)
+    threads = int(fe.cfg.localize_threads)
+    local = threading.local()
+
+    def one(i: int) -> tuple[FrameStatus, bool]:
+        f = int(seq.frames.frame[i])
+        c = cache.get("fix", f)
+        if c is not None and debug_dir is None:
+            return _status_from_json(f, c), False
+        loc = getattr(local, "localizer", None)
+        if loc is None:  # the first row this thread computes
+            loc = local.localizer = fe.localizer if threads == 1 else fe.localizer.clone()
+        return _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir, localizer=loc), True
+
     with progress_bar("visual fixes", n, enabled=None if progress else False) as advance:
-        for i in range(n):
-            f = int(seq.frames.frame[i])
-            c = cache.get("fix", f)
-            if c is not None and debug_dir is None:
-                out.append(_status_from_json(f, c))
-                advance(1)
-                continue
-            st = _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir)
-            cache.put("fix", f, _status_to_json(st))
+        for i, (st, new) in enumerate(_prefetched(one, n, ahead=2 * threads, workers=threads)):
+            if new:
+                cache.put("fix", int(seq.frames.frame[i]), _status_to_json(st))
             out.append(st)
             advance(1)
     return out
 
 
 def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimate | None,
-                  debug_dir: Path | None, image: np.ndarray | None = None) -> FrameStatus:
+                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None) -> FrameStatus:
     """The visual fix of row ``i`` around ``prior`` (position, covariance and heading from the
-    fused or predicted estimate), or the reason there is none. ``image``: already decoded, if so."""
+    fused or predicted estimate), or the reason there is none. ``image``: already decoded, if so;
+    ``localizer``: the FrameLocalizer to use (default ``fe.localizer``)."""
     f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
     if att.status != "ok":
         return FrameStatus(f, t, str(att.status))
@@ -385,7 +398,7 @@ def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimat
     if img is None:
         return FrameStatus(f, t, st)
     cov = np.asarray(prior.cov)
-    res = fe.localizer.localize(f, t, img, prior.xy, cov[:2, :2], float(prior.yaw),
+    res = (localizer or fe.localizer).localize(f, t, img, prior.xy, cov[:2, :2], float(prior.yaw),
                                 float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
     if debug_dir is not None and res.debug:
         _write_debug(debug_dir, f, res.debug)

@@ -148,9 +148,7 @@ class DenseMatcher:
         if base is None:
             return doubled_angle(window.grad, valid, self.cfg.dense_noise_k)
         key = f"dense:field:{self.cfg.dense_noise_k}"
-        if key not in base.cache:
-            base.cache[key] = doubled_angle(base.grad, eroded(base.valid, 2) > 0, self.cfg.dense_noise_k)
-        field_b = base.cache[key]
+        field_b = base.cached(key, lambda: doubled_angle(base.grad, eroded(base.valid, 2) > 0, self.cfg.dense_noise_k))
         A = np.asarray(window.base_from_window, dtype=np.float64)
         h, w = window.valid.shape
         fw = cv2.warpAffine(field_b, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,

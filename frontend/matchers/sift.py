@@ -42,9 +42,8 @@ class KeypointMatcher:
         if base is None or not self.cfg.cache_aerial_features:
             return self._detect(self._base_det, gray_u8(window.image), eroded(window.valid, self.border_px))
         key = f"{self.name}:keypoints"
-        if key not in base.cache:
-            base.cache[key] = self._detect(self._base_det, gray_u8(base.image), eroded(base.valid, self.border_px))
-        xy_base, desc = base.cache[key]  # type: ignore[misc]
+        xy_base, desc = base.cached(key, lambda: self._detect(self._base_det, gray_u8(base.image),  # type: ignore[misc]
+                                                              eroded(base.valid, self.border_px)))
         if desc is None or len(xy_base) == 0:
             return np.zeros((0, 2), np.float32), None
         A = np.vstack([window.base_from_window, [0.0, 0.0, 1.0]])

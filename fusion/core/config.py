@@ -362,6 +362,9 @@ class Config(Section):
 
     preset: str = "default"
     seed: int = 0
+    #: threads of the offline visual-fix pass, whose frames are independent once their priors are known
+    #: (each thread its own localizer on the shared aerial features); 1: one, beside the calling thread
+    localize_threads: int = Field(2, ge=1, le=64)
     gps: GpsConfig = GpsConfig()
     calibration: CalibrationConfig = CalibrationConfig()
     ipm: IpmConfig = IpmConfig()

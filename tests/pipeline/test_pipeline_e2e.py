@@ -54,6 +54,19 @@ def test_smooth_localises_every_frame_and_writes_the_contract(tiny_seq: Path, tm
     assert len(s.estimates) == len(seq)
 
 
+def test_front_end_threads_give_the_same_outputs(tiny_seq: Path, tmp_path: Path) -> None:
+    """Pass 1's read-ahead thread and pass 3's localizer threads change when work is done, not what:
+    fixes.csv, odometry.csv and trajectory.csv are byte-identical with one and with three threads."""
+    outs = []
+    for threads in (1, 3):
+        out = tmp_path / f"run{threads}"
+        smooth_sequence(tiny_seq, out, preset="demo", overrides={"localize_threads": threads}, progress=False)
+        outs.append(out)
+    for name in ("fixes.csv", "odometry.csv", "trajectory.csv"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    assert (outs[0] / "fixes.csv").read_text().count(",ok,") > 0  # there are fixes to compare
+
+
 def _truncated_copy(src: Path, dst: Path, n: int) -> Path:
     shutil.copytree(src, dst)
     lines = (dst / "frames.csv").read_text().splitlines()
