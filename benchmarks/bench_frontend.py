@@ -15,7 +15,10 @@ prior-sized crop: the aerial rotated by the multiple of 90 deg nearest the headi
 
 The calibration and the odometry that every matcher shares are timed once with the default config, on
 consecutive frames as the pipeline runs them (with ``--stride`` n: the first 1/n of each sequence);
-"end to end" adds them to each matcher's localizer and the image decode.
+"end to end" adds them to each matcher's localizer and the image decode: the cost of a frame on one
+core. The ``[pipeline]`` rows time ``skyfix localize`` itself (default config, every frame), whose
+passes overlap that work on the machine's cores (a read-ahead thread in pass 1, ``localize_threads``
+localizers in pass 3).
 
 Prints figures with units; wall-clock times depend on the machine (2 shared CPU cores here).
 """
@@ -159,6 +162,30 @@ def motion_costs(seqs: list[Path], stride: int = 1) -> dict[str, float]:
             "calibration_method": cfg.calibration.method, "odometry_source": cfg.odometry.source}  # type: ignore[dict-item]
 
 
+def pipeline_throughput(seqs: list[Path]) -> dict[str, float]:
+    """The offline front end as ``skyfix localize`` runs it (pass 1 with its read-ahead thread, the
+    prior smoothing, pass 3 in ``localize_threads`` threads), default config, every frame: frames per
+    second of wall time over the three steps, and over the whole command (with its set-up: reading
+    the orthophoto, building the localizer, writing the outputs)."""
+    import shutil
+    import tempfile
+
+    from fusion.pipeline import localize_sequence
+
+    frames, steps_s, wall_s = 0, 0.0, 0.0
+    for root in seqs:
+        out = Path(tempfile.mkdtemp(prefix="bench_frontend_run_"))
+        t0 = time.perf_counter()
+        r = localize_sequence(root, out, progress=False)
+        wall_s += time.perf_counter() - t0
+        frames += r.n_frames
+        steps_s += sum(r.timings_s.get(k, 0.0) for k in ("calibration+odometry_s", "prior_smoothing_s",
+                                                          "visual_fixes_s"))
+        shutil.rmtree(out, ignore_errors=True)
+    return {"frames": frames, "steps_fps": frames / max(steps_s, 1e-9), "wall_fps": frames / max(wall_s, 1e-9),
+            "threads": load_config().localize_threads}
+
+
 def main() -> None:
     import sys
 
@@ -176,6 +203,7 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=1, help="use every n-th frame")
     ap.add_argument("--quick", action="store_true",
                     help=f"the shared quick sequence (seed 11, {QUICK_FRAMES} frames), every matcher")
+    ap.add_argument("--no-pipeline", action="store_true", help="skip timing `skyfix localize` itself")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     if args.quick:
@@ -212,6 +240,11 @@ def main() -> None:
         e2e = res["ms_per_frame"] + res["decode_ms"] + shared["calibration"] + shared["odometry"]
         rec.add(f"{tag} end to end (decode + calibration + odometry + localizer)", 1e3 / e2e, "frames/s",
                 goal=">= 10 frames/s" if m in ("dense", "sift") else "")
+    if "dense" in args.matchers and not args.no_pipeline:
+        p = pipeline_throughput(seqs)
+        rec.add("[pipeline] skyfix localize, default config: pass 1 + prior smoothing + pass 3", p["steps_fps"],
+                "frames/s", goal=">= 10 frames/s", frames=p["frames"], localize_threads=p["threads"])
+        rec.add("[pipeline] skyfix localize, the whole command (with set-up and outputs)", p["wall_fps"], "frames/s")
     base = rows.get("sift-whole")
     if base is not None:  # the baseline of the same run: the report's whole-window SIFT
         for m, res in rows.items():
