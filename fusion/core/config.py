@@ -78,7 +78,7 @@ class CalibrationConfig(Section):
     max_pitch_deg: float = Field(40.0, ge=-60, le=80)
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)
     max_width_px: int = Field(960, ge=64)
-    lines_max_width_px: int = Field(640, ge=64)
+    lines_max_width_px: int = Field(960, ge=64)
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
