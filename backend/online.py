@@ -226,6 +226,27 @@ class OnlineSmoother(CausalInputs):
             )
         return self.estimate_index(i)
 
+    def relocalize(self, fixes: list[AbsoluteFix]) -> int:
+        """Let fixes the gates rejected (their frames already added) into the history and solve it
+        again with the batch smoother, as the bootstrap does: its staged robust kernels and inlier refit
+        choose between them and the fixes accepted before, and iSAM2 restarts from its solution. For a
+        caller that found several rejected fixes agreeing with each other, the sign that the estimate,
+        not they, is off. Returns how many of them the batch kept."""
+        b = self.builder
+        if b is None:
+            return 0
+        new, last = [], None
+        for f in sorted((f for f in fixes if int(f.frame) in b.index_of), key=lambda f: f.t):
+            new.append(fx.correlated_fix(f, None if last is None else abs(f.t - last), self.cfg.fix_error_corr,
+                                         self.cfg.fix_error_corr_tau_s))
+            last = f.t
+        if not new:
+            return 0
+        self._all_fixes.extend(new)
+        self._rebootstrap()
+        kept = {id(f) for f in self._all_fixes}
+        return sum(1 for f in new if id(f) in kept)
+
     # -- internals -----------------------------------------------------------------------------------
 
     def _first_position(self, t: float, frame: int) -> np.ndarray:

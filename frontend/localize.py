@@ -32,7 +32,9 @@ from fusion.core.types import AbsoluteFix, FixQuality, wrap_angle
 class LocalizeResult:
     """``status``: ``ok`` or the reason there is no fix; ``fix``: the AbsoluteFix or None;
     ``quality``: the evidence (also inside ``fix``); ``timings_ms``: per stage; ``debug``: name -> BGR
-    uint8 image (``bev``, ``matches``, ``overlay``) when debug images were asked for."""
+    uint8 image (``bev``, ``matches``, ``overlay``) when debug images were asked for; ``candidate``:
+    for status ``far-from-prior``, the fix the registration would give (the prior may be the one that
+    is wrong: a causal caller can check such candidates against each other)."""
 
     frame: int
     t: float
@@ -42,6 +44,7 @@ class LocalizeResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     registration: Registration | None = None
     debug: dict[str, np.ndarray] | None = None
+    candidate: AbsoluteFix | None = None
 
 
 class FrameLocalizer:
@@ -149,13 +152,17 @@ class FrameLocalizer:
         assert best is not None
         reg, win, res = best
         dbg = self._debug(bev, win, res, reg) if want_debug else None
-        if not reg.ok or reg.xy_m is None or reg.cov_m2 is None:
+        if reg.xy_m is None or reg.cov_m2 is None or not (reg.ok or reg.status == "far-from-prior"):
             return done(reg.status, reg, dbg=dbg)
         yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
         q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
         cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
                                           float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
         fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
+        if not reg.ok:
+            out = done(reg.status, reg, dbg=dbg)
+            out.candidate = fix
+            return out
         return done("ok", reg, fix, dbg)
 
     def pitch_cov(self, bev: Bev, yaw_rad: float, sigma_pitch_rad: float) -> np.ndarray:

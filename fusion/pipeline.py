@@ -383,10 +383,12 @@ def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: l
 
 
 def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimate | None,
-                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None) -> FrameStatus:
+                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None,
+                  candidates: list[AbsoluteFix] | None = None) -> FrameStatus:
     """The visual fix of row ``i`` around ``prior`` (position, covariance and heading from the
     fused or predicted estimate), or the reason there is none. ``image``: already decoded, if so;
-    ``localizer``: the FrameLocalizer to use (default ``fe.localizer``)."""
+    ``localizer``: the FrameLocalizer to use (default ``fe.localizer``); ``candidates``: gets the
+    fix a far-from-prior registration would give."""
     f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
     if att.status != "ok":
         return FrameStatus(f, t, str(att.status))
@@ -402,6 +404,8 @@ def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimat
                                 float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
     if debug_dir is not None and res.debug:
         _write_debug(debug_dir, f, res.debug)
+    if candidates is not None and res.candidate is not None:
+        candidates.append(res.candidate)
     if res.status == "ok" and res.fix is not None:
         return FrameStatus(f, t, "ok", res.fix)
     return FrameStatus(f, t, str(res.status))
@@ -522,6 +526,21 @@ def make_online_estimator(cfg: Config) -> Any:
 _CHI2_2_999 = 13.82
 
 
+def _agree(rejected: list[tuple[int, AbsoluteFix, np.ndarray]]) -> bool:
+    """Whether rejected fixes' offsets from their priors agree pairwise (chi-square 2 dof, 99 %, with
+    both fixes' covariances and 0.3 m of odometry drift between them): the same error of the estimate,
+    not scattered wrong matches."""
+    for a in range(len(rejected)):
+        for b in range(a + 1, len(rejected)):
+            _i, fa, da = rejected[a]
+            _j, fb, db = rejected[b]
+            r = da - db
+            S = np.asarray(fa.cov) + np.asarray(fb.cov) + 0.09 * np.eye(2)
+            if float(r @ np.linalg.solve(S, r)) > 9.21:
+                return False
+    return True
+
+
 def _inconsistent(fix: AbsoluteFix, est: Estimate) -> bool:
     r = fix.xy - est.xy
     S = np.asarray(fix.cov) + np.asarray(est.cov)[:2, :2]
@@ -583,6 +602,8 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     estimates: list[Estimate] = []
     latency = np.zeros(len(seq))
     prev_est: Estimate | None = None
+    rejected: list[tuple[int, AbsoluteFix, np.ndarray]] = []  # far-from-prior candidates: row, fix, offset
+    n_reloc = 0
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
@@ -597,10 +618,21 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
             prior = predict_prior(prev_est, delta, gps, gi, t, dt)
-            fs = _localize_one(seq, fe, i, att, prior, None, image=img)
+            cand: list[AbsoluteFix] = []
+            fs = _localize_one(seq, fe, i, att, prior, None, image=img, candidates=cand)
             if fs.fix is not None:
                 est.add_fix(fs.fix)
+                rejected.clear()
             e = est.add_frame(f, t, delta)
+            if cand and prior is not None and hasattr(est, "relocalize"):
+                rejected = [(k, c, d) for k, c, d in rejected if i - k <= cfg.online.relocalize_window] + \
+                    [(i, cand[0], cand[0].xy - prior.xy)]
+                if 0 < cfg.online.relocalize_after <= len(rejected) and _agree(rejected):
+                    # the gate rejected several fixes in a row that agree with each other: the estimate,
+                    # not they, is the likelier to be off (an aliased lock-in); the history is solved again
+                    n_reloc += est.relocalize([c for _k, c, _d in rejected]) > 0
+                    rejected = []
+                    e = est.estimate(f)
             latency[i] = time.perf_counter() - t_start
             prev_est = e
             statuses.append(fs)
@@ -609,7 +641,8 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     write_fixes_csv(out / "fixes.csv", statuses)
     write_odometry_csv(out / "odometry.csv", deltas)
     summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
-                         latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5])
+                         latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5]
+                         + ([f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []))
     _write_trajectory_outputs(out, seq, summary, cfg)
     atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
         f"{int(f)},{1e3 * v:.4f}\n" for f, v in zip(seq.frames.frame, latency, strict=True)))

@@ -350,6 +350,11 @@ class OnlineConfig(Section):
     # aliased dash next to it won (set-like seeds 11-13, online: median 0.19 -> 0.16 m, p95 3.9 -> 3.2 m;
     # offline, whose prior is the smoothed GPS + odometry, lost fixes with it and keeps the matcher's 0)
     dense_prior_floor_m: float = Field(2.0, ge=0)
+    # iSAM2: after this many far-from-prior fixes within relocalize_window frames (no fix accepted
+    # between them) whose offsets from their priors agree, they enter and the history is solved again
+    # (OnlineSmoother.relocalize); 0 never
+    relocalize_after: int = Field(3, ge=0)
+    relocalize_window: int = Field(6, ge=1)
 
 
 class EvaluateConfig(Section):

@@ -159,3 +159,35 @@ def test_smoothed_estimate_of_a_past_frame_and_the_lag_window():
     assert np.trace(smoothed.cov[:2, :2]) < np.trace(filtered[0].cov[:2, :2])
     with pytest.raises(SkyfixError, match="lag"):
         lagged.estimate(int(s.frame_ids[10]))
+
+
+def test_relocalize_recovers_from_an_early_wrong_lock():
+    """Two early fixes agree on a wrong position (2 m off, small sigmas): the estimate locks onto them
+    and the gate then rejects the right fixes that follow. Handing those to ``relocalize`` solves the
+    history again: the batch keeps the three that agree with each other and the odometry, and the
+    estimate returns to the truth."""
+    from fusion.core.types import AbsoluteFix
+
+    s = _setlike(3, 50)
+    chain = {o.frame_j: o for o in s.odometry}
+    m = OnlineSmoother(BackendConfig())
+    gi, held = 0, []
+    off = np.array([2.0, 0.0])
+    for i in range(37):
+        while gi < len(s.gps) and s.gps[gi].t <= s.frame_t[i]:
+            m.add_gps(s.gps[gi])
+            gi += 1
+        f, t = int(s.frame_ids[i]), float(s.frame_t[i])
+        cov = np.diag([0.15**2, 0.15**2])
+        if i in (30, 31):
+            m.add_fix(AbsoluteFix(f, t, *(s.truth_xy[i] + off), cov))
+        right = AbsoluteFix(f, t, *s.truth_xy[i], cov) if i in (33, 34, 35) else None
+        if right is not None:
+            m.add_fix(right)
+            held.append(right)
+        e = m.add_frame(f, t, chain.get(f))
+        assert i < 30 or not m._bootstrapping  # the lock-in is the incremental solver's, after its bootstrap
+    assert np.linalg.norm(e.xy - s.truth_xy[36]) > 1.2  # locked onto the wrong pair
+    assert m.n_fixes_rejected >= 3  # ... and the gate refused the right ones
+    assert m.relocalize(held) == 3
+    assert np.linalg.norm(m.estimate(int(s.frame_ids[36])).xy - s.truth_xy[36]) < 0.5

@@ -76,3 +76,21 @@ def test_pitch_uncertainty_widens_the_fix_along_the_heading(setup) -> None:  # n
     d_along = f @ (wide.fix.cov - sharp.fix.cov) @ f
     assert d_along > 0.5  # m^2: ~(E[d^2] / h * 0.5 deg)^2 with d up to 30 m, h = 1.6 m
     assert abs(lat @ (wide.fix.cov - sharp.fix.cov) @ lat) < 0.01 * d_along  # along the fix's own heading
+
+
+def test_a_far_from_prior_registration_keeps_its_fix_as_a_candidate(setup) -> None:  # noqa: ANN001
+    """A fix the prior gate refuses is not emitted, but the result carries it (``candidate``) for a
+    causal caller that checks refused fixes against each other: the same position as without the gate."""
+    w, cam, loc = setup
+    i = 515
+    xy, yaw = w.path_xy[i], float(w.path_yaw[i])
+    img = render_camera(w, cam, *xy, yaw, np.deg2rad(12.0), 0.0)
+    prior = xy + np.array([1.5, -2.0])
+    args = (7, 3.5, img, prior, np.eye(2) * 9.0, yaw + np.deg2rad(4.0), np.deg2rad(8.0))
+    ok = loc.localize(*args)
+    gated = FrameLocalizer(load_config(overrides={"matcher": {"name": "dense"},
+                                                  "registration": {"max_prior_sigma": 0.1}}), cam, w.ortho)
+    r = gated.localize(*args)
+    assert ok.status == "ok" and ok.candidate is None
+    assert r.status == "far-from-prior" and r.fix is None
+    assert np.allclose(r.candidate.xy, ok.fix.xy, atol=1e-9) and np.allclose(r.candidate.cov, ok.fix.cov, atol=1e-12)
