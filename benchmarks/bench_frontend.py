@@ -240,7 +240,7 @@ def main() -> None:
         e2e = res["ms_per_frame"] + res["decode_ms"] + shared["calibration"] + shared["odometry"]
         rec.add(f"{tag} end to end (decode + calibration + odometry + localizer)", 1e3 / e2e, "frames/s",
                 goal=">= 10 frames/s" if m in ("dense", "sift") else "")
-    if "dense" in args.matchers and not args.no_pipeline:
+    if "dense" in args.matchers and not args.no_pipeline and not args.quick:  # (19 frames would time its set-up)
         p = pipeline_throughput(seqs)
         rec.add("[pipeline] skyfix localize, default config: pass 1 + prior smoothing + pass 3", p["steps_fps"],
                 "frames/s", goal=">= 10 frames/s", frames=p["frames"], localize_threads=p["threads"])
