@@ -497,17 +497,19 @@ class GroundFlowCalibrator:
             return fail
         # prior normal (towards the ground) in the previous camera
         up0 = np.array(cam_from_level(np.float64(p_prior), np.float64(r_prior), (0.0, 0.0, 1.0)), dtype=np.float64)
-        pair = self.ground.pair(prev, kp, -up0, self.cfg.flow_min_inliers, self.cfg.flow_bootstrap, self._rng)
+        pair = self.ground.pair(prev, kp, self.cfg.flow_min_inliers, self.cfg.flow_bootstrap, self._rng)
         if isinstance(pair, str):
             return replace(fail, status=pair)
-        self.last_pair = pair
-        fit = pair.fit
+        self.last_pair = pair  # the odometry picks its own decomposition of it, even where this prior finds none
+        fit, boot = pair.for_prior(-up0)
+        if fit is None:
+            return replace(fail, status="no-ground-plane")
         pitch, roll = attitude_from_normal(fit.R @ fit.n)
         t_over_d = float(np.linalg.norm(fit.t))
         if t_over_d < self.cfg.flow_min_baseline:  # (nearly) standing still: the normal is not observable
             return replace(fail, status="no-motion")
         # uncertainty: the spread of the same fit on bootstrap resamples of the inliers (seeded)
-        draws = [attitude_from_normal(R @ n) for R, _t, n in pair.for_prior(-up0)[1]]
+        draws = [attitude_from_normal(R @ n) for R, _t, n in boot]
         floor = np.deg2rad(self.cfg.min_sigma_deg)
         if len(draws) >= 3:
             sd = np.std(np.array(draws), axis=0, ddof=1)

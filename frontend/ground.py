@@ -113,24 +113,12 @@ class GroundFeatures:
         uv = np.array([k.pt for k in kp], dtype=np.float64)
         return GroundKeypoints(intr.rays(uv)[:, :2], des)
 
-    def fit(self, k0: GroundKeypoints, k1: GroundKeypoints, n_prior: np.ndarray, min_inliers: int
-            ) -> GroundFit | str:
-        """The ground homography from frame 0's features to frame 1's and its decomposition nearest
-        ``n_prior`` (the normal towards the ground in camera 0), or the reason there is none:
-        ``few-ground-matches`` (fewer than ``min_inliers`` features, matches or inliers) or
-        ``no-ground-plane`` (no decomposition within 25 deg of the prior with the scene in front)."""
-        out = self._homography(k0, k1, min_inliers)
-        if isinstance(out, str):
-            return out
-        Hp, a_in, b_in, matches, f = out
-        sol = select(decompose(Hp, f, a_in), n_prior)
-        if sol is None:
-            return "no-ground-plane"
-        R, t, n = sol
-        return GroundFit(R, t, n, a_in, b_in, matches, f)
-
-    def _homography(self, k0: GroundKeypoints, k1: GroundKeypoints, min_inliers: int
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float] | str:
+    def pair(self, k0: GroundKeypoints, k1: GroundKeypoints, min_inliers: int, n_boot: int,
+             rng: np.random.Generator) -> GroundPair | str:
+        """The ground homography from frame 0's features to frame 1's (ratio-test matches, MAGSAC) with
+        the decompositions of it and of ``n_boot`` bootstrap resamples of its inliers (drawn from
+        ``rng``), for every consumer of the two frames to pick from (:meth:`GroundPair.for_prior`); or
+        ``few-ground-matches`` (fewer than ``min_inliers`` features, matches or inliers)."""
         if len(k0) < min_inliers or len(k1) < min_inliers:
             return "few-ground-matches"
         knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(k0.des, k1.des, k=2)
@@ -147,53 +135,45 @@ class GroundFeatures:
         if Hp is None or inl is None or int(inl.sum()) < min_inliers:
             return "few-ground-matches"
         inl = inl.ravel().astype(bool)
-        return Hp, a[inl], b[inl], len(good), f
-
-    def pair(self, k0: GroundKeypoints, k1: GroundKeypoints, n_prior: np.ndarray, min_inliers: int,
-             n_boot: int, rng: np.random.Generator) -> GroundPair | str:
-        """:meth:`fit`, with the decompositions of ``n_boot`` bootstrap resamples of its inliers (drawn
-        from ``rng``), kept for every consumer of the same two frames (:class:`GroundPair`)."""
-        out = self._homography(k0, k1, min_inliers)
-        if isinstance(out, str):
-            return out
-        Hp, a_in, b_in, matches, f = out
-        main = decompose(Hp, f, a_in)
-        sol = select(main, n_prior)
-        if sol is None:
-            return "no-ground-plane"
-        fit = GroundFit(sol[0], sol[1], sol[2], a_in, b_in, matches, f)
+        a_in, b_in = a[inl], b[inl]
         boot = []
         for _ in range(n_boot):
-            idx = rng.integers(0, fit.inliers, fit.inliers)
-            a, b = a_in[idx], b_in[idx]
-            Hb, _m = cv2.findHomography(a * f, b * f, 0)
+            idx = rng.integers(0, len(a_in), len(a_in))
+            Hb, _m = cv2.findHomography(a_in[idx] * f, b_in[idx] * f, 0)
             if Hb is not None:
-                boot.append(decompose(Hb, f, a))
-        return GroundPair(k0, k1, fit, main, boot)
+                boot.append(decompose(Hb, f, a_in[idx]))
+        return GroundPair(k0, k1, a_in, b_in, len(good), f, decompose(Hp, f, a_in), boot)
 
 
 @dataclass(frozen=True)
 class GroundPair:
     """The ground homography of two frames' features (``k0`` -> ``k1``), fitted and decomposed once:
-    ``fit`` with the decomposition nearest the prior of whoever fitted it, ``main`` every decomposition
-    of that homography with the scene in front, ``boot`` the same for each bootstrap resample of the
-    inliers. Another consumer of the same two frames (the ground calibrator fits, the ground odometry
-    reuses) picks with its own prior normal (:meth:`for_prior`); the result equals its own fit of the same
-    homographies."""
+    the inliers ``a``, ``b`` (normalised, first and second frame) of the ``matches`` ratio-test matches,
+    ``f`` the pixel scale of the MAGSAC threshold; ``main`` the homography's decompositions (R, t, n)
+    with the scene in front, ``boot`` the same for each bootstrap resample of the inliers. Each consumer
+    (the ground calibrator fits, the ground odometry reuses) picks with its own prior normal
+    (:meth:`for_prior`)."""
 
     k0: GroundKeypoints
     k1: GroundKeypoints
-    fit: GroundFit
+    a: np.ndarray
+    b: np.ndarray
+    matches: int
+    f: float
     main: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     boot: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
 
+    @property
+    def inliers(self) -> int:
+        return len(self.a)
+
     def for_prior(self, n_prior: np.ndarray, n_boot: int | None = None
                   ) -> tuple[GroundFit | None, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
-        """The fit's decomposition nearest ``n_prior`` (None: none within 25 deg) and that of the first
-        ``n_boot`` (all: None) bootstrap resamples that have one."""
+        """The decomposition nearest ``n_prior`` (the normal towards the ground in camera 0) as a fit (None:
+        none within 25 deg, ``no-ground-plane``), and those of the first ``n_boot`` (None: all) bootstrap
+        resamples that have one."""
         sol = select(self.main, n_prior)
-        fit = None if sol is None else GroundFit(sol[0], sol[1], sol[2], self.fit.a, self.fit.b, self.fit.matches,
-                                                 self.fit.f)
+        fit = None if sol is None else GroundFit(*sol, self.a, self.b, self.matches, self.f)
         draws = [s for c in self.boot[:n_boot] if (s := select(c, n_prior)) is not None]
         return fit, draws
 
@@ -224,13 +204,4 @@ def select(cands: list[tuple[np.ndarray, np.ndarray, np.ndarray]], n_prior: np.n
         if c > best_cos:
             best, best_cos = (R_, t_, n_), c
     return best
-
-
-def plane_from_homography(Hp: np.ndarray, f: float, xy0: np.ndarray, n_prior: np.ndarray,
-                          max_angle_deg: float = 25.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(R, t, n) of a ground homography ``Hp`` between two frames (pixel units of K = diag(f, f, 1)):
-    among cv2's decompositions the one whose normal (in the first camera, towards the ground) is
-    nearest ``n_prior`` and has the points ``xy0`` (N, 2, normalised) in front; None when none is
-    within ``max_angle_deg`` of the prior."""
-    return select(decompose(Hp, f, xy0), n_prior, max_angle_deg)
 
