@@ -150,10 +150,7 @@ class OnlineSmoother(CausalInputs):
                 keep.append(g)
         self._pending_gps = keep
         if self._bootstrapping:
-            keep_f: list[AbsoluteFix] = []
-            for f in self._pending_fixes:
-                (self._all_fixes if int(f.frame) in b.index_of else keep_f).append(f)
-            self._pending_fixes = keep_f
+            self._admit_pending()
             self._rebootstrap()
             est = self.estimate_index(b.n_frames - 1)
             if bootstrap_done(self._path_m, b.n_frames, float(np.sqrt(est.cov[2, 2]))):
@@ -232,22 +229,31 @@ class OnlineSmoother(CausalInputs):
         choose between them and the fixes accepted before, and iSAM2 restarts from its solution. For a
         caller that found several rejected fixes agreeing with each other, the sign that the estimate,
         not they, is off. Returns how many of them the batch kept."""
-        b = self.builder
-        if b is None:
+        if self.builder is None:
             return 0
-        new, last = [], None
-        for f in sorted((f for f in fixes if int(f.frame) in b.index_of), key=lambda f: f.t):
-            new.append(fx.correlated_fix(f, None if last is None else abs(f.t - last), self.cfg.fix_error_corr,
-                                         self.cfg.fix_error_corr_tau_s))
-            last = f.t
+        for f in sorted(fixes, key=lambda f: f.t):
+            self.add_fix(f)
+        new = self._admit_pending()
         if not new:
             return 0
-        self._all_fixes.extend(new)
         self._rebootstrap()
         kept = {id(f) for f in self._all_fixes}
         return sum(1 for f in new if id(f) in kept)
 
     # -- internals -----------------------------------------------------------------------------------
+
+    def _admit_pending(self) -> list[AbsoluteFix]:
+        """Move the buffered fixes whose frames are in the graph into the history ungated (the batch
+        solve that follows judges them); returns them."""
+        b = self.builder
+        assert b is not None
+        keep: list[AbsoluteFix] = []
+        moved: list[AbsoluteFix] = []
+        for f in self._pending_fixes:
+            (moved if int(f.frame) in b.index_of else keep).append(f)
+        self._pending_fixes = keep
+        self._all_fixes.extend(moved)
+        return moved
 
     def _first_position(self, t: float, frame: int) -> np.ndarray:
         assert self.builder is not None

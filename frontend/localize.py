@@ -58,20 +58,22 @@ class FrameLocalizer:
         self.camera = camera
         self._ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
             update={"far_m": cfg.ipm.localize_far_m})
-        self.ipm = make_ipm(self._ipm_cfg, camera.intrinsics, camera.height_m)
         self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
-        self.matcher = make_matcher(cfg.matcher)
-        self.registrar = Registrar(cfg.registration)
+        self._own_stages()
         self.debug_images = debug_images
+
+    def _own_stages(self) -> None:
+        """The stages with per-call state (remap tables, timings): one set per localizer."""
+        self.ipm = make_ipm(self._ipm_cfg, self.camera.intrinsics, self.camera.height_m)
+        self.matcher = make_matcher(self.cfg.matcher)
+        self.registrar = Registrar(self.cfg.registration)
 
     def clone(self) -> FrameLocalizer:
         """A localizer for another thread: the same aerial windower (the orthophoto's frame-independent
         features, made once and shared; :meth:`AerialBase.cached`) with its own IPM, matcher and
-        registrar (their per-call state: remap tables, timings). Its fixes equal this one's."""
+        registrar. Its fixes equal this one's."""
         c = copy.copy(self)
-        c.ipm = make_ipm(self._ipm_cfg, self.camera.intrinsics, self.camera.height_m)
-        c.matcher = make_matcher(self.cfg.matcher)
-        c.registrar = Registrar(self.cfg.registration)
+        c._own_stages()
         return c
 
     def _angles(self, attitude: Any) -> tuple[float, float, str]:
@@ -99,10 +101,10 @@ class FrameLocalizer:
         prior_cov = np.asarray(prior_cov, dtype=np.float64).reshape(2, 2)
 
         def done(status: str, reg: Registration | None = None, fix: AbsoluteFix | None = None,
-                 dbg: dict[str, np.ndarray] | None = None) -> LocalizeResult:
+                 dbg: dict[str, np.ndarray] | None = None, candidate: AbsoluteFix | None = None) -> LocalizeResult:
             tm["total"] = (time.perf_counter() - t0) * 1e3
             q = fix.quality if fix is not None else _quality(reg)
-            return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg)
+            return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg, candidate)
 
         # gate: attitude and the prior on the orthophoto
         # the roll gate is the calibration's (its Attitude.status); a fixed mount is gated here on its roll
@@ -159,10 +161,8 @@ class FrameLocalizer:
         cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
                                           float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
         fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
-        if not reg.ok:
-            out = done(reg.status, reg, dbg=dbg)
-            out.candidate = fix
-            return out
+        if not reg.ok:  # far from the prior: kept aside, not emitted
+            return done(reg.status, reg, dbg=dbg, candidate=fix)
         return done("ok", reg, fix, dbg)
 
     def pitch_cov(self, bev: Bev, yaw_rad: float, sigma_pitch_rad: float) -> np.ndarray:

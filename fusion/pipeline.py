@@ -170,7 +170,7 @@ class _FrontEnd:
                                       lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None,
                                       calibration=cfg.calibration)
         # the ground-flow calibrator's features of each frame and their fit, which the ground odometry reuses
-        self._flow = getattr(self.calibrator, "flow", self.calibrator)
+        self._flow: Any = getattr(self.calibrator, "flow", self.calibrator)
         if not hasattr(self._flow, "last_keypoints"):
             self._flow = None
         from frontend.localize import FrameLocalizer
@@ -371,7 +371,7 @@ def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: l
         loc = getattr(local, "localizer", None)
         if loc is None:  # the first row this thread computes
             loc = local.localizer = fe.localizer if threads == 1 else fe.localizer.clone()
-        return _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir, localizer=loc), True
+        return _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir, localizer=loc)[0], True
 
     with progress_bar("visual fixes", n, enabled=None if progress else False) as advance:
         for i, (st, new) in enumerate(_prefetched(one, n, ahead=2 * threads, workers=threads)):
@@ -383,32 +383,30 @@ def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: l
 
 
 def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimate | None,
-                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None,
-                  candidates: list[AbsoluteFix] | None = None) -> FrameStatus:
+                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None
+                  ) -> tuple[FrameStatus, AbsoluteFix | None]:
     """The visual fix of row ``i`` around ``prior`` (position, covariance and heading from the
-    fused or predicted estimate), or the reason there is none. ``image``: already decoded, if so;
-    ``localizer``: the FrameLocalizer to use (default ``fe.localizer``); ``candidates``: gets the
-    fix a far-from-prior registration would give."""
+    fused or predicted estimate), or the reason there is none; and the fix a far-from-prior
+    registration would have given (else None). ``image``: already decoded, if so; ``localizer``: the
+    FrameLocalizer to use (default ``fe.localizer``)."""
     f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
     if att.status != "ok":
-        return FrameStatus(f, t, str(att.status))
+        return FrameStatus(f, t, str(att.status)), None
     if prior is None:
-        return FrameStatus(f, t, "no-prior")
+        return FrameStatus(f, t, "no-prior"), None
     img, st = image, "ok"
     if img is None:
         img, _, st = _read_frame(seq, i)
     if img is None:
-        return FrameStatus(f, t, st)
+        return FrameStatus(f, t, st), None
     cov = np.asarray(prior.cov)
     res = (localizer or fe.localizer).localize(f, t, img, prior.xy, cov[:2, :2], float(prior.yaw),
-                                float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
+                                               float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
     if debug_dir is not None and res.debug:
         _write_debug(debug_dir, f, res.debug)
-    if candidates is not None and res.candidate is not None:
-        candidates.append(res.candidate)
     if res.status == "ok" and res.fix is not None:
-        return FrameStatus(f, t, "ok", res.fix)
-    return FrameStatus(f, t, str(res.status))
+        return FrameStatus(f, t, "ok", res.fix), None
+    return FrameStatus(f, t, str(res.status)), res.candidate
 
 
 def _write_debug(debug_dir: Path, frame: int, images: dict[str, np.ndarray]) -> None:
@@ -565,7 +563,7 @@ def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: 
         cov = np.array(e.cov, dtype=np.float64)
         cov[:2, :2] += widen * np.eye(2)
         prior = Estimate(e.frame, e.t, e.x, e.y, e.yaw, cov)
-        new = _localize_one(seq, fe, k, attitudes[k], prior, None)
+        new = _localize_one(seq, fe, k, attitudes[k], prior, None)[0]
         if new.fix is not None and not _inconsistent(new.fix, e):
             statuses[k] = new
         else:
@@ -618,15 +616,14 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
             prior = predict_prior(prev_est, delta, gps, gi, t, dt)
-            cand: list[AbsoluteFix] = []
-            fs = _localize_one(seq, fe, i, att, prior, None, image=img, candidates=cand)
+            fs, cand = _localize_one(seq, fe, i, att, prior, None, image=img)
             if fs.fix is not None:
                 est.add_fix(fs.fix)
                 rejected.clear()
             e = est.add_frame(f, t, delta)
-            if cand and prior is not None and hasattr(est, "relocalize"):
+            if cand is not None and prior is not None and hasattr(est, "relocalize"):
                 rejected = [(k, c, d) for k, c, d in rejected if i - k <= cfg.online.relocalize_window] + \
-                    [(i, cand[0], cand[0].xy - prior.xy)]
+                    [(i, cand, cand.xy - prior.xy)]
                 if 0 < cfg.online.relocalize_after <= len(rejected) and _agree(rejected):
                     # the gate rejected several fixes in a row that agree with each other: the estimate,
                     # not they, is the likelier to be off (an aliased lock-in); the history is solved again

@@ -341,8 +341,8 @@ class OnlineConfig(Section):
     A causal estimate that took a wrong pair of fixes then refuses the right ones that follow (the
     registration's far-from-prior gate): with iSAM2, ``relocalize_after`` such refusals within
     ``relocalize_window`` frames whose offsets agree enter, and the history is solved again with the
-    batch smoother's robust kernels (``make demo``: online median 1.81 -> 0.64 m; set-like seed 14 0.45 ->
-    0.28 m, seeds 11-13 and 15 within 0.02 m). The EKF keeps no history to solve again and does not do this.
+    batch smoother's robust kernels (``make demo``: online median 1.81 -> 0.48 m; set-like seed 14 0.45 ->
+    0.31 m, seeds 11-13 and 15 within 0.02 m). The EKF keeps no history to solve again and does not do this.
     """
 
     estimator: Literal["isam2", "ekf"] = "isam2"
