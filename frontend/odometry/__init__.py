@@ -102,15 +102,23 @@ class FallbackOdometry:
     def push(self, frame: OdometryFrame) -> OdometryResult | None:
         prev, self._prev = self._prev, frame
         a = self.primary.push(frame)
-        if a is None or (a.ok and not self._weak(a)) or prev is None:
+        if a is None or prev is None:
             return a
         best = a
-        for s in self.secondaries:
-            b = s.register_pair(prev, frame)
-            if b.ok and not self._weak(b):
-                return b
-            if b.ok and not best.ok:
-                best = b
+        if not (a.ok and not self._weak(a)):
+            for s in self.secondaries:
+                b = s.register_pair(prev, frame)
+                if b.ok and not self._weak(b):
+                    best = b
+                    break
+                if b.ok and not best.ok:
+                    best = b
+        if best.ok and best.delta is not None and not self._weak(best):
+            # every source predicts its next pair from the chain's last good step, not from its own
+            # last (which may be many pairs old) or from zero motion
+            for s in self.secondaries:
+                if hasattr(s, "note_motion"):
+                    s.note_motion(best.delta, frame.t - prev.t)
         return best
 
 

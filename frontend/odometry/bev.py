@@ -40,6 +40,7 @@ from frontend.odometry.common import (
 from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount
 from fusion.core.config import IpmConfig, OdometryConfig
+from fusion.core.types import OdometryDelta
 
 # frame, t, xy_ground_m (N, 2), descriptors, BEV image (HxW uint8), its eroded valid mask (HxW uint8)
 _Feat = tuple[int, float, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]
@@ -180,6 +181,15 @@ class BevOdometry(PairwiseSource):
             assert res.delta is not None
             self._last = (res.delta.dx, res.delta.dy, res.delta.dyaw, fj[1] - fi[1])
         return res
+
+    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+        """A good delta of the last pair from another source (a fallback chain's primary): the
+        prediction that seeds and bounds the dense fallback. Without it, a fallback after a run of
+        another source's pairs started ECC from its own stale last step, or from zero motion, and on
+        painted dashes it converged on the alias nearest that (sim set-like seed 13, a dropped frame:
+        -3.0 m for a +6 m step, sigma 0.2 m, which dragged 30 frames 7 m off)."""
+        if np.isfinite(delta.dx) and np.isfinite(delta.dy) and np.isfinite(delta.dyaw) and dt > 0:
+            self._last = (float(delta.dx), float(delta.dy), float(delta.dyaw), float(dt))
 
     def _corridor(self, shape: tuple[int, ...]) -> np.ndarray:
         """uint8 mask (255 inside) of BEV pixels within ``bev_max_lateral_m`` of the camera's path."""

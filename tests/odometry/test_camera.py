@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
-from odo_synth import arc_trajectory, default_camera, make_ground, relative, render
+from odo_synth import Ground, arc_trajectory, default_camera, make_ground, relative, render
 
 from frontend.odometry import ODOMETRY, FallbackOdometry, NoOdometry, make_odometry
 from frontend.odometry.bev import BevOdometry
@@ -234,3 +235,65 @@ def test_a_fallback_source_detects_each_frame_once(ground):
     alone = _run(MonoVo(OdometryConfig(), cam), ground, poses, pitch, roll)
     assert calls == [0, 1, 2, 3]
     assert [r.delta.dx for r in res] == [r.delta.dx for r in alone]
+
+
+def _dashed_road(period_m: float = 4.5, res_m: float = 0.04) -> Ground:
+    """A road along +x: smooth grey with dashed lane lines every ``period_m`` (1 m dashes), the only
+    texture that a dense alignment can hold on to, so that it aliases by whole periods."""
+    size = 100.0
+    n = int(round(size / res_m))
+    rng = np.random.default_rng(3)
+    img = np.clip(120 + 6 * cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 30) * 30,
+                  0, 255).astype(np.uint8)
+    g = Ground(img, -size / 2, size / 2, res_m)
+    for x in np.arange(-size / 2, size / 2, period_m):
+        for y in (-1.75, 1.75):
+            c0 = (int((x - g.x0) / res_m), int((g.y0 - y) / res_m))
+            c1 = (int((x + 1.0 - g.x0) / res_m), c0[1])
+            cv2.line(img, c0, c1, 235, max(int(0.15 / res_m), 1))
+    return Ground(cv2.GaussianBlur(img, (0, 0), 1.0), g.x0, g.y0, res_m)
+
+
+class _TrueStepsExceptGap:
+    """A primary that measures every pair exactly, except the pair across the dropped frame."""
+
+    name = "truth"
+
+    def __init__(self, poses: np.ndarray, gap_j: int) -> None:
+        self.poses, self.gap_j, self.prev = poses, gap_j, None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def push(self, frame: OdometryFrame) -> OdometryResult | None:
+        from frontend.odometry.common import make_delta
+
+        prev, self.prev = self.prev, frame
+        if prev is None:
+            return None
+        if frame.index == self.gap_j:
+            return fail(prev.frame, frame.frame, "few-ground-matches")
+        d = relative(self.poses[prev.index], self.poses[frame.index])
+        return OdometryResult(prev.frame, frame.frame, "ok", make_delta(OdometryConfig(), prev.frame, frame.frame,
+                                                                        *d, None, "truth"))
+
+
+def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_nearest_dash():
+    """Dashes every 4.5 m, 2 m steps, one frame dropped (a 4 m step). The BEV source, asked only for
+    the gap, predicts it from the chain's last good step; from its own (none: zero motion) ECC locked
+    onto the alias at -0.5 m, with a correlation as high as the true step's (0.986)."""
+    cam = default_camera()
+    road = _dashed_road(4.5)
+    poses = np.array([[-20.0 + 2.0 * k, 0.0, 0.0] for k in range(6)])
+    keep = [0, 1, 2, 4, 5]  # frame 3 dropped
+    chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4),
+                             BevOdometry(OdometryConfig(min_inliers=10_000), cam, IpmConfig()))
+    res = {}
+    for k in keep:
+        img = render(road, cam, *poses[k], np.deg2rad(8.0), 0.0)
+        r = chain.push(OdometryFrame(k, 0.5 * k, index=k, image=img, pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
+        if r is not None:
+            res[(r.frame_i, r.frame_j)] = r
+    gap = res[(2, 4)]
+    assert gap.ok and gap.delta.source == "bev-dense"
+    assert abs(gap.delta.dx - 4.0) < 0.1 and abs(gap.delta.dy) < 0.1
