@@ -3,7 +3,8 @@
 For each seed: simulate (cached under --cache), run `skyfix smooth` (offline) and `skyfix filter`
 (online) through the library, and measure against truth.csv: the fix rate, the fixes' error
 (median, p95, share > 3 m), the fused error offline and online over ALL frames, the share of frames
-within 1.5 sigma, the calibration's pitch/roll error, and front-end frames per second.
+within 1.5 sigma, and front-end frames per second. (The calibration's pitch/roll errors:
+benchmarks/bench_calibration.py.)
 
     python benchmarks/bench_accuracy.py [--quick] [--seeds 0 1 2] [--set section.key=value ...]
 """
@@ -52,7 +53,7 @@ def main() -> int:
     seeds = args.seeds if args.seeds is not None else [11, 12, 13]
     over = parse_overrides(args.overrides)
     rec = Recorder("accuracy")
-    pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("fix", "gps", "off", "on", "pitch", "roll")}
+    pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("fix", "gps", "off", "on")}
     n_frames = n_fix = 0
     within = []
     fe_time = 0.0

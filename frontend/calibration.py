@@ -28,7 +28,9 @@ Stages (one small class each, built from :class:`~fusion.core.config.Calibration
 - ``ground-flow``: the ground plane's normal from the homography of ground features between the previous
   frame and this one, matched on metric BEVs (needs motion and ground texture, no lines).
 - ``fused``: both on every frame, averaged where they agree (on the simulator's set-like frames it
-  has the smallest tails: pitch p95 0.39 deg against 0.62 for ``horizon``, at 3x its CPU time).
+  has the smallest tails: pitch p95 0.39 deg against 0.62 for ``horizon``, at 3x its CPU time). Its
+  horizon search follows the horizon's own track, not the fused estimate, so that the horizon fit and
+  the ground features of a frame (``track``) can run ahead of the previous frame's fusion.
 - ``auto``: ``fixed`` where the config or the sequence states the pitch, else ``fused``.
 
 Every stage applies the roll gate: a frame with |roll| > ``max_abs_roll_deg`` gets status
@@ -484,11 +486,18 @@ class GroundFlowCalibrator:
         """Forget the previous frame (e.g. after a gap in the sequence)."""
         self._prev_feats = None
 
-    def measure(self, image: np.ndarray, prior: tuple[float, float] | None = None) -> Attitude:
-        """The raw fit for this frame against the remembered previous one (no smoothing, no gate)."""
-        gray = self.ground.prepare(_check_image(image))
+    def detect(self, image: np.ndarray, prior: tuple[float, float] | None = None) -> GroundKeypoints:
+        """This frame's ground features, on the BEV for ``prior`` (pitch, roll) rad (default: the middle
+        of the pitch range, level). Depends on no other frame: :meth:`measure` in two steps."""
         p_prior, r_prior = prior if prior is not None else self._prior
-        kp = self.ground.detect(gray, p_prior, r_prior)
+        return self.ground.detect(self.ground.prepare(_check_image(image)), p_prior, r_prior)
+
+    def measure(self, image: np.ndarray, prior: tuple[float, float] | None = None,
+                keypoints: GroundKeypoints | None = None) -> Attitude:
+        """The raw fit for this frame against the remembered previous one (no smoothing, no gate);
+        ``keypoints``: :meth:`detect` of ``image`` for the same ``prior``, if already found."""
+        p_prior, r_prior = prior if prior is not None else self._prior
+        kp = keypoints if keypoints is not None else self.detect(image, prior)
         self.last_keypoints = kp
         self.last_pair = None
         prev, self._prev_feats = self._prev_feats, kp
@@ -561,13 +570,29 @@ def _fuse(a: Attitude, b: Attitude, method: str) -> Attitude:
     return Attitude(p, r, sp, sr, STATUS_OK, method)
 
 
+@dataclass
+class Tracked:
+    """The part of a :class:`FusedCalibrator` frame that depends only on the frames before it through
+    the horizon's own track (:meth:`FusedCalibrator.track`): the horizon fit, its inlier counts, and
+    the ground features on the BEV for its attitude (None when they are to be found later, for the
+    fused prior)."""
+
+    horizon: Attitude
+    horizon_inliers: list[int]
+    flow_prior: tuple[float, float] | None
+    keypoints: GroundKeypoints | None
+
+
 class FusedCalibrator:
     """``horizon`` and ``ground-flow`` on every frame, fused by inverse variance where they agree
-    (within 3 sigma + ``fuse_slack_deg``). The ground-flow BEV is drawn for this frame's horizon fit
-    where there is one (``flow_prior_from_horizon``), else for the previous estimate. Where they disagree, the one nearer the previous estimate
-    wins, or, on a first frame, the horizon fit if it saw enough verticals (``min_vertical_segments``),
-    else ground-flow. Then the causal smoothing and the roll gate, as the single stages do. Feed frames
-    in order (ground-flow remembers the previous one)."""
+    (within 3 sigma + ``fuse_slack_deg``). The horizon fit is searched around the horizon's own last
+    fit (its track: the stale-prior guard of :meth:`HorizonCalibrator.measure_tracked` widens it),
+    and the ground-flow BEV is drawn for this frame's horizon fit where there is one
+    (``flow_prior_from_horizon``), else for the horizon's last fit: neither needs the fused result of
+    the previous frame, so a caller may run them ahead of it (:meth:`track`). Where the two disagree,
+    the one nearer the previous estimate wins, or, on a first frame, the horizon fit if it saw enough
+    verticals (``min_vertical_segments``), else ground-flow. Then the causal smoothing and the roll
+    gate, as the single stages do. Feed frames in order (both parts remember the previous one)."""
 
     name = "fused"
 
@@ -576,21 +601,40 @@ class FusedCalibrator:
         self.horizon = HorizonCalibrator(cfg, camera)
         self.flow = GroundFlowCalibrator(cfg, camera)
         self.last_parts: tuple[Attitude, Attitude] | None = None
+        self._track: tuple[float, float] | None = None  # the horizon's last finite fit (pitch, roll)
 
     def prepare(self, image: np.ndarray) -> Segments:
         """The horizon's line segments of ``image`` (see :meth:`HorizonCalibrator.prepare`)."""
         return self.horizon.segments(image)
 
-    def measure(self, image: np.ndarray, prev: Attitude | None = None, prepared: object = None) -> Attitude:
+    def track(self, image: np.ndarray, prepared: object = None) -> Tracked:
+        """The horizon fit of ``image`` around the horizon's last fit, and the ground features on the
+        BEV for it. Call in frame order (the horizon's track); it does not need :meth:`estimate` of
+        the previous frame, so a pipeline runs it a frame ahead, in another thread, and passes the
+        result to :meth:`estimate` as ``tracked``."""
+        seg = prepared if isinstance(prepared, Segments) else self.horizon.segments(image)
+        h = self.horizon.measure_tracked(seg, self._track)
+        inliers = list(self.horizon.last_fit.get("inliers", [0, 0, 0]))  # type: ignore[call-overload]
+        if np.isfinite(h.pitch_rad) and np.isfinite(h.roll_rad):
+            self._track = (float(h.pitch_rad), float(h.roll_rad))
+        if not self.cfg.flow_prior_from_horizon:
+            return Tracked(h, inliers, None, None)  # the BEV for the fused prior, in estimate
+        flow_prior = self._track
+        return Tracked(h, inliers, flow_prior, self.flow.detect(image, flow_prior))
+
+    def measure(self, image: np.ndarray, prev: Attitude | None = None, prepared: object = None,
+                tracked: Tracked | None = None) -> Attitude:
         """This frame's fused measurement (no smoothing, no gate)."""
         have_prev = prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad)
-        prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
-        seg = prepared if isinstance(prepared, Segments) else self.horizon.segments(image)
-        h = self.horizon.measure_tracked(seg, prior)
-        flow_prior = prior
-        if np.isfinite(h.pitch_rad) and (prior is None or self.cfg.flow_prior_from_horizon):
-            flow_prior = (h.pitch_rad, h.roll_rad)
-        g = self.flow.measure(image, flow_prior)
+        tr = tracked if tracked is not None else self.track(image, prepared)
+        h = tr.horizon
+        if tr.keypoints is not None:
+            g = self.flow.measure(image, tr.flow_prior, tr.keypoints)
+        else:
+            flow_prior = (prev.pitch_rad, prev.roll_rad) if (have_prev and prev is not None) else None
+            if flow_prior is None and np.isfinite(h.pitch_rad):
+                flow_prior = (h.pitch_rad, h.roll_rad)
+            g = self.flow.measure(image, flow_prior)
         self.last_parts = (h, g)
         h_ok, g_ok = np.isfinite(h.pitch_rad), np.isfinite(g.pitch_rad)
         if not h_ok and not g_ok:
@@ -604,14 +648,16 @@ class FusedCalibrator:
                 return float(np.hypot(a.pitch_rad - prev.pitch_rad, a.roll_rad - prev.roll_rad))
             pick = h if dist(h) <= dist(g) else g
         else:
-            counts = self.horizon.last_fit.get("inliers", [0, 0, 0])
-            pick = h if counts[2] >= self.cfg.min_vertical_segments else g  # type: ignore[index]
+            counts = tr.horizon_inliers
+            pick = h if len(counts) > 2 and counts[2] >= self.cfg.min_vertical_segments else g
         return replace(pick, method=self.name)
 
-    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None, prepared: object = None) -> Attitude:
+    def estimate(self, image: np.ndarray, *, prev: Attitude | None = None, prepared: object = None,
+                 tracked: Tracked | None = None) -> Attitude:
         """Attitude of the camera that took ``image`` (HxW[x3] uint8, the camera's size); ``prev``: the
-        previous frame's result; ``prepared``: :meth:`prepare` of ``image``, if already computed."""
-        meas = self.measure(image, prev, prepared)
+        previous frame's result; ``prepared``: :meth:`prepare` of ``image``, ``tracked``: :meth:`track`
+        of it, if already computed."""
+        meas = self.measure(image, prev, prepared, tracked)
         att = meas
         if self.cfg.smooth and prev is not None and np.isfinite(prev.pitch_rad) and np.isfinite(prev.roll_rad):
             att = _kalman_step(prev, meas, np.deg2rad(self.cfg.pitch_process_deg),

@@ -188,19 +188,30 @@ class _FrontEnd:
         img, scan, st = _read_frame(self.seq, i)
         return img, scan, st, (self.calibrator.prepare(img) if img is not None else None)
 
+    def track(self, row: tuple[np.ndarray | None, np.ndarray | None, str, Any]) -> tuple[Any, ...]:
+        """:meth:`read`'s row with the calibrator's ``track`` of its image appended (None where the
+        calibrator has no such stage or there is no image): the part of the attitude that depends on
+        the previous frames only through the calibrator's own track. Rows must come in order; pass 1
+        runs this a row ahead of :meth:`motion`, in its own thread."""
+        img, _, _, prepared = row
+        tracked = self.calibrator.track(img, prepared) if (img is not None and hasattr(self.calibrator, "track")) else None
+        return (*row, tracked)
+
     def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
-               prepared: Any = None) -> tuple[Any, Any]:
+               prepared: Any = None, tracked: Any = None) -> tuple[Any, Any]:
         """Row ``i``'s attitude (NaN angles with ``status`` where there is no image) and the odometry
         from the previous frame pushed to the source (an OdometryResult, or None for the first).
         Rows come in order: each attitude is estimated with the last good one as its prior.
-        ``prepared``: the calibrator's ``prepare`` of ``image``, if computed ahead (:meth:`read`)."""
+        ``prepared``, ``tracked``: the calibrator's ``prepare`` and ``track`` of ``image``, if computed
+        ahead (:meth:`read`, :meth:`track`)."""
         from frontend.calibration import Attitude
         from frontend.odometry import OdometryFrame
 
         t0 = time.perf_counter()
         ground = pair = None
         if image is not None:
-            att = self.calibrator.estimate(image, prev=self._prev_att, prepared=prepared)
+            kw = {"tracked": tracked} if tracked is not None else {}
+            att = self.calibrator.estimate(image, prev=self._prev_att, prepared=prepared, **kw)
             if self._flow is not None:  # this frame's, taken so that they cannot serve another
                 ground, self._flow.last_keypoints = self._flow.last_keypoints, None
                 pair, self._flow.last_pair = self._flow.last_pair, None
@@ -281,21 +292,28 @@ def _read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | 
 _WARNED: dict[str, list[str]] = {}
 
 
-def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2, workers: int = 1) -> Iterator[Any]:
+def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2, workers: int = 1,
+                then: Callable[[Any], Any] | None = None) -> Iterator[Any]:
     """``fn(0)``, ..., ``fn(n - 1)`` in order, computed by ``workers`` background threads up to
-    ``ahead`` rows before each is asked for. For the offline passes only: pass 1 decodes and finds
-    line segments ahead (OpenCV releases the GIL) while the main thread works on the previous row;
-    pass 3 localizes independent rows side by side. An exception in ``fn`` is raised where its row is
-    asked for. (The online loop does not read ahead: a frame's latency there includes its own decode
-    and line detection.)"""
+    ``ahead`` rows before each is asked for; with ``then``, ``then(fn(i))`` instead, computed by one
+    more thread in row order (a stage that keeps state from row to row). For the offline passes only:
+    pass 1 decodes and finds line segments ahead (OpenCV releases the GIL), and tracks the horizon a
+    row ahead, while the main thread works on the previous row; pass 3 localizes independent rows
+    side by side. An exception in ``fn`` or ``then`` is raised where its row is asked for. (The
+    online loop does not read ahead: a frame's latency there includes its own decode and line
+    detection.)"""
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix") as ex:
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix") as ex, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="skyfix-seq") as seq_ex:
         pending: deque[Future[Any]] = deque()
         nxt = 0
         for i in range(n):
             while nxt < n and nxt <= i + ahead:
-                pending.append(ex.submit(fn, nxt))
+                fut = ex.submit(fn, nxt)
+                if then is not None:  # one worker, submitted in row order: then() sees the rows in order
+                    fut = seq_ex.submit(lambda f=fut: then(f.result()))
+                pending.append(fut)
                 nxt += 1
             yield pending.popleft().result()
 
@@ -317,7 +335,7 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
     all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
                      for k, f in enumerate(fids))
     with progress_bar("calibration + odometry", n, enabled=None if progress else False) as advance:
-        rows = iter(()) if all_cached else _prefetched(fe.read, n)
+        rows = iter(()) if all_cached else _prefetched(fe.read, n, then=fe.track)
         for i in range(n):
             f = int(fids[i])
             ca, co = cache.get("att", f), cache.get("odo", f)
@@ -330,8 +348,8 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
                 attitudes.append(att)
                 advance(1)
                 continue
-            img, scan, st, prepared = next(rows)
-            att, res = fe.motion(i, img, scan, st, prepared)
+            img, scan, st, prepared, tracked = next(rows)
+            att, res = fe.motion(i, img, scan, st, prepared, tracked)
             attitudes.append(att)
             cache.put("att", f, _attitude_to_json(att))
             if res is not None:

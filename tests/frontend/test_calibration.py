@@ -257,3 +257,23 @@ def test_prepared_ahead_gives_the_same_estimate(method: str) -> None:
         assert (pa.pitch_rad, pa.roll_rad, pa.sigma_pitch_rad, pa.status) == \
             (pb.pitch_rad, pb.roll_rad, pb.sigma_pitch_rad, pb.status) or not np.isfinite(pa.pitch_rad)
     assert np.isfinite(pb.pitch_rad)
+
+
+@pytest.mark.parametrize("flow_prior_from_horizon", [True, False])
+def test_tracked_ahead_gives_the_same_estimate(flow_prior_from_horizon: bool) -> None:
+    """The fused calibrator's ``track`` (horizon fit and ground features, which pass 1 runs a frame
+    ahead in a thread) needs no estimate of an earlier frame: tracking every frame first and
+    estimating afterwards gives exactly the estimates of a calibrator that does both per frame."""
+    r = StreetRenderer(Street(seed=6))
+    cfg = CalibrationConfig(method="fused", flow_prior_from_horizon=flow_prior_from_horizon)
+    a, b = make_calibrator(cfg, CAM), make_calibrator(cfg, CAM)
+    imgs = [r.render(INTR, HEIGHT_M, D(p), D(ro), x_m=2.8 * k, y_m=-1.0, supersample=1)
+            for k, (p, ro) in enumerate([(10.0, 1.0), (10.4, -1.5), (9.8, 2.0), (10.2, 0.5)])]
+    tracked = [b.track(img, b.prepare(img)) for img in imgs]  # all ahead of any estimate
+    pa = pb = None
+    for img, tr in zip(imgs, tracked, strict=True):
+        pa = a.estimate(img, prev=pa)
+        pb = b.estimate(img, prev=pb, tracked=tr)
+        assert (pa.pitch_rad, pa.roll_rad, pa.sigma_pitch_rad, pa.sigma_roll_rad, pa.status) == \
+            (pb.pitch_rad, pb.roll_rad, pb.sigma_pitch_rad, pb.sigma_roll_rad, pb.status)
+    assert np.isfinite(pb.pitch_rad) and pa.status == "ok"

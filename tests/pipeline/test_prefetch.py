@@ -40,3 +40,37 @@ def test_an_error_is_raised_at_its_row() -> None:
 
 def test_no_rows() -> None:
     assert list(_prefetched(lambda i: i, 0)) == []
+
+
+def test_then_sees_the_rows_in_order_on_one_thread_of_its_own() -> None:
+    """``then`` keeps state from row to row (the horizon's track): it must see every row once, in
+    order, on one thread, whatever order the readers finish in."""
+    import time
+
+    seen: list[int] = []
+    threads: set[str] = set()
+
+    def fn(i: int) -> int:
+        time.sleep(0.002 * ((7 * i) % 3))  # rows finish out of order
+        return i
+
+    def then(i: int) -> tuple[int, int]:
+        threads.add(threading.current_thread().name)
+        seen.append(i)
+        return i, len(seen)
+
+    got = list(_prefetched(fn, 12, ahead=4, workers=3, then=then))
+    assert got == [(i, i + 1) for i in range(12)] and seen == list(range(12))
+    assert len(threads) == 1 and threading.current_thread().name not in threads
+
+
+def test_an_error_in_then_is_raised_at_its_row() -> None:
+    def then(i: int) -> int:
+        if i == 2:
+            raise ValueError("then failed on row 2")
+        return -i
+
+    it = _prefetched(lambda i: i, 5, then=then)
+    assert [next(it) for _ in range(2)] == [0, -1]
+    with pytest.raises(ValueError, match="row 2"):
+        next(it)
