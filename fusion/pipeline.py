@@ -17,6 +17,8 @@ import math
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
+from collections.abc import Sequence as Sequence_
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,8 +196,18 @@ class _FrontEnd:
         the previous frames only through the calibrator's own track. Rows must come in order; pass 1
         runs this a row ahead of :meth:`motion`, in its own thread."""
         img, _, _, prepared = row
-        tracked = self.calibrator.track(img, prepared) if (img is not None and hasattr(self.calibrator, "track")) else None
+        tracked = None
+        if img is not None and hasattr(self.calibrator, "track"):
+            tracked = self.calibrator.track(img, prepared, detect=False)
         return (*row, tracked)
+
+    def detect(self, row: tuple[Any, ...]) -> tuple[Any, ...]:
+        """:meth:`track`'s row with the calibrator's ground features added (``detect_ground``): they
+        depend on that row alone, so pass 1 runs this in a thread of its own, after :meth:`track`."""
+        img, tracked = row[0], row[-1]
+        if img is None or tracked is None or not hasattr(self.calibrator, "detect_ground"):
+            return row
+        return (*row[:-1], self.calibrator.detect_ground(img, tracked))
 
     def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
                prepared: Any = None, tracked: Any = None) -> tuple[Any, Any]:
@@ -293,26 +305,29 @@ _WARNED: dict[str, list[str]] = {}
 
 
 def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2, workers: int = 1,
-                then: Callable[[Any], Any] | None = None) -> Iterator[Any]:
+                then: Sequence_[Callable[[Any], Any]] = ()) -> Iterator[Any]:
     """``fn(0)``, ..., ``fn(n - 1)`` in order, computed by ``workers`` background threads up to
-    ``ahead`` rows before each is asked for; with ``then``, ``then(fn(i))`` instead, computed by one
-    more thread in row order (a stage that keeps state from row to row). For the offline passes only:
-    pass 1 decodes and finds line segments ahead (OpenCV releases the GIL), and tracks the horizon a
-    row ahead, while the main thread works on the previous row; pass 3 localizes independent rows
-    side by side. An exception in ``fn`` or ``then`` is raised where its row is asked for. (The
-    online loop does not read ahead: a frame's latency there includes its own decode and line
-    detection.)"""
+    ``ahead`` rows before each is asked for; with ``then`` (stages g1, g2, ...), ``g2(g1(fn(i)))``
+    instead, each stage in a thread of its own that takes the rows in order (a stage may keep state
+    from row to row). For the offline passes only: pass 1 decodes and finds line segments, tracks the
+    horizon and finds the ground features, each a row ahead of the next, while the main thread fuses
+    the previous row; pass 3 localizes independent rows side by side. An exception in any stage is
+    raised where its row is asked for. (The online loop does not read ahead: a frame's latency there
+    includes its own decode and line detection.)"""
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix") as ex, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="skyfix-seq") as seq_ex:
+    with ExitStack() as stack:
+        ex = stack.enter_context(ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix"))
+        # one worker per stage, rows submitted in order: each stage sees the rows in order
+        stage_ex = [stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"skyfix-stage{k}"))
+                    for k in range(len(then))]
         pending: deque[Future[Any]] = deque()
         nxt = 0
         for i in range(n):
             while nxt < n and nxt <= i + ahead:
                 fut = ex.submit(fn, nxt)
-                if then is not None:  # one worker, submitted in row order: then() sees the rows in order
-                    fut = seq_ex.submit(lambda f=fut: then(f.result()))
+                for g, sx in zip(then, stage_ex, strict=True):
+                    fut = sx.submit(lambda f=fut, g=g: g(f.result()))
                 pending.append(fut)
                 nxt += 1
             yield pending.popleft().result()
@@ -335,7 +350,7 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
     all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
                      for k, f in enumerate(fids))
     with progress_bar("calibration + odometry", n, enabled=None if progress else False) as advance:
-        rows = iter(()) if all_cached else _prefetched(fe.read, n, then=fe.track)
+        rows = iter(()) if all_cached else _prefetched(fe.read, n, ahead=3, then=(fe.track, fe.detect))
         for i in range(n):
             f = int(fids[i])
             ca, co = cache.get("att", f), cache.get("odo", f)

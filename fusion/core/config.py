@@ -80,7 +80,11 @@ class CalibrationConfig(Section):
     max_pitch_deg: float = Field(40.0, ge=-60, le=80)
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)
     max_width_px: int = Field(960, ge=64)
-    lines_max_width_px: int = Field(960, ge=64)
+    # line segments at 640 px: LSD 40 -> 21 ms CPU per frame; with flow_bev_far_m 13 (instead of 16:
+    # the far rows are stretched, 0.1-0.27 m per image pixel, and few features come from there) the
+    # calibrator's CPU per frame on sim set-like 11-13 was 174-187 -> 139 ms, pitch p95 0.30 -> 0.32 deg,
+    # roll p95 0.27 -> 0.24, offline p95 0.61 -> 0.57 m (hold-out 14+15: 1.04 -> 1.14 m)
+    lines_max_width_px: int = Field(640, ge=64)
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
@@ -99,7 +103,7 @@ class CalibrationConfig(Section):
     flow_bev: bool = True
     flow_bev_gsd_m: float = Field(0.04, gt=0)
     flow_bev_near_m: float = Field(2.5, ge=0)
-    flow_bev_far_m: float = Field(16.0, gt=0)
+    flow_bev_far_m: float = Field(13.0, gt=0)
     flow_bev_half_width_m: float = Field(7.0, gt=0)
     flow_prior_from_horizon: bool = True
     fuse_slack_deg: float = Field(0.3, ge=0)

@@ -59,7 +59,7 @@ def test_then_sees_the_rows_in_order_on_one_thread_of_its_own() -> None:
         seen.append(i)
         return i, len(seen)
 
-    got = list(_prefetched(fn, 12, ahead=4, workers=3, then=then))
+    got = list(_prefetched(fn, 12, ahead=4, workers=3, then=(then,)))
     assert got == [(i, i + 1) for i in range(12)] and seen == list(range(12))
     assert len(threads) == 1 and threading.current_thread().name not in threads
 
@@ -70,7 +70,7 @@ def test_an_error_in_then_is_raised_at_its_row() -> None:
             raise ValueError("then failed on row 2")
         return -i
 
-    it = _prefetched(lambda i: i, 5, then=then)
+    it = _prefetched(lambda i: i, 5, then=(then,))
     assert [next(it) for _ in range(2)] == [0, -1]
     with pytest.raises(ValueError, match="row 2"):
         next(it)
