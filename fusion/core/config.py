@@ -95,7 +95,9 @@ class CalibrationConfig(Section):
     smooth: bool = True
     pitch_process_deg: float = Field(0.5, gt=0)
     roll_process_deg: float = Field(2.0, gt=0)
-    flow_features: int = Field(1500, ge=50)
+    # 1000 strongest: sim set-like 11-13 calibrator CPU 142 -> 127 ms/frame (the ratio matching is
+    # quadratic in it), pitch p95 0.32 -> 0.31 deg, roll 0.24 -> 0.24
+    flow_features: int = Field(1000, ge=50)
     flow_ransac_px: float = Field(3.0, gt=0)
     flow_min_inliers: int = Field(20, ge=8)
     flow_bootstrap: int = Field(16, ge=0)
@@ -252,6 +254,9 @@ class OdometryConfig(Section):
     vo_ransac_px: float = Field(1.0, gt=0)
     vo_max_ground_m: float = Field(30.0, gt=0)
     vo_min_ground: int = Field(4, ge=3)
+    # VO finds its features on the image reduced to at most this width (a fallback source, but SIFT on
+    # a 1080p frame took 4x the time of 960 px, ~0.4 s); keypoints are mapped back to the camera's pixels
+    vo_max_width_px: int = Field(960, ge=64)
     vo_cv_scale: bool = True
     # constant-speed step length: errors measured on set-like seeds 11-13 (26 pairs): median 6 % of
     # the step; with 0.3 the pairs' normalised errors had rms 0.33 along and 0.61 across the motion
