@@ -63,7 +63,16 @@ class MonoVo(PairwiseSource):
         if frame.image is None:
             return None
         pitch, roll = frame_angles(frame, self.camera)
-        uv, desc = self.feat.detect(to_gray(frame.image))
+        gray = to_gray(frame.image)
+        s = min(1.0, self.cfg.vo_max_width_px / gray.shape[1])
+        if s < 1.0:  # SIFT's cost grows with the pixels (4x for a 1080p frame against 960 wide)
+            small = cv2.resize(gray, (int(round(gray.shape[1] * s)), int(round(gray.shape[0] * s))),
+                               interpolation=cv2.INTER_AREA)
+            uv, desc = self.feat.detect(small)
+            # back to the camera's pixels (pixel centres), per axis: the rounded sizes differ a little
+            uv = (uv + 0.5) * np.array([gray.shape[1] / small.shape[1], gray.shape[0] / small.shape[0]]) - 0.5
+        else:
+            uv, desc = self.feat.detect(gray)
         ideal = (self.intr.rays(uv) @ self.K.T)[:, :2] if len(uv) else np.zeros((0, 2))
         return frame.frame, frame.t, uv, ideal, desc, pitch, roll
 

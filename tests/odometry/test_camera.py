@@ -297,3 +297,26 @@ def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_ne
     gap = res[(2, 4)]
     assert gap.ok and gap.delta.source == "bev-dense"
     assert abs(gap.delta.dx - 4.0) < 0.1 and abs(gap.delta.dy) < 0.1
+
+
+def test_vo_on_a_reduced_image_keeps_full_resolution_geometry(ground):
+    """A 1280x720 camera whose VO features are found at 640 px (``vo_max_width_px``): the keypoints
+    are mapped back to the camera's pixels, so the steps are as accurate as VO's own bounds say."""
+    from fusion.core.camera import CameraMount, Intrinsics
+
+    cam = CameraMount(Intrinsics.from_hfov(1280, 720, 90.0), 1.6)
+    rng = np.random.default_rng(5)
+    poses = arc_trajectory(6, 2.0, 1.5, wiggle=1.0, rng=rng) + [-15.0, 5.0, -0.4]
+    pitch, roll = np.full(len(poses), np.deg2rad(8.0)), np.zeros(len(poses))
+    vo = MonoVo(OdometryConfig(vo_max_width_px=640), cam)
+    res = []
+    for k, p in enumerate(poses):
+        img = render(ground, cam, *p, pitch[k], roll[k])
+        r = vo.push(OdometryFrame(k, 0.25 * k, index=k, image=img, pitch_rad=pitch[k], roll_rad=roll[k]))
+        if r is not None:
+            res.append(r)
+    assert all(r.ok and r.delta.source == "vo" for r in res) and len(res) == len(poses) - 1
+    for k, r in enumerate(res, start=1):
+        tx, ty, tyaw = relative(poses[k - 1], poses[k])
+        assert np.hypot(r.delta.dx - tx, r.delta.dy - ty) < 0.15
+        assert abs(np.rad2deg(r.delta.dyaw - tyaw)) < 0.5
