@@ -59,12 +59,17 @@ class MonoVo(PairwiseSource):
         self._prev: _Feat | None = None
         self._speed: float | None = None  # m/s of the last pair with a measured scale
 
+    def _reduction(self, width_px: int) -> float:
+        """The factor the features' image is reduced by (``vo_max_width_px``); the RANSAC threshold
+        ``vo_ransac_px`` is in that image's pixels, so it grows by 1 / scale in the camera's."""
+        return min(1.0, self.cfg.vo_max_width_px / width_px)
+
     def features(self, frame: OdometryFrame) -> _Feat | None:
         if frame.image is None:
             return None
         pitch, roll = frame_angles(frame, self.camera)
         gray = to_gray(frame.image)
-        s = min(1.0, self.cfg.vo_max_width_px / gray.shape[1])
+        s = self._reduction(gray.shape[1])
         if s < 1.0:  # SIFT's cost grows with the pixels (4x for a 1080p frame against 960 wide)
             small = cv2.resize(gray, (int(round(gray.shape[1] * s)), int(round(gray.shape[0] * s))),
                                interpolation=cv2.INTER_AREA)
@@ -79,7 +84,7 @@ class MonoVo(PairwiseSource):
     def _pose(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         cv2.setRNGSeed(0)
         E, mask = cv2.findEssentialMat(p1, p2, self.K, method=cv2.USAC_MAGSAC, prob=0.999,
-                                       threshold=self.cfg.vo_ransac_px)
+                                       threshold=self.cfg.vo_ransac_px / self._reduction(self.intr.width))
         if E is None or mask is None or E.shape[0] < 3 or E.shape[0] % 3 != 0:
             return None
         best = None
