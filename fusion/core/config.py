@@ -44,7 +44,7 @@ class CalibrationConfig(Section):
     then serve the ``ground`` odometry, whose yaw error on sim set-like seed 11 fell from 0.30 to
     0.17 deg rms with it, and pitch p95 on seeds 11-13 was 0.31 deg against 0.37; the fused
     calibrator searches the horizon around the horizon's own last fit, so that pass 1 runs both
-    a frame ahead of the fusion, in a thread), ``auto (fixed where the config or the sequence gives
+    a frame ahead of the fusion, in a thread), ``auto`` (fixed where the config or the sequence gives
     the pitch, else fused). Frames with |roll| > ``max_abs_roll_deg`` get status ``roll-gate``.
 
     Horizon search: pitch in [``min_pitch_deg``, ``max_pitch_deg``], |roll| <= ``max_search_roll_deg``;

@@ -74,3 +74,22 @@ def test_an_error_in_then_is_raised_at_its_row() -> None:
     assert [next(it) for _ in range(2)] == [0, -1]
     with pytest.raises(ValueError, match="row 2"):
         next(it)
+
+
+def test_stages_chain_in_order_each_on_its_own_thread() -> None:
+    """Pass 1's shape: two stateful stages after the reader, g2(g1(fn(i))), each seeing every row in
+    order on a thread of its own."""
+    seen: dict[str, list[int]] = {"g1": [], "g2": []}
+    names: dict[str, set[str]] = {"g1": set(), "g2": set()}
+
+    def stage(key: str, add: int):  # noqa: ANN202
+        def g(v: int) -> int:
+            names[key].add(threading.current_thread().name)
+            seen[key].append(v)
+            return v + add
+        return g
+
+    got = list(_prefetched(lambda i: 10 * i, 8, ahead=3, then=(stage("g1", 1), stage("g2", 100))))
+    assert got == [10 * i + 101 for i in range(8)]
+    assert seen["g1"] == [10 * i for i in range(8)] and seen["g2"] == [10 * i + 1 for i in range(8)]
+    assert len(names["g1"]) == len(names["g2"]) == 1 and names["g1"] != names["g2"]
