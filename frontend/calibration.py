@@ -607,23 +607,23 @@ class FusedCalibrator:
         """The horizon's line segments of ``image`` (see :meth:`HorizonCalibrator.prepare`)."""
         return self.horizon.segments(image)
 
-    def track(self, image: np.ndarray, prepared: object = None, *, detect: bool = True) -> Tracked:
-        """The horizon fit of ``image`` around the horizon's last fit, and (``detect``) the ground
-        features on the BEV for it (:meth:`detect_ground`). Call in frame order (the horizon's track);
-        it does not need :meth:`estimate` of the previous frame, so a pipeline runs it ahead, in
-        another thread, and passes the result to :meth:`estimate` as ``tracked``."""
+    def track(self, image: np.ndarray, prepared: object = None) -> Tracked:
+        """The horizon fit of ``image`` around the horizon's last fit. Call in frame order (the
+        horizon's track); it does not need :meth:`estimate` of the previous frame, so a pipeline runs
+        it ahead, in another thread (then :meth:`detect_ground` in another), and passes the result to
+        :meth:`estimate` as ``tracked``."""
         seg = prepared if isinstance(prepared, Segments) else self.horizon.segments(image)
         h = self.horizon.measure_tracked(seg, self._track)
         inliers = list(self.horizon.last_fit.get("inliers", [0, 0, 0]))  # type: ignore[call-overload]
         if np.isfinite(h.pitch_rad) and np.isfinite(h.roll_rad):
             self._track = (float(h.pitch_rad), float(h.roll_rad))
-        out = Tracked(h, inliers, self._track if self.cfg.flow_prior_from_horizon else None, None)
-        return self.detect_ground(image, out) if detect else out
+        return Tracked(h, inliers, self._track if self.cfg.flow_prior_from_horizon else None, None)
 
     def detect_ground(self, image: np.ndarray, tracked: Tracked) -> Tracked:
-        """``tracked`` with the ground features of ``image`` on the BEV for its horizon track. Needs no
-        other frame (a pipeline may run it in any thread); without ``flow_prior_from_horizon`` the
-        BEV is drawn for the fused prior, in :meth:`estimate`, and this returns ``tracked`` as is."""
+        """``tracked`` with the ground features of ``image`` on the BEV for its horizon track (as is
+        when it has them). Needs no other frame (a pipeline may run it in any thread); without
+        ``flow_prior_from_horizon`` the BEV is drawn for the fused prior, in :meth:`estimate`, and
+        this returns ``tracked`` as is."""
         if not self.cfg.flow_prior_from_horizon or tracked.keypoints is not None:
             return tracked
         return replace(tracked, keypoints=self.flow.detect(image, tracked.flow_prior))

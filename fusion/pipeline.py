@@ -198,7 +198,7 @@ class _FrontEnd:
         img, _, _, prepared = row
         tracked = None
         if img is not None and hasattr(self.calibrator, "track"):
-            tracked = self.calibrator.track(img, prepared, detect=False)
+            tracked = self.calibrator.track(img, prepared)
         return (*row, tracked)
 
     def detect(self, row: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -557,17 +557,21 @@ def make_online_estimator(cfg: Config) -> Any:
 _CHI2_2_999 = 13.82
 
 
+_CHI2_2_99 = 9.21
+_AGREE_DRIFT_M = 0.3  # odometry drift allowed between two rejected fixes of one relocalization window
+
+
 def _agree(rejected: list[tuple[int, AbsoluteFix, np.ndarray]]) -> bool:
     """Whether rejected fixes' offsets from their priors agree pairwise (chi-square 2 dof, 99 %, with
-    both fixes' covariances and 0.3 m of odometry drift between them): the same error of the estimate,
-    not scattered wrong matches."""
+    both fixes' covariances and ``_AGREE_DRIFT_M`` of odometry drift between them): the same error of
+    the estimate, not scattered wrong matches."""
     for a in range(len(rejected)):
         for b in range(a + 1, len(rejected)):
             _i, fa, da = rejected[a]
             _j, fb, db = rejected[b]
             r = da - db
-            S = np.asarray(fa.cov) + np.asarray(fb.cov) + 0.09 * np.eye(2)
-            if float(r @ np.linalg.solve(S, r)) > 9.21:
+            S = np.asarray(fa.cov) + np.asarray(fb.cov) + _AGREE_DRIFT_M**2 * np.eye(2)
+            if float(r @ np.linalg.solve(S, r)) > _CHI2_2_99:
                 return False
     return True
 

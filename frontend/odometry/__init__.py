@@ -117,7 +117,7 @@ class FallbackOdometry:
             # every source predicts its next pair from the chain's last good step, not from its own
             # last (which may be many pairs old) or from zero motion
             for s in self.secondaries:
-                if hasattr(s, "note_motion"):
+                if hasattr(s, "note_motion"):  # every PairwiseSource
                     s.note_motion(best.delta, frame.t - prev.t)
         return best
 

@@ -183,11 +183,10 @@ class BevOdometry(PairwiseSource):
         return res
 
     def note_motion(self, delta: OdometryDelta, dt: float) -> None:
-        """A good delta of the last pair from another source (a fallback chain's primary): the
-        prediction that seeds and bounds the dense fallback. Without it, a fallback after a run of
-        another source's pairs started ECC from its own stale last step, or from zero motion, and on
-        painted dashes it converged on the alias nearest that (sim set-like seed 13, a dropped frame:
-        -3.0 m for a +6 m step, sigma 0.2 m, which dragged 30 frames 7 m off)."""
+        """The chain's last good step seeds and bounds the dense fallback (:meth:`_predict`). Without
+        it, a fallback after a run of another source's pairs started ECC from its own stale last step,
+        or from zero motion, and on painted dashes it converged on the alias nearest that (sim set-like
+        seed 13, a dropped frame: -3.0 m for a +6 m step, sigma 0.2 m, which dragged 30 frames 7 m off)."""
         if np.isfinite(delta.dx) and np.isfinite(delta.dy) and np.isfinite(delta.dyaw) and dt > 0:
             self._last = (float(delta.dx), float(delta.dy), float(delta.dyaw), float(dt))
 

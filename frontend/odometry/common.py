@@ -77,6 +77,12 @@ class PairwiseSource:
     def features(self, frame: OdometryFrame) -> Any:
         raise NotImplementedError
 
+    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+        """The good step of the last pair, from whichever source of a fallback chain measured it
+        (:class:`~frontend.odometry.FallbackOdometry`): a source that predicts its next pair (a
+        constant-velocity guess) takes it, instead of its own last step, which may be many pairs old.
+        Default: nothing to predict."""
+
     def register(self, fi: Any, fj: Any) -> OdometryResult:
         raise NotImplementedError
 

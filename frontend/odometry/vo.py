@@ -35,7 +35,7 @@ from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSour
 from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_from_pixel
 from fusion.core.config import OdometryConfig
-from fusion.core.types import wrap_angle
+from fusion.core.types import OdometryDelta, wrap_angle
 
 # frame, t, raw pixels (N, 2), ideal (undistorted) pixels (N, 2), descriptors, pitch, roll
 _Feat = tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None, float, float]
@@ -52,6 +52,9 @@ class MonoVo(PairwiseSource):
         self.camera = camera
         self.intr = camera.intrinsics
         self.K = self.intr.K
+        # the features' image is reduced to at most vo_max_width_px; the RANSAC threshold vo_ransac_px
+        # is in that image's pixels, so it grows by 1 / reduction in the camera's
+        self.reduction = min(1.0, cfg.vo_max_width_px / self.intr.width)
         self.feat = Features(cfg)
         self.reset()
 
@@ -59,17 +62,18 @@ class MonoVo(PairwiseSource):
         self._prev: _Feat | None = None
         self._speed: float | None = None  # m/s of the last pair with a measured scale
 
-    def _reduction(self, width_px: int) -> float:
-        """The factor the features' image is reduced by (``vo_max_width_px``); the RANSAC threshold
-        ``vo_ransac_px`` is in that image's pixels, so it grows by 1 / scale in the camera's."""
-        return min(1.0, self.cfg.vo_max_width_px / width_px)
+    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+        """The chain's last good step sets the speed of the constant-speed guess (``vo-cv``), which
+        otherwise came from VO's own last scaled pair, however old."""
+        if dt > 0 and np.isfinite(delta.dx) and np.isfinite(delta.dy):
+            self._speed = float(np.hypot(delta.dx, delta.dy)) / dt
 
     def features(self, frame: OdometryFrame) -> _Feat | None:
         if frame.image is None:
             return None
         pitch, roll = frame_angles(frame, self.camera)
         gray = to_gray(frame.image)
-        s = self._reduction(gray.shape[1])
+        s = self.reduction
         if s < 1.0:  # SIFT's cost grows with the pixels (4x for a 1080p frame against 960 wide)
             small = cv2.resize(gray, (int(round(gray.shape[1] * s)), int(round(gray.shape[0] * s))),
                                interpolation=cv2.INTER_AREA)
@@ -84,7 +88,7 @@ class MonoVo(PairwiseSource):
     def _pose(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         cv2.setRNGSeed(0)
         E, mask = cv2.findEssentialMat(p1, p2, self.K, method=cv2.USAC_MAGSAC, prob=0.999,
-                                       threshold=self.cfg.vo_ransac_px / self._reduction(self.intr.width))
+                                       threshold=self.cfg.vo_ransac_px / self.reduction)
         if E is None or mask is None or E.shape[0] < 3 or E.shape[0] % 3 != 0:
             return None
         best = None

@@ -320,3 +320,21 @@ def test_vo_on_a_reduced_image_keeps_full_resolution_geometry(ground):
         tx, ty, tyaw = relative(poses[k - 1], poses[k])
         assert np.hypot(r.delta.dx - tx, r.delta.dy - ty) < 0.15
         assert abs(np.rad2deg(r.delta.dyaw - tyaw)) < 0.5
+
+
+def test_vo_constant_speed_guess_takes_the_chain_speed(ground):
+    """VO that cannot scale a pair (no ground points: ``vo_min_ground`` out of reach) guesses the step
+    from the last speed; as a fallback it had never scaled a pair of its own and failed. The chain's
+    steps (2 m every 0.5 s) give it the speed: the guessed step is 2 m."""
+    cam = default_camera()
+    poses = np.array([[-20.0 + 2.0 * k, 3.0, 0.0] for k in range(5)])
+    chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4), MonoVo(OdometryConfig(vo_min_ground=10**6), cam))
+    res = {}
+    for k in range(5):
+        img = render(ground, cam, *poses[k], np.deg2rad(8.0), 0.0)
+        r = chain.push(OdometryFrame(k, 0.5 * k, index=k, image=img, pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
+        if r is not None:
+            res[(r.frame_i, r.frame_j)] = r
+    gap = res[(3, 4)]
+    assert gap.ok and gap.delta.source == "vo-cv"
+    assert abs(np.hypot(gap.delta.dx, gap.delta.dy) - 2.0) < 0.05 and abs(gap.delta.dy) < 0.1
