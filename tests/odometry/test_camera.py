@@ -278,6 +278,18 @@ class _TrueStepsExceptGap:
                                                                         *d, None, "truth"))
 
 
+def _run_chain(chain, world, cam, poses, rows):  # noqa: ANN001, ANN202
+    """Push the views of ``poses[rows]`` (every 0.5 s, 8 deg pitch, level) through ``chain``; the
+    results by (frame_i, frame_j)."""
+    res = {}
+    for k in rows:
+        img = render(world, cam, *poses[k], np.deg2rad(8.0), 0.0)
+        r = chain.push(OdometryFrame(k, 0.5 * k, index=k, image=img, pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
+        if r is not None:
+            res[(r.frame_i, r.frame_j)] = r
+    return res
+
+
 def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_nearest_dash():
     """Dashes every 4.5 m, 2 m steps, one frame dropped (a 4 m step). The BEV source, asked only for
     the gap, predicts it from the chain's last good step; from its own (none: zero motion) ECC locked
@@ -288,13 +300,7 @@ def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_ne
     keep = [0, 1, 2, 4, 5]  # frame 3 dropped
     chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4),
                              BevOdometry(OdometryConfig(min_inliers=10_000), cam, IpmConfig()))
-    res = {}
-    for k in keep:
-        img = render(road, cam, *poses[k], np.deg2rad(8.0), 0.0)
-        r = chain.push(OdometryFrame(k, 0.5 * k, index=k, image=img, pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
-        if r is not None:
-            res[(r.frame_i, r.frame_j)] = r
-    gap = res[(2, 4)]
+    gap = _run_chain(chain, road, cam, poses, keep)[(2, 4)]
     assert gap.ok and gap.delta.source == "bev-dense"
     assert abs(gap.delta.dx - 4.0) < 0.1 and abs(gap.delta.dy) < 0.1
 
@@ -329,12 +335,6 @@ def test_vo_constant_speed_guess_takes_the_chain_speed(ground):
     cam = default_camera()
     poses = np.array([[-20.0 + 2.0 * k, 3.0, 0.0] for k in range(5)])
     chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4), MonoVo(OdometryConfig(vo_min_ground=10**6), cam))
-    res = {}
-    for k in range(5):
-        img = render(ground, cam, *poses[k], np.deg2rad(8.0), 0.0)
-        r = chain.push(OdometryFrame(k, 0.5 * k, index=k, image=img, pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
-        if r is not None:
-            res[(r.frame_i, r.frame_j)] = r
-    gap = res[(3, 4)]
+    gap = _run_chain(chain, ground, cam, poses, range(5))[(3, 4)]
     assert gap.ok and gap.delta.source == "vo-cv"
     assert abs(np.hypot(gap.delta.dx, gap.delta.dy) - 2.0) < 0.05 and abs(gap.delta.dy) < 0.1
