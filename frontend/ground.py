@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from frontend.ipm import PinholeIpm
+from frontend.sift_features import detect_and_compute
 from fusion.core.camera import CameraMount
 from fusion.core.config import CalibrationConfig, IpmConfig
 
@@ -91,7 +92,7 @@ class GroundFeatures:
             mu, mv, valid = self.bev.maps(pitch_rad, roll_rad)
             bev = cv2.remap(gray, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             mask = cv2.erode(valid.astype(np.uint8) * 255, self._kernel)
-            kp, des = self.sift.detectAndCompute(bev, mask)
+            kp, des = detect_and_compute(self.sift, bev, mask, base_descriptors=self.cfg.flow_base_descriptors)
             if des is None or len(kp) == 0:
                 return GroundKeypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
             uv_b = np.array([k.pt for k in kp], dtype=np.float64)
@@ -107,7 +108,7 @@ class GroundFeatures:
         v_h = intr.cy - intr.fy * np.tan(pitch_rad - margin)
         v0 = int(np.clip(v_h + 0.05 * intr.height + abs(np.tan(roll_rad)) * intr.width / 2, 0, intr.height - 8))
         mask[v0:, :] = 255
-        kp, des = self.sift.detectAndCompute(gray, mask)
+        kp, des = detect_and_compute(self.sift, gray, mask, base_descriptors=self.cfg.flow_base_descriptors)
         if des is None or len(kp) == 0:
             return GroundKeypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
         uv = np.array([k.pt for k in kp], dtype=np.float64)

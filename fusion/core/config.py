@@ -98,6 +98,9 @@ class CalibrationConfig(Section):
     # 1000 strongest: sim set-like 11-13 calibrator CPU 142 -> 127 ms/frame (the ratio matching is
     # quadratic in it), pitch p95 0.32 -> 0.31 deg, roll 0.24 -> 0.24
     flow_features: int = Field(1000, ge=50)
+    # SIFT's doubled octave described on the image's own resolution (frontend/sift_features.py): sim
+    # set-like 11-13 calibrator CPU 150 -> 132 ms/frame, pitch p95 0.309 -> 0.316 deg
+    flow_base_descriptors: bool = True
     flow_ransac_px: float = Field(3.0, gt=0)
     flow_min_inliers: int = Field(20, ge=8)
     flow_bootstrap: int = Field(16, ge=0)
