@@ -97,20 +97,25 @@ class Intrinsics:
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         return np.stack([xd, yd], axis=1)
 
-    def undistort_normalized(self, xy_d: np.ndarray, iterations: int = 20) -> np.ndarray:
-        """Inverse of :meth:`distort_normalized` by fixed-point iteration (as OpenCV does)."""
+    def undistort_normalized(self, xy_d: np.ndarray, iterations: int = 20, tol: float = 1e-15) -> np.ndarray:
+        """Inverse of :meth:`distort_normalized` by fixed-point iteration (as OpenCV does), at most
+        ``iterations`` steps, stopping once no point moves by more than ``tol`` (normalised units) in
+        a step: typical lenses converge in 5-8 steps."""
         if not self.has_distortion:
             return np.asarray(xy_d, dtype=np.float64)
         k1, k2, p1, p2, k3 = self.distortion
-        xy = np.array(xy_d, dtype=np.float64)
+        xd, yd = (np.array(c, dtype=np.float64) for c in np.asarray(xy_d, dtype=np.float64).T)
+        x, y = xd.copy(), yd.copy()
         for _ in range(iterations):
-            x, y = xy[:, 0], xy[:, 1]
             r2 = x * x + y * y
-            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-            dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            xy = np.stack([(xy_d[:, 0] - dx) / radial, (xy_d[:, 1] - dy) / radial], axis=1)
-        return xy
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xn = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
+            yn = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
+            step = max(float(np.max(np.abs(xn - x), initial=0.0)), float(np.max(np.abs(yn - y), initial=0.0)))
+            x, y = xn, yn
+            if step <= tol:
+                break
+        return np.stack([x, y], axis=1)
 
     def project(self, p_cam: np.ndarray) -> np.ndarray:
         """(N, 3) camera-frame points -> (N, 2) pixels (u, v); NaN for points with z <= 0."""

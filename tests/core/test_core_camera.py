@@ -73,3 +73,18 @@ def test_intrinsics_scaled_keeps_rays() -> None:
     r1 = INTR.rays(np.array([[100.0, 50.0]]))
     r2 = s.rays(np.array([[(100.0 + 0.5) * 0.5 - 0.5, (50.0 + 0.5) * 0.5 - 0.5]]))
     np.testing.assert_allclose(r1, r2, atol=1e-12)
+
+
+@pytest.mark.parametrize("dist", [(-0.02, 0.004, 0.0, 0.0, 0.0), (-0.28, 0.07, 0.001, -0.0015, 0.0)])
+def test_undistort_inverts_distort_and_stops_early_only_when_converged(dist: tuple[float, ...]) -> None:
+    """Round trip to 1e-12 over the whole image (a mild lens and a strong wide-angle one); the early
+    stop gives the 20-step answer to 1e-15."""
+    from dataclasses import replace
+
+    intr = replace(INTR, distortion=dist)
+    rng = np.random.default_rng(3)
+    xy = (rng.uniform([0, 0], [intr.width, intr.height], (500, 2)) - [intr.cx, intr.cy]) / [intr.fx, intr.fy]
+    xy_u = intr.undistort_normalized(xy)
+    np.testing.assert_allclose(intr.distort_normalized(xy_u), xy, atol=1e-12)
+    np.testing.assert_allclose(xy_u, intr.undistort_normalized(xy, tol=-1.0), atol=1e-15)
+    assert intr.undistort_normalized(np.zeros((0, 2))).shape == (0, 2)
