@@ -159,7 +159,8 @@ class BevOdometry(PairwiseSource):
         """Features + RANSAC; then a dense ECC refinement from that fit (kept when it converges
         with a correlation of at least ``bev_refine_min_ecc`` within 0.3 m and 1 deg of the features' fit);
         where the features fail, ECC alone from the constant-velocity prediction (kept when within
-        0.5 m + 30 % of the prediction) if ``bev_dense_fallback``."""
+        0.5 m + 30 % of the prediction) if ``bev_dense_fallback`` and there is a last good step to
+        predict from (its own or the chain's, :meth:`note_motion`); else the features' reason."""
         res = self._register_features(fi, fj)
         if res.ok and self.cfg.bev_dense_refine:
             assert res.delta is not None
@@ -170,12 +171,14 @@ class BevOdometry(PairwiseSource):
                     and abs(dense.delta.dyaw - d.dyaw) < np.deg2rad(1.0)):
                 res = OdometryResult(res.frame_i, res.frame_j, "ok", replace(dense.delta, source=self.name),
                                      res.inliers, dense.residual)
-        elif not res.ok and self.cfg.bev_dense_fallback:
+        elif not res.ok and self.cfg.bev_dense_fallback and self._last is not None:
+            # (without a last step there is nothing to start ECC from or to check it against: from
+            # zero motion, on painted dashes, it converges on the period alias nearest zero with as
+            # high a correlation as the true step's, a 4 m step on 4.5-m dashes: -0.5 m, tested)
             pred = self._predict(fj[1] - fi[1])
             dense = self._register_dense(fi, fj, pred)
             if dense.ok and dense.delta is not None and (
-                    self._last is None
-                    or np.hypot(dense.delta.dx - pred[0], dense.delta.dy - pred[1]) < 0.5 + 0.3 * np.hypot(*pred[:2])):
+                    np.hypot(dense.delta.dx - pred[0], dense.delta.dy - pred[1]) < 0.5 + 0.3 * np.hypot(*pred[:2])):
                 res = dense
         if res.ok:
             assert res.delta is not None

@@ -305,6 +305,32 @@ def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_ne
     assert abs(gap.delta.dx - 4.0) < 0.1 and abs(gap.delta.dy) < 0.1
 
 
+def test_dense_fallback_with_no_step_to_predict_from_gives_no_step():
+    """The first pair (a 4 m step on dashes every 4.5 m), which the primary cannot register: with no
+    step of its own or of the chain, the BEV source has nothing to start ECC from; from zero motion
+    it returned the alias at -0.5 m as a good step. It now fails (the features' reason), and the
+    next pair, which it is asked for after the chain's first good step, is the true 4 m."""
+    cam = default_camera()
+    road = _dashed_road(4.5)
+    poses = np.array([[-20.0 + 4.0 * k, 0.0, 0.0] for k in range(4)])
+
+    class _FailsFirstAndThird(_TrueStepsExceptGap):
+        def push(self, frame: OdometryFrame) -> OdometryResult | None:
+            r = super().push(frame)
+            if r is not None and frame.index in (1, 3):
+                return fail(r.frame_i, r.frame_j, "few-ground-matches")
+            return r
+
+    chain = FallbackOdometry(_FailsFirstAndThird(poses, -1),
+                             BevOdometry(OdometryConfig(min_inliers=10_000), cam, IpmConfig()))
+    res = _run_chain(chain, road, cam, poses, range(4))
+    assert not res[(0, 1)].ok and res[(0, 1)].delta is None
+    assert res[(1, 2)].ok and res[(1, 2)].delta.source == "truth"
+    third = res[(2, 3)]
+    assert third.ok and third.delta.source == "bev-dense"
+    assert abs(third.delta.dx - 4.0) < 0.1 and abs(third.delta.dy) < 0.1
+
+
 def test_vo_on_a_reduced_image_keeps_full_resolution_geometry(ground):
     """A 1280x720 camera whose VO features are found at 640 px (``vo_max_width_px``): the keypoints
     are mapped back to the camera's pixels, so the steps are as accurate as VO's own bounds say."""
