@@ -170,7 +170,8 @@ def detect_segments(gray: np.ndarray, intr: Intrinsics, min_length_px: float) ->
     return Segments(0.5 * (p1 + p2)[ok], (d[ok] / n[ok, None]), length[ok])
 
 
-def cam_from_level(pitch_rad: np.ndarray, roll_rad: np.ndarray, b: tuple[np.ndarray, np.ndarray, np.ndarray]
+def cam_from_level(pitch_rad: np.ndarray | float, roll_rad: np.ndarray | float,
+                   b: tuple[np.ndarray | float, np.ndarray | float, np.ndarray | float]
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``R_body_from_cam(pitch, roll).T @ b`` with broadcasting: level-body vectors (x fwd, y left, z up)
     -> camera-frame vectors (x right, y down, z forward), as three arrays."""
@@ -181,6 +182,11 @@ def cam_from_level(pitch_rad: np.ndarray, roll_rad: np.ndarray, b: tuple[np.ndar
     z1 = sp * bx + cp * bz
     cx, cy, cz = -by, -z1, x1  # level body -> level camera
     return cx * cr - cy * sr, cx * sr + cy * cr, cz + 0.0 * cx  # Rz(roll)
+
+
+def _n_inliers(fit: dict[str, object]) -> int:
+    """The total inlier count of a fit's ``last_fit`` record (0 without one)."""
+    return int(np.sum(np.asarray(fit.get("inliers", [0]))))
 
 
 def vp_residual(seg_mid: np.ndarray, seg_dir: np.ndarray, v: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -339,12 +345,12 @@ class HorizonCalibrator:
         keeps fewer than ``stale_inlier_ratio`` of the previous frame's inliers (or there is no previous
         fit of this calibrator), the full search runs too and the fit with more inliers wins."""
         meas = self.measure(seg, prior)
-        n = int(sum(self.last_fit.get("inliers", [0]))) if meas.status == STATUS_OK else 0  # type: ignore[arg-type]
+        n = _n_inliers(self.last_fit) if meas.status == STATUS_OK else 0
         if prior is not None and (meas.status != STATUS_OK or self._last_n == 0
                                   or n < self.cfg.stale_inlier_ratio * self._last_n):
             fit, n0 = self.last_fit, n
             full = self.measure(seg, None)
-            n1 = int(sum(self.last_fit.get("inliers", [0]))) if full.status == STATUS_OK else 0  # type: ignore[arg-type]
+            n1 = _n_inliers(self.last_fit) if full.status == STATUS_OK else 0
             if n1 > n0:
                 meas, n = full, n1
             else:

@@ -71,7 +71,7 @@ class GroundFeatures:
         self.full_size = (intr.width, intr.height)
         self.scale = min(1.0, cfg.max_width_px / intr.width)
         self.intr = intr.scaled(self.scale) if self.scale < 1.0 else intr
-        self.sift = cv2.SIFT_create(nfeatures=cfg.flow_features, contrastThreshold=0.01)
+        self.sift = cv2.SIFT.create(nfeatures=cfg.flow_features, contrastThreshold=0.01)
         self.bev: PinholeIpm | None = None
         if cfg.flow_bev:
             self.bev = PinholeIpm(IpmConfig(gsd_m=cfg.flow_bev_gsd_m, near_m=cfg.flow_bev_near_m,

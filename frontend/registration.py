@@ -17,6 +17,7 @@ Every rejection has a reason string (:data:`REASONS`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -143,7 +144,7 @@ class Registrar:
     def _dense(self, a: DenseAlignment, window, prior_xy: np.ndarray, prior_cov: np.ndarray) -> Registration:  # noqa: ANN001
         cfg = self.cfg
         A = np.vstack([a.matrix(), [0.0, 0.0, 1.0]])
-        ev = dict(score=a.score, scale=1.0, A_window_from_bev=A)
+        ev: dict[str, Any] = dict(score=a.score, scale=1.0, A_window_from_bev=A)
         if a.score < cfg.min_score or a.peak_ratio < cfg.min_peak_ratio or a.alias_prob > cfg.max_alias_prob:
             return Registration("weak-peak", detail=f"peak {a.score:.3f} (min {cfg.min_score}), ratio "
                                 f"{a.peak_ratio:.3f} (min {cfg.min_peak_ratio}), alias probability "
@@ -210,7 +211,7 @@ class Registrar:
             du = (_h_apply(h8, (o + [eps, 0])[None]) - _h_apply(h8, (o - [eps, 0])[None]))[0] / (2 * eps)
             dv = (_h_apply(h8, (o + [0, eps])[None]) - _h_apply(h8, (o - [0, eps])[None]))[0] / (2 * eps)
             scale = float(np.sqrt(abs(du[0] * dv[1] - du[1] * dv[0])))
-        ev = dict(matches=n, inliers=k, residual_px=sig, scale=scale, A_window_from_bev=A, inlier_mask=inl,
+        ev: dict[str, Any] = dict(matches=n, inliers=k, residual_px=sig, scale=scale, A_window_from_bev=A, inlier_mask=inl,
                   score=float(np.mean(m.scores[inl])) if k else float("nan"))
         if not np.isfinite(scale) or abs(scale - 1.0) > cfg.max_scale_dev:
             return Registration("bad-scale", detail=f"scale {scale:.3f} outside 1 +- {cfg.max_scale_dev}", **ev)

@@ -12,6 +12,7 @@ the :class:`frontend.aerial.AerialWindow`; both (u right, v down), pixel centres
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -81,7 +82,7 @@ class DenseAlignment:
 class Matcher(Protocol):
     name: str
 
-    def match(self, bev, window) -> Matches | DenseAlignment: ...  # noqa: ANN001
+    def match(self, bev, window) -> Matches | DenseAlignment | None: ...  # noqa: ANN001
 
 
 def gray_u8(image: np.ndarray) -> np.ndarray:
@@ -137,7 +138,7 @@ def make_matcher(cfg: MatcherConfig) -> Matcher:
     return factory(cfg)
 
 
-def open_onnx_session(path: object, threads: int, inputs: dict[str, str], outputs: dict[str, str],
+def open_onnx_session(path: str | os.PathLike[str] | None, threads: int, inputs: dict[str, str], outputs: dict[str, str],
                       what: str) -> object:
     """An onnxruntime CPU session for ``path`` whose graph has the named ``inputs``/``outputs`` with the given
     element types (e.g. ``{"images": "tensor(float)"}``). Raises InputError naming the model file when it is

@@ -88,7 +88,7 @@ def _subpixel_max(r: np.ndarray) -> float:
     best = y0
     for ym, yp in ((r[jv, ju - 1], r[jv, ju + 1]) if 0 < ju < r.shape[1] - 1 else (None, None),
                    (r[jv - 1, ju], r[jv + 1, ju]) if 0 < jv < r.shape[0] - 1 else (None, None)):
-        if ym is None:
+        if ym is None or yp is None:
             continue
         d2 = float(ym) - 2.0 * y0 + float(yp)
         if d2 < 0:
@@ -136,7 +136,7 @@ class DenseMatcher:
         c2, s2 = np.cos(2 * phi), np.sin(2 * phi)
         keep = (mw > 0.5).astype(np.float32)
         out = cv2.transform(fw, np.array([[c2, -s2], [s2, c2]], np.float32))  # per-pixel 2x2 turn of the values
-        out *= keep[..., None]
+        np.multiply(out, keep[..., None], out=out)
         return out, keep
 
     def window_field(self, window) -> np.ndarray:  # noqa: ANN001

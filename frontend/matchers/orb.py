@@ -16,5 +16,5 @@ class OrbMatcher(KeypointMatcher):
 
     def _detector(self, n: int) -> cv2.Feature2D:
         # ORB needs a finite budget; the whole-orthophoto pass gets a larger one
-        return cv2.ORB_create(nfeatures=n if n > 0 else 20 * self.cfg.max_keypoints, edgeThreshold=15,
+        return cv2.ORB.create(nfeatures=n if n > 0 else 20 * self.cfg.max_keypoints, edgeThreshold=15,
                               patchSize=15, fastThreshold=10)

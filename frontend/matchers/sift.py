@@ -84,4 +84,4 @@ class SiftMatcher(KeypointMatcher):
     norm = cv2.NORM_L2
 
     def _detector(self, n: int) -> cv2.Feature2D:
-        return cv2.SIFT_create(nfeatures=n, contrastThreshold=self.cfg.sift_contrast)
+        return cv2.SIFT.create(nfeatures=n, contrastThreshold=self.cfg.sift_contrast)

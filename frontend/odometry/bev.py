@@ -23,6 +23,7 @@ independent point errors and so is optimistic), plus the OdometryConfig floor (s
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import cast
 
 import cv2
 import numpy as np
@@ -109,7 +110,8 @@ def dense_alignment_cov(img_j: np.ndarray, img_i: np.ndarray, m_j: np.ndarray, m
     py = (origin_px[0] - uu) * gsd_m
 
     def gram(img: np.ndarray) -> np.ndarray:
-        gv, gu = np.gradient(cv2.GaussianBlur(img.astype(np.float32), (0, 0), grad_sigma_px).astype(np.float64))
+        gv, gu = cast(list[np.ndarray], np.gradient(
+            cv2.GaussianBlur(img.astype(np.float32), (0, 0), grad_sigma_px).astype(np.float64)))
         # ground (x forward, y left) = (-g v, -g u) + const: d/dx = -I_v / g, d/dy = -I_u / g
         ix, iy = -gv[m] / gsd_m, -gu[m] / gsd_m
         J = np.stack([ix, iy, px * iy - py * ix], axis=1)
@@ -249,8 +251,8 @@ class BevOdometry(PairwiseSource):
                                                                                           interpolation=cv2.INTER_AREA)
                 mj = cv2.resize(m_j, size, interpolation=cv2.INTER_NEAREST)
                 mi = cv2.resize(m_i, size, interpolation=cv2.INTER_NEAREST)
-                cc, Ws = cv2.findTransformECCWithMask(tj, ti, mj, mi, Ws, cv2.MOTION_EUCLIDEAN, crit, 5)
-                W = Ws.copy()
+                cc, found = cv2.findTransformECCWithMask(tj, ti, mj, mi, Ws, cv2.MOTION_EUCLIDEAN, crit, 5)
+                W = np.array(found, dtype=np.float32)
                 W[:, 2] /= scale
         except cv2.error:
             return fail(i, j, "dense-diverged")

@@ -16,11 +16,12 @@ class Features:
     def __init__(self, cfg: OdometryConfig) -> None:
         self.kind = cfg.features
         self.ratio = cfg.ratio
+        self.det: cv2.Feature2D
         if self.kind == "sift":
-            self.det = cv2.SIFT_create(nfeatures=cfg.max_features)
+            self.det = cv2.SIFT.create(nfeatures=cfg.max_features)
             self.norm = cv2.NORM_L2
         else:
-            self.det = cv2.ORB_create(nfeatures=cfg.max_features)
+            self.det = cv2.ORB.create(nfeatures=cfg.max_features)
             self.norm = cv2.NORM_HAMMING
         self.bf = cv2.BFMatcher(self.norm)
 

@@ -76,9 +76,10 @@ class GroundOdometry(PairwiseSource):
         Rbc_i, Rbc_j = R_body_from_cam(pitch_i, roll_i), R_body_from_cam(pitch_j, roll_j)
         n_prior = -Rbc_i[2]  # the body's down axis in camera i: (R_bc^T e_z) negated
         if pair is None or pair.k0 is not k_i or pair.k1 is not k_j:  # no fit of these two frames to reuse
-            pair = self.features_of.pair(k_i, k_j, cfg.min_inliers, cfg.ground_bootstrap, np.random.default_rng(0))
-            if isinstance(pair, str):
-                return fail(i, j, pair)
+            got = self.features_of.pair(k_i, k_j, cfg.min_inliers, cfg.ground_bootstrap, np.random.default_rng(0))
+            if isinstance(got, str):
+                return fail(i, j, got)
+            pair = got
         fit, draws = pair.for_prior(n_prior, cfg.ground_bootstrap)
         if fit is None:
             return fail(i, j, "no-ground-plane", pair.inliers)

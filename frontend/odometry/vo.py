@@ -133,11 +133,12 @@ class MonoVo(PairwiseSource):
         s, rel_se, _ = self._scale(cand, rg, P)
         dt = t_j - t_i
         cv = s is None  # no measured scale: constant speed
-        if cv:
-            if not (cfg.vo_cv_scale and self._speed is not None and dt > 0):
+        if s is None:
+            speed = self._speed
+            if not (cfg.vo_cv_scale and speed is not None and dt > 0):
                 return fail(i, j, "no-scale", n_in)
             # the unit translation scaled to the last measured speed (a loose step length)
-            s, rel_se = self._speed * dt, cfg.vo_cv_sigma_frac
+            s, rel_se = speed * dt, cfg.vo_cv_sigma_frac
         elif dt > 0:
             self._speed = s / dt
         c_i = -R.T @ t * s  # camera j's centre in camera i's frame, metres

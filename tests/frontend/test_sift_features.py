@@ -20,7 +20,7 @@ def _texture(seed: int = 0, shape: tuple[int, int] = (260, 340)) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def sift() -> cv2.SIFT:
-    return cv2.SIFT_create(nfeatures=600, contrastThreshold=0.01)
+    return cv2.SIFT.create(nfeatures=600, contrastThreshold=0.01)
 
 
 def test_detection_is_opencvs_and_unchanged_without_the_option(sift: cv2.SIFT) -> None:
