@@ -177,6 +177,32 @@ def test_geotiff_without_crs_is_refused(tmp_path: Path) -> None:
         load_sequence(root).read_aerial()
 
 
+@pytest.mark.parametrize("count", [3, 4])
+def test_geotiff_bands_become_bgr_exactly(tmp_path: Path, count: int) -> None:
+    """GDAL's R, G, B bands (and an alpha band as the validity mask) read back as BGR, to the value."""
+    import rasterio
+    from rasterio.enums import ColorInterp
+    from rasterio.transform import Affine
+
+    from fusion.io.aerial import read_orthophoto
+
+    rng = np.random.default_rng(7)
+    bands = rng.integers(0, 256, (count, 9, 13), dtype=np.uint8)
+    if count == 4:
+        bands[3] = np.where(rng.random((9, 13)) < 0.3, 0, 255)
+    path = tmp_path / "ortho.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=13, height=9, count=count, dtype="uint8", crs="EPSG:32632",
+                       transform=Affine(0.05, 0, 500000.0, 0, -0.05, 5300000.0)) as ds:
+        ds.write(bands)
+        if count == 4:
+            ds.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha]
+    o = read_orthophoto(path)
+    assert o.image.shape == (9, 13, 3) and o.image.flags["C_CONTIGUOUS"]
+    for c, band in enumerate((2, 1, 0)):
+        assert np.array_equal(o.image[..., c], bands[band])
+    assert np.array_equal(o.valid, bands[3] > 0 if count == 4 else np.ones((9, 13), bool))
+
+
 def test_lidar_wrong_length(tmp_path: Path) -> None:
     root = make_seq(tmp_path / "s", frames="frame,t,lidar\n0,1700000000.0,lidar/0.bin\n")
     (root / "lidar").mkdir()
