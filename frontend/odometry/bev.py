@@ -161,8 +161,8 @@ class BevOdometry(PairwiseSource):
         """Features + RANSAC; then a dense ECC refinement from that fit (kept when it converges
         with a correlation of at least ``bev_refine_min_ecc`` within 0.3 m and 1 deg of the features' fit);
         where the features fail, ECC alone from the constant-velocity prediction (kept when within
-        0.5 m + 30 % of the prediction) if ``bev_dense_fallback`` and there is a last good step to
-        predict from (its own or the chain's, :meth:`note_motion`); else the features' reason."""
+        0.5 m + 30 % of the prediction) if ``bev_dense_fallback`` and there is one (:meth:`_predict`);
+        else the features' reason."""
         res = self._register_features(fi, fj)
         if res.ok and self.cfg.bev_dense_refine:
             assert res.delta is not None
@@ -173,11 +173,7 @@ class BevOdometry(PairwiseSource):
                     and abs(dense.delta.dyaw - d.dyaw) < np.deg2rad(1.0)):
                 res = OdometryResult(res.frame_i, res.frame_j, "ok", replace(dense.delta, source=self.name),
                                      res.inliers, dense.residual)
-        elif not res.ok and self.cfg.bev_dense_fallback and self._last is not None:
-            # (without a last step there is nothing to start ECC from or to check it against: from
-            # zero motion, on painted dashes, it converges on the period alias nearest zero with as
-            # high a correlation as the true step's, a 4 m step on 4.5-m dashes: -0.5 m, tested)
-            pred = self._predict(fj[1] - fi[1])
+        elif not res.ok and self.cfg.bev_dense_fallback and (pred := self._predict(fj[1] - fi[1])) is not None:
             dense = self._register_dense(fi, fj, pred)
             if dense.ok and dense.delta is not None and (
                     np.hypot(dense.delta.dx - pred[0], dense.delta.dy - pred[1]) < 0.5 + 0.3 * np.hypot(*pred[:2])):
@@ -204,10 +200,13 @@ class BevOdometry(PairwiseSource):
             self._corridor_mask = np.broadcast_to((inside * 255).astype(np.uint8), shape[:2]).copy()
         return self._corridor_mask
 
-    def _predict(self, dt: float) -> tuple[float, float, float]:
-        """Constant-velocity guess of the next delta from the last good one (zero without one)."""
+    def _predict(self, dt: float) -> tuple[float, float, float] | None:
+        """Constant-velocity guess of the next delta from the last good one (its own or the chain's,
+        :meth:`note_motion`); None without one. Zero motion is no stand-in: from it, on painted dashes,
+        ECC converges on the period alias nearest zero with as high a correlation as the true step's
+        (a 4 m step on 4.5-m dashes came out -0.49 m with sigma 0.03 m; tested)."""
         if self._last is None or self._last[3] <= 0 or dt <= 0:
-            return 0.0, 0.0, 0.0
+            return None
         k = min(dt / self._last[3], 3.0)
         return self._last[0] * k, self._last[1] * k, self._last[2] * k
 

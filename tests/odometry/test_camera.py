@@ -254,13 +254,14 @@ def _dashed_road(period_m: float = 4.5, res_m: float = 0.04) -> Ground:
     return Ground(cv2.GaussianBlur(img, (0, 0), 1.0), g.x0, g.y0, res_m)
 
 
-class _TrueStepsExceptGap:
-    """A primary that measures every pair exactly, except the pair across the dropped frame."""
+class _TrueStepsExcept:
+    """A primary that measures every pair exactly, except the pairs ending at the frame indices
+    ``fails`` (e.g. the pair across a dropped frame)."""
 
     name = "truth"
 
-    def __init__(self, poses: np.ndarray, gap_j: int) -> None:
-        self.poses, self.gap_j, self.prev = poses, gap_j, None
+    def __init__(self, poses: np.ndarray, *fails: int) -> None:
+        self.poses, self.fails, self.prev = poses, set(fails), None
 
     def reset(self) -> None:
         self.prev = None
@@ -271,7 +272,7 @@ class _TrueStepsExceptGap:
         prev, self.prev = self.prev, frame
         if prev is None:
             return None
-        if frame.index == self.gap_j:
+        if frame.index in self.fails:
             return fail(prev.frame, frame.frame, "few-ground-matches")
         d = relative(self.poses[prev.index], self.poses[frame.index])
         return OdometryResult(prev.frame, frame.frame, "ok", make_delta(OdometryConfig(), prev.frame, frame.frame,
@@ -298,7 +299,7 @@ def test_dense_fallback_across_a_dropped_frame_takes_the_chain_motion_not_the_ne
     road = _dashed_road(4.5)
     poses = np.array([[-20.0 + 2.0 * k, 0.0, 0.0] for k in range(6)])
     keep = [0, 1, 2, 4, 5]  # frame 3 dropped
-    chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4),
+    chain = FallbackOdometry(_TrueStepsExcept(poses, 4),
                              BevOdometry(OdometryConfig(min_inliers=10_000), cam, IpmConfig()))
     gap = _run_chain(chain, road, cam, poses, keep)[(2, 4)]
     assert gap.ok and gap.delta.source == "bev-dense"
@@ -314,14 +315,7 @@ def test_dense_fallback_with_no_step_to_predict_from_gives_no_step():
     road = _dashed_road(4.5)
     poses = np.array([[-20.0 + 4.0 * k, 0.0, 0.0] for k in range(4)])
 
-    class _FailsFirstAndThird(_TrueStepsExceptGap):
-        def push(self, frame: OdometryFrame) -> OdometryResult | None:
-            r = super().push(frame)
-            if r is not None and frame.index in (1, 3):
-                return fail(r.frame_i, r.frame_j, "few-ground-matches")
-            return r
-
-    chain = FallbackOdometry(_FailsFirstAndThird(poses, -1),
+    chain = FallbackOdometry(_TrueStepsExcept(poses, 1, 3),
                              BevOdometry(OdometryConfig(min_inliers=10_000), cam, IpmConfig()))
     res = _run_chain(chain, road, cam, poses, range(4))
     assert not res[(0, 1)].ok and res[(0, 1)].delta is None
@@ -360,7 +354,7 @@ def test_vo_constant_speed_guess_takes_the_chain_speed(ground):
     steps (2 m every 0.5 s) give it the speed: the guessed step is 2 m."""
     cam = default_camera()
     poses = np.array([[-20.0 + 2.0 * k, 3.0, 0.0] for k in range(5)])
-    chain = FallbackOdometry(_TrueStepsExceptGap(poses, 4), MonoVo(OdometryConfig(vo_min_ground=10**6), cam))
+    chain = FallbackOdometry(_TrueStepsExcept(poses, 4), MonoVo(OdometryConfig(vo_min_ground=10**6), cam))
     gap = _run_chain(chain, ground, cam, poses, range(5))[(3, 4)]
     assert gap.ok and gap.delta.source == "vo-cv"
     assert abs(np.hypot(gap.delta.dx, gap.delta.dy) - 2.0) < 0.05 and abs(gap.delta.dy) < 0.1
