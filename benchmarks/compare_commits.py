@@ -4,8 +4,10 @@ This machine's speed varies by 1.5-2x from hour to hour and by 10 % from run to 
 figure from one hour says little against another hour's. This runs the working tree ("head") and a
 git revision ("base", exported to a temporary folder with ``git archive``) one after the other,
 ``--rounds`` times, each time on the same sequences (the ``set-like`` seeds of the benchmarks'
-cache, simulated when missing) in a fresh process, and prints per round the frames per second and
-the process CPU per frame (``time.process_time``, both cores), then the ratios head / base:
+cache, simulated when missing) in a fresh process, through that tree's own ``[pipeline]``
+measurement (``bench_frontend.pipeline_throughput``, so the base must have it: f0576ba and later), and
+prints per round the frames per second of the whole command and the process CPU per frame
+(``time.process_time``, both cores), then the ratios head / base:
 
     .venv/bin/python benchmarks/compare_commits.py --base 7d22bc5
     .venv/bin/python benchmarks/compare_commits.py --base HEAD~3 --seeds 12 --rounds 4
@@ -28,20 +30,16 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks._common import CACHE, simulated  # noqa: E402
 
-# run in a fresh interpreter whose sys.path starts at the tree being measured
+# in a fresh interpreter whose sys.path starts at the tree being measured: that tree's own
+# [pipeline] measurement (bench_frontend.pipeline_throughput: the whole command, every frame)
 _RUN = """
-import json, sys, tempfile, time
+import json, sys, time
+from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-from fusion.pipeline import localize_sequence
-frames = wall = cpu = 0.0
-for seq in sys.argv[2:]:
-    with tempfile.TemporaryDirectory() as out:
-        c0, w0 = time.process_time(), time.perf_counter()
-        r = localize_sequence(seq, out, progress=False)
-        wall += time.perf_counter() - w0
-        cpu += time.process_time() - c0
-        frames += len(r.statuses)
-print(json.dumps({"frames": frames, "wall_s": wall, "cpu_s": cpu}))
+from benchmarks.bench_frontend import pipeline_throughput
+c0 = time.process_time()
+r = pipeline_throughput([Path(p) for p in sys.argv[2:]])
+print(json.dumps({"frames": r["frames"], "wall_fps": r["wall_fps"], "cpu_s": time.process_time() - c0}))
 """
 
 
@@ -77,7 +75,7 @@ def main() -> None:
         for k in range(args.rounds):
             for name, tree in (("base", base), ("head", ROOT)):
                 m = measure(tree, seqs)
-                fps[name].append(m["frames"] / m["wall_s"])
+                fps[name].append(m["wall_fps"])
                 cpu[name].append(1e3 * m["cpu_s"] / m["frames"])
                 print(f"round {k + 1} {name:>4} ({args.base if name == 'base' else 'working tree'}): "
                       f"{fps[name][-1]:6.2f} frames/s, {cpu[name][-1]:6.1f} ms CPU per frame", flush=True)

@@ -104,8 +104,8 @@ class Intrinsics:
         if not self.has_distortion:
             return np.asarray(xy_d, dtype=np.float64)
         k1, k2, p1, p2, k3 = self.distortion
-        xd, yd = (np.array(c, dtype=np.float64) for c in np.asarray(xy_d, dtype=np.float64).T)
-        x, y = xd.copy(), yd.copy()
+        xd, yd = np.asarray(xy_d, dtype=np.float64).T  # views: nothing below writes into them
+        x, y = xd, yd
         for _ in range(iterations):
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
