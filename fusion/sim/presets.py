@@ -52,6 +52,10 @@ class SimPreset:
     urban_share: float = 0.65
     featureless_prob: float = 0.5
     lane_frac: float = 0.55
+    sidewalk_m: tuple[float, float] = (2.0, 3.5)
+    building_setback_m: tuple[float, float] = (0.5, 4.0)
+    flush_facades: bool = False
+    tree_share: float = 0.4
     aerial_gsd_m: float = 0.05
     aerial_margin_m: float = 75.0
     ground_gsd_m: float = 0.025
@@ -94,6 +98,23 @@ PRESETS: dict[str, SimPreset] = {
     "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,
                        gps_bias_rms_m=(2.5, 4.0)),
+    # a car (1.65 m, nearly level) at 10 m/s logging 1.6 frames a second in a street canyon: facades
+    # 1-2 m behind the kerb on both sides, trees over the road, a GNSS 5-8 m off with frequent multipath
+    "car-canyon": SimPreset("car-canyon", n_frames=(80, 110), frame_rate_hz=1.6, width=960, height=540,
+                            hfov_deg=90.0, distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), platform="car", speed_mps=10.0,
+                            stop_prob=0.3, drop_prob=0.02, lane_frac=0.5, road_width_m=(6.5, 9.0),
+                            urban_share=1.0, sidewalk_m=(1.5, 2.5), building_setback_m=(0.0, 0.5), flush_facades=True,
+                            tree_share=0.6,
+                            gps_bias_rms_m=(5.0, 8.0), multipath_per_min=2.0, aerial_gsd_m=0.1),
+    # the same car and camera in open suburban streets: few buildings, a GNSS 2-3.5 m off
+    "car-open": SimPreset("car-open", n_frames=(80, 110), frame_rate_hz=1.6, width=960, height=540, hfov_deg=90.0,
+                          distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), platform="car", speed_mps=10.0, stop_prob=0.3,
+                          drop_prob=0.02, lane_frac=0.5, urban_share=0.15, tree_share=0.3,
+                          gps_bias_rms_m=(2.0, 3.5), multipath_per_min=0.5, aerial_gsd_m=0.1),
+    # a KITTI-like rig: 1242x375 (fx about 721 px: 81.5 deg), 1.65 m up, 10 Hz, mixed streets
+    "car-10hz": SimPreset("car-10hz", n_frames=(250, 320), frame_rate_hz=10.0, width=1242, height=375,
+                          hfov_deg=81.5, platform="car", speed_mps=9.0, stop_prob=0.3, drop_prob=0.01, lane_frac=0.5,
+                          urban_share=0.5, gps_bias_rms_m=(2.5, 5.0), aerial_gsd_m=0.1),
     # scaling: 3000 frames (25 min at 2 Hz, ~6 km) on a serpentine route; small 320x180 images, a 5 cm
     # finest ground texture and a 0.2 m aerial keep it tractable. write_images=False skips the images
     # (frames.csv still names them) for back-end-only scaling runs.

@@ -355,7 +355,8 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
     stub_m = 35.0
     roads: list[Road] = []
     widths = [float(rng.uniform(w_lo, w_hi)) for _ in legs]
-    sidewalks = [float(rng.uniform(2.0, 3.5)) for _ in legs]
+    sw_lo, sw_hi = getattr(pr, "sidewalk_m", (2.0, 3.5))
+    sidewalks = [float(rng.uniform(sw_lo, sw_hi)) for _ in legs]
     for k, leg in enumerate(legs):
         xy = leg.copy()
         # extend past the junctions: a stub behind the start and one beyond the end (4-way junctions)
@@ -496,10 +497,12 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
 
     # --- buildings, parked cars, trees ---
     occ = _Occupancy(all_roads)
-    buildings, urban = _place_buildings(all_roads, drive, occ, rng, float(pr.urban_share))  # type: ignore[attr-defined]
+    buildings, urban = _place_buildings(all_roads, drive, occ, rng, float(pr.urban_share),  # type: ignore[attr-defined]
+                                        tuple(getattr(pr, "building_setback_m", (0.5, 4.0))),
+                                        bool(getattr(pr, "flush_facades", False)))
     cars, spots = _place_cars(all_roads, rng)
     cars_aerial = _shuffle_cars(cars, spots, rng)
-    trees = _place_trees(all_roads, occ, rng)
+    trees = _place_trees(all_roads, occ, rng, float(getattr(pr, "tree_share", 0.4)))
     buildings += _place_poles(all_roads, trees, rng)
     polygons.sort(key=lambda p: p.layer)
     junction_drive = sorted(set(turn_s) | {float(_nearest_s(drive, roads[k].path.at(s)[0])) for k, s in junction_pts})
@@ -621,7 +624,8 @@ class _Occupancy:
 
 
 def _place_buildings(roads: list[Road], drive: Path2, occ: _Occupancy, rng: np.random.Generator,
-                     urban_share: float) -> tuple[list[Box], np.ndarray]:
+                     urban_share: float, setback_m: tuple[float, float] = (0.5, 4.0),
+                     flush: bool = False) -> tuple[list[Box], np.ndarray]:
     """Buildings along both sides of every road, in 'urban' stretches; returns them and the urban
     factor along the drive (share of the nearby street front that is built up)."""
     out: list[Box] = []
@@ -639,7 +643,7 @@ def _place_buildings(roads: list[Road], drive: Path2, occ: _Occupancy, rng: np.r
                         length = float(rng.uniform(10, 26))
                         depth = float(rng.uniform(9, 16))
                         height = float(rng.uniform(8, 22))
-                        setback = float(rng.uniform(0.5, 4.0))
+                        setback = float(rng.uniform(*setback_m))
                         mid = a + length / 2
                         c = road.path.at(mid)[0]
                         h = float(road.path.heading(mid)[0])
@@ -647,7 +651,13 @@ def _place_buildings(roads: list[Road], drive: Path2, occ: _Occupancy, rng: np.r
                         off = side * (road.width_m / 2 + road.sidewalk_m + 0.6 + setback + depth / 2)
                         box = Box(float(c[0] + nrm[0] * off), float(c[1] + nrm[1] * off), h, length, depth, 0.0, height,
                                   "building", _building_color(rng))
-                        if occ.free(box.corners()):
+                        # the 1 m occupancy grid cannot tell a facade 0.6 m behind the sidewalk from one on it: with
+                        # ``flush``, the test leaves out the footprint's first metre on the road side
+                        inset = max(0.0, 1.0 - setback) if flush else 0.0
+                        test = box if inset == 0.0 else Box(box.cx + nrm[0] * side * inset / 2,
+                                                            box.cy + nrm[1] * side * inset / 2, h, length,
+                                                            depth - inset, 0.0, height, "building", box.color)
+                        if occ.free(test.corners()):
                             occ.fill(box.corners())
                             out.append(box)
                         a += length + float(rng.uniform(0.0, 6.0))
@@ -753,15 +763,15 @@ def _place_poles(roads: list[Road], trees: list[Tree], rng: np.random.Generator)
     return out
 
 
-def _place_trees(roads: list[Road], occ: _Occupancy, rng: np.random.Generator) -> list[Tree]:
-    """Tree-lined stretches: trunks on the sidewalk, crowns overhanging the road."""
+def _place_trees(roads: list[Road], occ: _Occupancy, rng: np.random.Generator, share: float = 0.4) -> list[Tree]:
+    """Tree-lined stretches (a ``share`` of the stretches): trunks on the sidewalk, crowns overhanging the road."""
     out: list[Tree] = []
     for road in roads:
         L = road.path.length
         s = float(rng.uniform(0, 30))
         while s < L:
             stretch = float(rng.uniform(30, 80))
-            if rng.random() < 0.4:
+            if rng.random() < share:
                 side = float(rng.choice([-1, 1]))
                 for a in np.arange(s, min(L, s + stretch), float(rng.uniform(9, 14))):
                     if any(g0 - 6 < a < g1 + 6 for g0, g1 in road.gaps):
