@@ -31,7 +31,10 @@ import gtsam
 import numpy as np
 
 from backend import factors as fx
+from backend import odometry_check
+from backend import screen as screening
 from backend.graph import FixSpec, GraphBuilder
+from backend.integrity import IntegrityReport, assess
 from fusion.core.config import BackendConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -272,7 +275,9 @@ class BatchSmoother:
     """Offline smoother: ``build(...)`` the graph, then ``optimize()`` -> one Estimate per frame."""
 
     def __init__(self, cfg: BackendConfig | None = None) -> None:
-        self.cfg = cfg or BackendConfig()
+        #: the configuration as given; ``cfg`` is the one the last build used (its GPS model from the run)
+        self.base_cfg = cfg or BackendConfig()
+        self.cfg = self.base_cfg
         self.builder: GraphBuilder | None = None
         self.report = SolveReport()
         self.graph: gtsam.NonlinearFactorGraph | None = None
@@ -281,6 +286,13 @@ class BatchSmoother:
         self.result: gtsam.Values | None = None
         self.fix_outlier_slots: set[int] = set()
         self._gps_sigma = 0.0
+        #: what the integrity screen found and left out (backend.screen), None when it is off
+        self.screen: screening.Screen | None = None
+        #: odometry pairs the fixes contradicted (frame index -> the factor their covariance was scaled by)
+        self.odometry_downweighted: dict[int, float] = {}
+        #: what the graph was built from after the screen: the chain (per frame index) and the GPS fixes
+        self.used_chain: list[OdometryDelta | None] = []
+        self.used_gps: list[GpsFix] = []
 
     def build(
         self,
@@ -294,9 +306,18 @@ class BatchSmoother:
         """Validate the inputs, compute initial values and record every factor. Returns the builder.
         ``origin_xy``: the local frame's origin (default: the first GPS fix or visual fix, rounded)."""
         t0 = time.perf_counter()
+        self.odometry_downweighted = {}
         ids, t = check_frames(frame_ids, frame_t)
         chain, extra = split_odometry(ids, odometry)
         gps_sorted = sorted(gps, key=lambda g: g.t)
+        self.screen = None
+        self.cfg = self.base_cfg
+        if self.cfg.integrity:
+            self.screen = screening.screen(ids, t, chain, gps_sorted, self.cfg.integrity_alpha,
+                                           self.cfg.gps_bias_sigma_m, self.cfg.gps_bias_tau_s)
+            chain, gps_sorted = screening.apply_screen(chain, gps_sorted, self.screen)
+            self.cfg = screening.gps_model(self.cfg, self.screen)
+        self.used_chain, self.used_gps = chain, gps_sorted
         first = gps_sorted[0].xy if gps_sorted else (fixes[0].xy if fixes else np.zeros(2))
         origin = np.round(np.asarray(first if origin_xy is None else origin_xy, dtype=np.float64))
         poses = initial_poses(ids, t, chain, gps_sorted, fixes, origin, self.cfg.no_odometry_sigma_m)
@@ -348,6 +369,14 @@ class BatchSmoother:
         self.report.errors.append(float(e1))
         return res
 
+    def _reweight_odometry(self, values: gtsam.Values) -> gtsam.Values:
+        """Odometry the visual fixes contradict, down-weighted (backend.odometry_check); returns the Huber
+        stage's solution after it."""
+        b = self.builder
+        assert b is not None
+        return odometry_check.reweight(b, values, lambda v: self._lm(b.graph("huber", self.cfg.gps_kernel), v),
+                                       self.odometry_downweighted)
+
     def _inlier_fraction(self, values: gtsam.Values) -> float:
         b = self.builder
         assert b is not None
@@ -381,6 +410,10 @@ class BatchSmoother:
         g = b.graph("huber", cfg.gps_kernel)
         g_kernel, g_out = "huber", set()
         values = self._lm(g, values)
+        if b.fix_slots:
+            # odometry the fixes contradict: with fixes on both sides a wrong pair shows in its own residual
+            # in this convex stage (with GPS alone the bias states absorb it; the screen looked for those)
+            values = self._reweight_odometry(values)
         without: gtsam.Values | None = None
         if cfg.fix_kernel != "huber" and b.fix_slots and self._inlier_fraction(values) < 0.5:
             # most fixes disagree with the Huber solution: it may have been dragged by a majority of wrong
@@ -465,6 +498,18 @@ class BatchSmoother:
         return est
 
 
+    def integrity(self, estimates: list[Estimate], gps: list[GpsFix], fixes: list[AbsoluteFix],
+                  odometry: list[OdometryDelta]) -> IntegrityReport:
+        """The integrity report (backend.integrity) of ``estimates``, the last :meth:`optimize`'s output, with
+        what the screen and the solve left out."""
+        b = self.builder
+        if b is None:
+            raise RuntimeError("call build() and optimize() first")
+        down = {int(b.frame_ids[i]): c2 for i, c2 in self.odometry_downweighted.items()}
+        return assess(np.array(b.frame_ids), estimates, gps, fixes, odometry, screen=self.screen,
+                      downweighted=down, fix_outliers=len(self.fix_outlier_slots))
+
+
 def smooth(
     frame_ids: np.ndarray,
     frame_t: np.ndarray,
@@ -482,3 +527,19 @@ def smooth(
     s = BatchSmoother(cfg)
     s.build(frame_ids, frame_t, gps, fixes, odometry)
     return s.optimize()
+
+
+def integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Estimate], gps: list[GpsFix],
+                 fixes: list[AbsoluteFix], odometry: list[OdometryDelta], cfg: BackendConfig | None = None
+                 ) -> IntegrityReport:
+    """The integrity report of any estimator's ``estimates`` (a causal one's, say): the screen of
+    backend.screen over the measurements it was given, and their residuals against the estimates."""
+    cfg = cfg or BackendConfig()
+    ids, t = check_frames(frame_ids, frame_t)
+    chain, _extra = split_odometry(ids, odometry)
+    gps_sorted = sorted(gps, key=lambda g: g.t)
+    scr = None
+    if cfg.integrity:
+        scr = screening.screen(ids, t, chain, gps_sorted, cfg.integrity_alpha, cfg.gps_bias_sigma_m,
+                               cfg.gps_bias_tau_s)
+    return assess(ids, estimates, gps_sorted, fixes, odometry, screen=scr)

@@ -105,6 +105,12 @@ class EkfFilter(CausalInputs):
         if odometry is not None:
             self._path_m += math.hypot(odometry.dx, odometry.dy)
         if self._bootstrapping:
+            if not any(h[3] or h[4] for h in self._history):
+                # nothing absolute yet: no start to solve for (an ill-posed system); a wide placeholder
+                s = fx.FIRST_POSITION_SIGMA_M
+                o = self.origin if self.origin is not None else np.zeros(2)
+                return Estimate(int(frame), float(t), float(o[0]), float(o[1]), 0.0,
+                                np.diag([s * s, s * s, math.pi**2]))
             self._rerun_history()
             # path and frame rules only: the EKF's own heading sigma is linearised at the (maybe wrong)
             # heading and was measured to end the bootstrap too early (diverged on one of 10 set-like seeds)
@@ -132,7 +138,10 @@ class EkfFilter(CausalInputs):
         bs.optimize(covariances=False)
         assert bs.builder is not None and bs.result is not None and bs.graph is not None
         start = bs.result.atPose2(fx.frame_key(0))
-        yaw_var = gtsam.Marginals(bs.graph, bs.result).marginalCovariance(fx.frame_key(0))[2, 2]
+        try:
+            yaw_var = gtsam.Marginals(bs.graph, bs.result).marginalCovariance(fx.frame_key(0))[2, 2]
+        except RuntimeError:  # one GPS fix and no fix yet: the heading is not determined at all
+            yaw_var = math.radians(self.cfg.heading_prior_sigma_deg) ** 2
         self._start_yaw_sigma = float(
             np.clip(
                 2.0 * np.sqrt(yaw_var),

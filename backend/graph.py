@@ -52,6 +52,11 @@ class BetweenSpec:
     def make(self, fix_kernel: str, gps_kernel: str, k: float) -> gtsam.NonlinearFactor:
         return fx.between_factor(self.key_i, self.key_j, self.rel, self.cov)
 
+    def chi2(self, values: gtsam.Values) -> float:
+        """Squared Mahalanobis residual (3 dof) of this factor at ``values``."""
+        e = gtsam.Pose2.Logmap(self.rel.between(values.atPose2(self.key_i).between(values.atPose2(self.key_j))))
+        return float(e @ np.linalg.solve(self.cov, e))
+
 
 @dataclass
 class HeadingPriorSpec:
@@ -166,6 +171,8 @@ class GraphBuilder:
         self.guess: list[gtsam.Pose2] = []
         self.interval: list[tuple[gtsam.Pose2, np.ndarray] | None] = []
         self.has_odometry: list[bool] = []
+        #: frame index i -> slot of the odometry factor from frame i-1 (where there is odometry)
+        self.odometry_slots: dict[int, int] = {}
         self.specs: list[Spec] = []
         self.values: dict[int, gtsam.Pose2] = {}
         self.fix_slots: list[int] = []
@@ -258,7 +265,9 @@ class GraphBuilder:
             self._add_spec(HeadingPriorSpec(key, guess, math.radians(self.cfg.heading_prior_sigma_deg)))
         else:
             assert rel_cov is not None
-            self._add_spec(BetweenSpec(fx.frame_key(i - 1), key, rel_cov[0], rel_cov[1]))
+            slot = self._add_spec(BetweenSpec(fx.frame_key(i - 1), key, rel_cov[0], rel_cov[1]))
+            if odometry is not None:
+                self.odometry_slots[i] = slot
         return i
 
     def add_extra_odometry(self, odometry: OdometryDelta) -> int:

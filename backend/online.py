@@ -31,6 +31,7 @@ import numpy as np
 from backend import factors as fx
 from backend.batch import BatchSmoother, check_frames, split_odometry
 from backend.graph import GraphBuilder
+from backend.guard import GpsGuard
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -151,6 +152,14 @@ class OnlineSmoother(CausalInputs):
         self._pending_gps = keep
         if self._bootstrapping:
             self._admit_pending()
+            if not self._all_gps and not self._all_fixes:
+                # nothing absolute yet: the dead-reckoned guess, as unknown as the first frame's prior (the
+                # solve would be an ill-posed system of a 100 m prior against centimetre odometry)
+                guess_pose = b.guess[-1]
+                s = fx.FIRST_POSITION_SIGMA_M
+                return Estimate(frame=int(frame), t=float(t), x=guess_pose.x() + b.origin[0],
+                                y=guess_pose.y() + b.origin[1], yaw=float(wrap_angle(guess_pose.theta())),
+                                cov=np.diag([s * s, s * s, math.pi**2]))
             self._rebootstrap()
             est = self.estimate_index(b.n_frames - 1)
             if bootstrap_done(self._path_m, b.n_frames, float(np.sqrt(est.cov[2, 2]))):
@@ -239,6 +248,14 @@ class OnlineSmoother(CausalInputs):
         self._rebootstrap()
         kept = {id(f) for f in self._all_fixes}
         return sum(1 for f in new if id(f) in kept)
+
+    def resolve(self) -> None:
+        """Solve the whole history received so far again with the batch smoother (its integrity screen
+        and robust stages) and restart iSAM2 from it: for a caller that finds the estimate contradicted by
+        the GPS (backend.guard)."""
+        if self.builder is not None and self.builder.n_frames:
+            self._admit_pending()
+            self._rebootstrap()
 
     # -- internals -----------------------------------------------------------------------------------
 
@@ -332,22 +349,27 @@ class OnlineSmoother(CausalInputs):
         b.pop_changes()
         gps = sorted(self._all_gps, key=lambda g: g.t)
         chain = [o for o in self._odometry if o is not None]
-        bs = BatchSmoother(self.cfg)
+        # the receiver's accuracy model, as the pipeline's offline priors (fusion.pipeline): the causal
+        # estimate cuts the next frame's aerial window
+        bs = BatchSmoother(self.cfg.model_copy(update={"gps_noise_from_run": False}))
         bs.build(np.array(b.frame_ids), np.array(b.frame_t), gps, self._all_fixes, chain, origin_xy=b.origin)
         bs.optimize(covariances=False)
         assert bs.builder is not None and bs.result is not None
         outliers = {id(bs.builder.specs[s].fix) for s in bs.fix_outlier_slots}  # type: ignore[union-attr]
         self._all_fixes = [f for f in self._all_fixes if id(f) not in outliers]
         self.n_fixes_rejected = len(outliers)
-        nb = GraphBuilder(self.cfg, b.origin, causal=True)
+        # the history as the batch smoother used it (the integrity screen's choices and GPS model)
+        nb = GraphBuilder(bs.cfg, b.origin, causal=True)
         for i in range(b.n_frames):
-            nb.add_frame(b.frame_ids[i], b.frame_t[i], self._odometry[i], bs.result.atPose2(fx.frame_key(i)))
-        for g in gps:
+            nb.add_frame(b.frame_ids[i], b.frame_t[i], bs.used_chain[i] if i else None,
+                         bs.result.atPose2(fx.frame_key(i)))
+        for g in bs.used_gps:
             nb.add_gps(g)
         for f in self._all_fixes:
             nb.add_fix(f, kernel="huber")
         for k in nb.values:
-            nb.values[k] = bs.result.atPose2(k)
+            if bs.result.exists(k):
+                nb.values[k] = bs.result.atPose2(k)
         self.builder = nb
         self._new_solver()
         self._update()
@@ -400,7 +422,7 @@ def filter_online(
     }
     if estimator not in factories:
         raise SkyfixError(f"unknown online estimator {estimator!r}; supported: {', '.join(factories)}")
-    est_obj = factories[estimator]()
+    est_obj = GpsGuard(factories[estimator](), cfg or BackendConfig())
     gps_sorted, fixes_by_frame = _events(ids, t, gps, fixes)
     out: list[Estimate] = []
     lat = np.zeros(len(ids))

@@ -343,6 +343,12 @@ class BackendConfig(Section):
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)
     heading_prior_sigma_deg: float = Field(180.0, gt=0)
     max_iterations: int = Field(100, ge=1)
+    # GPS fixes and odometry pairs the others contradict are left out before the solve (backend.screen)
+    integrity: bool = True
+    integrity_alpha: float = Field(1e-3, gt=0, lt=0.5)
+    # with integrity: the GPS's white noise and bias time constant as the run measures them (the bias level
+    # from the receiver's reported accuracy, at least gps_bias_sigma_m), unless gps_white_sigma_m is set
+    gps_noise_from_run: bool = True
 
 
 class OnlineConfig(Section):

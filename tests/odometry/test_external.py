@@ -99,3 +99,33 @@ def test_bad_files_name_the_line(tmp_path):
     p.write_text("1 2 3\n")
     with pytest.raises(InputError, match="expected 8 .* or 12"):
         ExternalOdometry(OdometryConfig(), path=p)
+
+
+def test_kitti_pose_file_read_in_the_wrong_frame_is_caught(tmp_path) -> None:
+    """A KITTI pose file (camera frame) read as body frame gives planar motion near zero: the back end's
+    integrity screen leaves that odometry out, names it, and the track stays GPS quality."""
+    from backend import BatchSmoother
+    from backend.synthetic import make_sequence
+    from fusion.core.config import BackendConfig
+    from fusion.sim import faults
+
+    seq = make_sequence(np.random.default_rng(3), n_frames=150, gps_white_sigma_m=0.5, fix_fraction=0.0,
+                        gps_burst_prob=0.0)
+    path = faults.kitti_camera_poses(seq.frame_t, seq.truth_xy[:, 0], seq.truth_xy[:, 1], seq.truth_yaw,
+                                     tmp_path / "poses.txt")
+    right = deltas_from_file(path, seq.frame_ids, seq.frame_t, OdometryConfig(external_frame="camera"))
+    wrong = deltas_from_file(path, seq.frame_ids, seq.frame_t, OdometryConfig(external_frame="body"))
+    steps_right = np.median([np.hypot(d.dx, d.dy) for d in right])
+    assert steps_right > 3.0 and np.median([np.hypot(d.dx, d.dy) for d in wrong]) < 0.1 * steps_right
+
+    def solve(odo, integrity=True):
+        s = BatchSmoother(BackendConfig(integrity=integrity))
+        s.build(seq.frame_ids, seq.frame_t, seq.gps, [], odo)
+        est = s.optimize()
+        return np.median(seq.errors_m(np.array([[e.x, e.y] for e in est]))), s.integrity(est, seq.gps, [], odo)
+
+    gps_only, _ = solve([])
+    got, report = solve(wrong)
+    assert got <= 1.1 * gps_only
+    assert solve(wrong, integrity=False)[0] > 1.5 * gps_only  # what the screen prevents
+    assert any(f.source == "odometry" and f.last_frame - f.first_frame > 100 for f in report.findings)

@@ -1,0 +1,106 @@
+"""Odometry the visual fixes contradict, found in the batch solve's convex (Huber) stage and down-weighted.
+
+Each pair j-1 -> j is tested locally, not in the joint solution (which a few wrong pairs distort
+everywhere): against every pair of fixes that brackets it, one at most ``ODOMETRY_BRACKET`` frames before j
+and one at most that many - 1 after, through the odometry between them (the heading at the first from the
+Huber-stage solution). A pair that all its brackets reject (chi-square, 2 dof, ``ODOMETRY_GATE``) has its
+covariance scaled by the smallest of their chi-squares. A rejecting bracket counts only where both its
+fixes agree with another fix on their side of the pair: a wrong fix agrees with none and would otherwise
+condemn the good pairs around it. Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
+again and the pairs whose joint residual is beyond ``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise
+(the pairs without brackets, which the ones found no longer hide).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import gtsam
+import numpy as np
+
+from backend import factors as fx
+from backend.graph import BetweenSpec, FixSpec, GraphBuilder
+
+#: brackets reach this many frames from the pair; chi-square gates (2 dof and 3 dof, 99.9 %); joint rounds
+ODOMETRY_BRACKET = 3
+ODOMETRY_GATE = 13.82
+ODOMETRY_JOINT_GATE = 16.27
+ODOMETRY_ROUNDS = 4
+
+
+def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec, a: int, c: int) -> float:
+    """Chi-square (2 dof) of fix ``fc`` against fix ``fa`` moved by the odometry from frame a to c."""
+    pose = gtsam.Pose2(fa.fix.x - fa.origin[0], fa.fix.y - fa.origin[1], values.atPose2(fx.frame_key(a)).theta())
+    S = np.asarray(fa.fix.cov) + np.asarray(fc.fix.cov)
+    P = np.zeros((3, 3))  # the chain's own covariance, in the frame of a's pose
+    for k in range(a + 1, c + 1):
+        spec = b.specs[b.odometry_slots[k]]
+        assert isinstance(spec, BetweenSpec)
+        th = pose.theta()
+        R = np.array([[math.cos(th), -math.sin(th), 0.0], [math.sin(th), math.cos(th), 0.0], [0.0, 0.0, 1.0]])
+        d = R @ np.array([spec.rel.x(), spec.rel.y(), 0.0])
+        J = np.array([[1.0, 0.0, -d[1]], [0.0, 1.0, d[0]], [0.0, 0.0, 1.0]])
+        P = J @ P @ J.T + R @ spec.cov @ R.T
+        pose = pose.compose(spec.rel)
+    r = np.array([fc.fix.x - fc.origin[0] - pose.x(), fc.fix.y - fc.origin[1] - pose.y()])
+    return float(r @ np.linalg.solve(S + P[:2, :2], r))
+
+
+def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
+    """Frame index j -> chi-square of each pair j-1 -> j that its brackets reject (module docstring)."""
+    at: dict[int, FixSpec] = {}
+    for slot in b.fix_slots:
+        spec = b.specs[slot]
+        assert isinstance(spec, FixSpec)
+        at.setdefault(b.index_of[int(spec.fix.frame)], spec)
+    chi: dict[tuple[int, int], float] = {}
+
+    def between(a: int, c: int) -> float:  # fix c against fix a through the odometry (a < c), or inf
+        if (a, c) not in chi:
+            linked = a in at and c in at and all(k in b.odometry_slots for k in range(a + 1, c + 1))
+            chi[(a, c)] = bracket_chi2(b, values, at[a], at[c], a, c) if linked else math.inf
+        return chi[(a, c)]
+
+    def supported(a: int, j: int) -> bool:
+        """Does another fix on the same side of pair j agree with fix a?"""
+        side = range(max(a - 2 * ODOMETRY_BRACKET, 0), j) if a < j else range(j, a + 2 * ODOMETRY_BRACKET + 1)
+        return any(between(min(a, o), max(a, o)) <= ODOMETRY_GATE for o in side if o != a)
+
+    bad: dict[int, float] = {}
+    for j in b.odometry_slots:
+        worst = math.inf
+        for a in range(j - ODOMETRY_BRACKET, j):
+            for c in range(j, j + ODOMETRY_BRACKET):
+                c2 = between(a, c)
+                if math.isfinite(c2) and c2 < worst and (c2 <= ODOMETRY_GATE or (supported(a, j) and supported(c, j))):
+                    worst = c2
+        if math.isfinite(worst) and worst > ODOMETRY_GATE:
+            bad[j] = worst
+    return bad
+
+
+def reweight(b: GraphBuilder, values: gtsam.Values, solve: Callable[[gtsam.Values], gtsam.Values],
+             downweighted: dict[int, float]) -> gtsam.Values:
+    """Down-weight the odometry pairs the fixes contradict (module docstring), solving the Huber stage again
+    with ``solve`` after each round; returns the last solution. ``downweighted`` (frame index -> the total
+    factor its covariance was scaled by) is filled in."""
+    bad = bracketed_outliers(b, values)
+    for _round in range(ODOMETRY_ROUNDS):
+        if not bad:
+            break
+        for j, c2 in bad.items():
+            slot = b.odometry_slots[j]
+            spec = b.specs[slot]
+            assert isinstance(spec, BetweenSpec)
+            b.specs[slot] = BetweenSpec(spec.key_i, spec.key_j, spec.rel, spec.cov * c2)
+            downweighted[j] = downweighted.get(j, 1.0) * c2
+        values = solve(values)
+        bad = {}
+        for j, slot in b.odometry_slots.items():
+            spec = b.specs[slot]
+            assert isinstance(spec, BetweenSpec)
+            c2 = spec.chi2(values)
+            if c2 > ODOMETRY_JOINT_GATE:
+                bad[j] = c2
+    return values

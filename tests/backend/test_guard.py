@@ -1,0 +1,100 @@
+"""The online estimators held to the GPS (backend.guard): no placeholder positions at the start, no
+lock-in the GPS contradicts."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from backend import filter_online
+from backend.guard import GATE_CHI2, GpsGuard
+from backend.synthetic import make_sequence
+from fusion.core.config import BackendConfig
+from tests.backend.backend_synth import errors_m
+
+
+def _gps_error_at_frames(seq) -> np.ndarray:
+    gt = np.array([g.t for g in seq.gps])
+    gx = np.interp(seq.frame_t, gt, [g.x for g in seq.gps])
+    gy = np.interp(seq.frame_t, gt, [g.y for g in seq.gps])
+    return np.hypot(gx - seq.truth_xy[:, 0], gy - seq.truth_xy[:, 1])
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+@pytest.mark.parametrize("seed", range(3))
+def test_first_frames_are_gps_quality(estimator: str, seed: int) -> None:
+    seq = make_sequence(np.random.default_rng(seed), n_frames=80, rate_hz=10.0, fix_fraction=0.0,
+                        gps_burst_prob=0.0)
+    est, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, [], seq.odometry, BackendConfig(),
+                           estimator=estimator)
+    first_gps = min(g.t for g in seq.gps)
+    started = seq.frame_t >= first_gps
+    sig = np.array([math.sqrt(max(e.cov[0, 0], e.cov[1, 1])) for e in est])
+    assert sig[started].max() < 50.0  # never the 100-m placeholder once a fix has arrived
+    e = errors_m(seq, est)
+    # the first second, before a velocity is known, within the GPS error plus the distance driven (<= 10 m/s)
+    head = started & (seq.frame_t < first_gps + 1.0)
+    assert np.all(e[head] <= _gps_error_at_frames(seq)[head] + 10.0 * (seq.frame_t[head] - first_gps) + 2.0)
+    # no jump beyond the gate between consecutive frames' estimates, in their own sigmas
+    for a, b in zip(est[:-1], est[1:], strict=True):
+        if a.t < first_gps:
+            continue
+        moved = np.hypot(b.x - a.x, b.y - a.y)
+        assert moved <= 8.0 * (b.t - a.t) + 3.0 * math.sqrt(GATE_CHI2 / 2) * max(sig.min(), 1.0) + 1.0
+
+
+def test_lock_in_on_wrong_fixes_falls_back_to_gps() -> None:
+    """Eight consecutive fixes 25 m off that agree with each other: the causal estimate follows them, the
+    guard sees the GPS contradict it and hands out the GPS estimate (the history solved again)."""
+    seq = make_sequence(np.random.default_rng(4), n_frames=120, fix_fraction=0.0, gps_burst_prob=0.0)
+    fixes = []
+    truth = {int(f): xy for f, xy in zip(seq.frame_ids, seq.truth_xy, strict=True)}
+    for k in range(40, 48):
+        f = int(seq.frame_ids[k])
+        xy = truth[f] + np.array([25.0, 0.0])
+        fixes.append(replace(_fix(seq, k), x=float(xy[0]), y=float(xy[1])))
+    est, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, fixes, seq.odometry, BackendConfig())
+    e = errors_m(seq, est)
+    g = _gps_error_at_frames(seq)
+    after = np.arange(len(e)) >= 40
+    assert np.all(e[after] <= np.maximum(2.0 * g[after], 3.0) + 6.0)
+    assert np.median(e[50:]) <= np.median(g[50:]) + 1.0
+
+
+def _fix(seq, k: int):
+    from fusion.core.types import AbsoluteFix
+
+    f = int(seq.frame_ids[k])
+    return AbsoluteFix(frame=f, t=float(seq.frame_t[k]), x=float(seq.truth_xy[k, 0]), y=float(seq.truth_xy[k, 1]),
+                       cov=np.diag([0.04, 0.04]))
+
+
+def test_guard_passes_a_good_estimate_through() -> None:
+    seq = make_sequence(np.random.default_rng(5), n_frames=100)
+    cfg = BackendConfig()
+    est_plain, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, seq.fixes, seq.odometry, cfg)
+    assert np.median(errors_m(seq, est_plain)) < 0.5  # the fixes carry it: the guard does not interfere
+
+    class Fixed:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def add_gps(self, g) -> None: ...
+
+        def add_fix(self, f) -> None: ...
+
+        def add_frame(self, frame, t, odo):
+            from fusion.core.types import Estimate
+
+            self.calls += 1
+            return Estimate(frame, t, 0.0, 0.0, 0.0, np.eye(3) * 1e4)
+
+    guard = GpsGuard(Fixed(), cfg)
+    for g in seq.gps[:3]:
+        guard.add_gps(g)
+    e = guard.add_frame(int(seq.frame_ids[0]), float(seq.gps[2].t), None)
+    assert (e.x, e.y) == (seq.gps[2].x, seq.gps[2].y)  # the placeholder replaced by the GPS
+    assert guard.n_gps_frames == 1
