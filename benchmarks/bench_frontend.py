@@ -2,7 +2,7 @@
 
 Runs the per-frame localizer (``frontend.localize.FrameLocalizer``) on simulated sequences (the
 ``set-like`` preset of ``fusion.sim`` by default, several seeds) with the prior taken from the noisy GPS
-track alone (``fusion.pipeline.gps_at``: position interpolated at the frame time with the GPS sigma;
+track alone (``fusion.core.types.gps_at``: position interpolated at the frame time with the GPS sigma;
 heading from the track): a harder prior than the pipeline's, which smooths GPS with odometry first, and the true pitch/roll (``--attitude calibrated`` uses the calibrator).
 Errors are the distance from the fix to the true camera ground point (truth.csv), metres.
 
@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from fusion.core.config import load_config
+from fusion.core.types import gps_at
 from fusion.io.sequence import load_sequence
-from fusion.pipeline import gps_at, heading_from_track
+from fusion.pipeline import heading_from_track
 
 DEFAULT_MATCHERS = ["dense", "sift", "orb", "xfeat", "sift-whole"]
 XFEAT = Path(__file__).resolve().parents[2] / "shared" / "data" / "xfeat_onnx" / "xfeat_mnn_480x640.onnx"

@@ -33,6 +33,7 @@ from fusion.io.csvtable import atomic_write_text
 from fusion.io.run import FrameStatus, write_fixes_csv, write_odometry_csv
 from fusion.io.sequence import Sequence, load_sequence
 from fusion.progress import progress_bar
+from fusion.repeats import REPEATED, frozen_camera_findings, standstill_delta
 
 
 # ---------------------------------------------------------------------------------------------
@@ -53,6 +54,8 @@ class RunSummary:
     notes: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
     resumed_steps: int = 0
+    #: the back end's integrity report (backend.integrity.IntegrityReport), where the run fused anything
+    integrity: Any = None
 
     @property
     def n_fixes(self) -> int:
@@ -92,6 +95,9 @@ class RunSummary:
             for k, v in self.metrics.items():
                 if isinstance(v, dict) and "value" in v:
                     lines.append(f"  {k}: {v['value']:.3f} {v.get('unit', '')}")
+        if self.integrity is not None:
+            for v in self.integrity.verdict:
+                lines.append(f"  integrity: {v}")
         for n in self.notes + self.diagnostics():
             lines.append(f"  note: {n}")
         return "\n".join(lines)
@@ -110,32 +116,6 @@ def _prepare_out(out: Path, cfg: Config) -> None:
         raise SkyfixError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.yaml", config_to_yaml(cfg))
-
-
-def gps_at(gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """GPS position interpolated at time ``t`` and its covariance (m^2), or None without GPS nearby.
-
-    A GPS-only prior: the pipeline cuts its windows around smoothed (offline) or predicted (online)
-    estimates instead; this and :func:`heading_from_track` serve as the baseline prior of
-    benchmarks/bench_frontend.py."""
-    if not gps:
-        return None
-    ts = np.array([g.t for g in gps])
-    k = int(np.searchsorted(ts, t))
-    if k == 0 or k == len(gps):
-        g = gps[0] if k == 0 else gps[-1]
-        dt = abs(g.t - t)
-        if dt > 5.0:
-            return None
-        s = g.sigma_m + 1.5 * dt  # unknown motion beyond the track's ends
-        return g.xy, np.eye(2) * s * s
-    a, b = gps[k - 1], gps[k]
-    w = (t - a.t) / (b.t - a.t)
-    if b.t - a.t > 10.0:
-        return None
-    xy = (1 - w) * a.xy + w * b.xy
-    s = (1 - w) * a.sigma_m + w * b.sigma_m
-    return xy, np.eye(2) * s * s
 
 
 def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tuple[float, float]:
@@ -181,6 +161,10 @@ class _FrontEnd:
             raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
         self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
+        from frontend.repeat import RepeatDetector
+
+        self.repeat = RepeatDetector()  # frames that repeat the previous one: neither odometry nor a fix
+        self._last_pushed: int | None = None  # the frame the odometry source holds
         self.timings_ms: dict[str, float] = {}  # of the last motion() call
 
     def read(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str, Any]:
@@ -217,10 +201,18 @@ class _FrontEnd:
         ``prepared``, ``tracked``: the calibrator's ``prepare`` and ``track`` of ``image``, if computed
         ahead (:meth:`read`, :meth:`track`)."""
         from frontend.calibration import Attitude
-        from frontend.odometry import OdometryFrame
+        from frontend.odometry import OdometryFrame, OdometryResult
 
         t0 = time.perf_counter()
         ground = pair = None
+        f = int(self.seq.frames.frame[i])
+        if image is not None and self.repeat.repeats(image):
+            # nothing new to see: not pushed, so the source's next pair spans the repeated frames
+            self.timings_ms = {"calibration": 0.0, "odometry": 0.0}
+            nan = float("nan")
+            prev = self._last_pushed
+            return (Attitude(nan, nan, nan, nan, REPEATED, "none"),
+                    None if prev is None else OdometryResult(prev, f, REPEATED))
         if image is not None:
             kw = {"tracked": tracked} if tracked is not None else {}
             att = self.calibrator.estimate(image, prev=self._prev_att, prepared=prepared, **kw)
@@ -233,8 +225,9 @@ class _FrontEnd:
         if known:
             self._prev_att = att
         t1 = time.perf_counter()
+        self._last_pushed = f
         res = self.odometry.push(OdometryFrame(
-            frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
+            frame=f, t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
             pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None, ground=ground,
             ground_pair=pair))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
@@ -380,9 +373,18 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
 # ---------------------------------------------------------------------------------------------
 def _backend_smooth(seq: Sequence, gps: list[GpsFix], fixes: list[AbsoluteFix], deltas: list[OdometryDelta],
                     cfg: Config) -> list[Estimate]:
-    from backend import smooth
+    return _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)[0]
 
-    return smooth(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg.backend)
+
+def _backend_solve(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
+                   deltas: list[OdometryDelta], cfg: Config) -> tuple[list[Estimate], Any]:
+    """Batch smoothing and its integrity report (backend.integrity)."""
+    from backend import BatchSmoother
+
+    s = BatchSmoother(cfg.backend)
+    s.build(frame_ids, frame_t, gps, fixes, deltas)
+    est = s.optimize()
+    return est, s.integrity(est, gps, fixes, deltas)
 
 
 def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: list[Estimate] | None,
@@ -481,9 +483,15 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         t0 = time.perf_counter()
         fe = _FrontEnd(seq, cfg, debug_images=debug_images)
         attitudes, deltas = _pass_motion(seq, fe, cache, progress=progress)
+        zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas, cfg)
+        deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))
         timings["calibration+odometry_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        priors = _backend_smooth(seq, gps, [], deltas, cfg) if (gps or deltas) else None
+        # the windows are cut around GPS + odometry weighed by the receiver's accuracy, not the GPS model the
+        # run measures (backend.gps_noise_from_run): with that, the priors' sigmas shrank to the GPS's white
+        # noise and sim set-like seed 11's fixes fell from 0.16 to 0.25 m (offline median)
+        prior_cfg = cfg.model_copy(update={"backend": cfg.backend.model_copy(update={"gps_noise_from_run": False})})
+        priors = _backend_smooth(seq, gps, [], deltas, prior_cfg) if (gps or deltas) else None
         timings["prior_smoothing_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         debug_dir = out / "debug" if debug_images else None
@@ -503,14 +511,17 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         return summary
     t0 = time.perf_counter()
     fixes = [s.fix for s in statuses if s.fix is not None]
-    summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
+    summary.estimates, summary.integrity = _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)
+    summary.integrity.add(frozen)
     timings["smoothing_s"] = time.perf_counter() - t0
     if cfg.registration.recheck_inconsistent and fixes:
         t0 = time.perf_counter()
         n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates)
         if n_changed:
             fixes = [s.fix for s in statuses if s.fix is not None]
-            summary.estimates = _backend_smooth(seq, gps, fixes, deltas, cfg)
+            summary.estimates, summary.integrity = _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes,
+                                                                  deltas, cfg)
+            summary.integrity.add(frozen)
             summary.notes.append(f"{n_changed} fixes inconsistent with the fused track were re-registered "
                                  "around it (or dropped)")
             write_fixes_csv(out / "fixes.csv", statuses)
@@ -548,8 +559,10 @@ def predict_prior(prev: Estimate | None, delta: OdometryDelta | None, gps: list[
 def make_online_estimator(cfg: Config) -> Any:
     """The causal estimator the config names (``online.estimator``: isam2 or ekf)."""
     from backend import EkfFilter, OnlineSmoother
+    from backend.guard import GpsGuard
 
-    return {"isam2": OnlineSmoother, "ekf": EkfFilter}[cfg.online.estimator](cfg.backend, cfg.online)
+    inner = {"isam2": OnlineSmoother, "ekf": EkfFilter}[cfg.online.estimator](cfg.backend, cfg.online)
+    return GpsGuard(inner, cfg.backend)
 
 
 #: chi-square 2 dof, 99.9 %: a fix this far from the fused estimate (Mahalanobis, both covariances) is
@@ -639,6 +652,8 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     prev_est: Estimate | None = None
     rejected: list[tuple[int, AbsoluteFix, np.ndarray]] = []  # far-from-prior candidates: row, fix, offset
     n_reloc = 0
+    attitudes: list[Any] = []
+    ref_row = 0  # the last row that did not repeat its predecessor
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
@@ -649,6 +664,11 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 gi += 1
             att, res = fe.motion(i, img, scan, st)
             delta = res.delta if (res is not None and res.ok) else None
+            attitudes.append(att)
+            if att.status == REPEATED and i > 0:  # zero motion at a standstill (causal GPS), else none
+                delta = standstill_delta(seq, gps[:gi], ref_row, i, int(seq.frames.frame[i - 1]), cfg)
+            else:
+                ref_row = i
             if delta is not None:
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
@@ -677,10 +697,22 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
                          latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5]
                          + ([f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []))
+    summary.integrity = _integrity_of(seq.frames.frame, seq.frames.t, estimates, gps,
+                                      [s.fix for s in statuses if s.fix is not None], deltas, cfg)
+    _zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas, cfg)
+    summary.integrity.add(frozen)
     _write_trajectory_outputs(out, seq, summary, cfg)
     atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
         f"{int(f)},{1e3 * v:.4f}\n" for f, v in zip(seq.frames.frame, latency, strict=True)))
     return summary
+
+
+def _integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Estimate], gps: list[GpsFix],
+                  fixes: list[AbsoluteFix], deltas: list[OdometryDelta], cfg: Config) -> Any:
+    """The integrity report of a causal run's estimates (the screen run over its inputs afterwards)."""
+    from backend.batch import integrity_of
+
+    return integrity_of(frame_ids, frame_t, estimates, gps, fixes, deltas, cfg.backend)
 
 
 def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg: Config) -> None:
@@ -691,6 +723,10 @@ def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg
         from fusion.report import evaluate_run
 
         summary.metrics = evaluate_run(out, seq, summary, cfg)
+    elif summary.integrity is not None:
+        from fusion.report import write_integrity_report
+
+        write_integrity_report(out, summary, title=f"skyfix {summary.mode}: {seq.meta.name or seq.root.name}")
 
 
 def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | None, crs: str | None,
@@ -723,15 +759,17 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
 
         ests, latency = filter_online(fr.frame, fr.t, g, fx, deltas, cfg.backend, estimator=cfg.online.estimator,
                                       online=cfg.online)
+        report = _integrity_of(fr.frame, fr.t, ests, g, fx, deltas, cfg)
     else:
-        from backend import smooth
-
-        ests = smooth(fr.frame, fr.t, g, fx, deltas, cfg.backend)
+        ests, report = _backend_solve(fr.frame, fr.t, g, fx, deltas, cfg)
     summary = RunSummary(out, "fuse" + (" (online)" if online else ""), len(fr), statuses, deltas, ests,
                          latency_s=latency)
+    summary.integrity = report
     from fusion.io.trajectory import write_run_trajectory
+    from fusion.report import write_integrity_report
 
     write_run_trajectory(out, ests, working)
+    write_integrity_report(out, summary, title=f"skyfix {summary.mode}")
     return summary
 
 

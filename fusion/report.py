@@ -513,11 +513,32 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
     head = _headline(m, ate_json)
     extra["headline"] = head
     sections = []
+    integrity = getattr(summary, "integrity", None)
+    if integrity is not None:
+        extra["integrity"] = integrity.to_json()
+        sections.append(integrity.markdown())
     if res is not None:
         sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
     _plots_for(out, s, seq, notes)
     write_report(out, s, title=f"skyfix {mode}: {s.name}", extra_json=extra, notes=notes, extra_sections=sections)
     return head
+
+
+def write_integrity_report(out: str | Path, summary: object, *, title: str) -> tuple[Path, Path]:
+    """``metrics.json`` and ``report.md`` of a run without a reference: what it did and its integrity
+    report (``summary.integrity``, backend.integrity), written atomically; returns both paths."""
+    out = Path(out)
+    integrity = getattr(summary, "integrity", None)
+    js: dict[str, object] = {"run": {"mode": str(getattr(summary, "mode", "")), "folder": str(out),
+                                     "frames": int(getattr(summary, "n_frames", 0))}}
+    md = [f"# {title}", "", "No reference: the figures below are the measurements' agreement with each other.", ""]
+    if integrity is not None:
+        js["integrity"] = integrity.to_json()
+        md.append(integrity.markdown())
+    mpath, rpath = out / "metrics.json", out / "report.md"
+    atomic_write_text(mpath, json.dumps(js, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(rpath, "\n".join(md).rstrip() + "\n")
+    return mpath, rpath
 
 
 def _plots_for(out: Path, s: FrameSeries, seq: object, notes: list[str]) -> list[Path]:

@@ -174,3 +174,29 @@ class Estimate:
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap radians to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def gps_at(gps: list[GpsFix], t: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """GPS position interpolated at time ``t`` and its covariance (m^2), or None without GPS nearby.
+
+    A GPS-only prior (fusion.pipeline cuts its windows around smoothed or predicted estimates instead;
+    this and its ``heading_from_track`` are the baseline prior of benchmarks/bench_frontend.py), and
+    the GPS displacement across repeated frames (fusion.repeats)."""
+    if not gps:
+        return None
+    ts = np.array([g.t for g in gps])
+    k = int(np.searchsorted(ts, t))
+    if k == 0 or k == len(gps):
+        g = gps[0] if k == 0 else gps[-1]
+        dt = abs(g.t - t)
+        if dt > 5.0:
+            return None
+        s = g.sigma_m + 1.5 * dt  # unknown motion beyond the track's ends
+        return g.xy, np.eye(2) * s * s
+    a, b = gps[k - 1], gps[k]
+    w = (t - a.t) / (b.t - a.t)
+    if b.t - a.t > 10.0:
+        return None
+    xy = (1 - w) * a.xy + w * b.xy
+    s = (1 - w) * a.sigma_m + w * b.sigma_m
+    return xy, np.eye(2) * s * s
