@@ -91,9 +91,15 @@ class SimResult:
     timings_s: dict[str, float]
 
 
+#: the first frame's time (s) after the motion starts: the GNSS receiver runs before the camera, so that
+#: GPS covers the frames by GPS_COVER_S at the start (as at the end)
+FIRST_FRAME_S = 2.5
+GPS_COVER_S = 2.0
+
+
 def _frame_times(pr: SimPreset, n: int, t_max: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Frame ids and times (s from the motion start): nominal rate, jitter, dropped frames."""
-    t = 1.0 + np.arange(n) / pr.frame_rate_hz
+    t = FIRST_FRAME_S + np.arange(n) / pr.frame_rate_hz
     t = t + rng.uniform(-pr.frame_jitter_s, pr.frame_jitter_s, n)
     ids = np.arange(n)
     keep = rng.random(n) >= pr.drop_prob
@@ -133,7 +139,7 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
     n_req = int(rng_world.integers(pr.n_frames[0], pr.n_frames[1] + 1))
     # the route is as long as this draw of the frame count needs (so short drives still turn)
     world = World.generate(replace(pr, n_frames=(n_req, n_req)), rng_world)
-    duration = 1.0 + n_req / pr.frame_rate_hz + 3.0
+    duration = FIRST_FRAME_S + n_req / pr.frame_rate_hz + 3.0
     motion = drive_profile(world, duration, pr.speed_mps, pr.stop_prob, rng_motion)
     att = attitude(pr.platform, motion.t, motion, rng_motion)
     ids, t_rel = _frame_times(pr, n_req, float(motion.t[-1]), rng_motion)
@@ -240,8 +246,8 @@ def _gps(pr: SimPreset, world: World, motion: Motion, t_frames: np.ndarray,
     by two seconds at each end), their truth and the noisy track (x, y filled; lat/lon later)."""
     step = 1.0 / pr.gps_rate_hz
     phase = float(rng.uniform(0.1, 0.9)) * step
-    t0 = max(float(t_frames[0]) - 2.0, 0.0)
-    t1 = min(float(t_frames[-1]) + 2.0, float(motion.t[-1]))
+    t0 = max(float(t_frames[0]) - GPS_COVER_S, 0.0)
+    t1 = min(float(t_frames[-1]) + GPS_COVER_S, float(motion.t[-1]))
     t = np.arange(np.floor(t0 / step) * step + phase, t1, step)
     t = t[t >= 0]
     xy_l, _ = motion.interp(t)

@@ -89,7 +89,9 @@ def test_online_is_causal(tiny_seq: Path, tmp_path: Path, estimator: str) -> Non
     assert (tmp_path / "full" / "latency.csv").exists()
 
 
-def test_localize_interrupted_keeps_previous_outputs_and_resumes(tiny_seq: Path, tmp_path: Path) -> None:
+def test_localize_interrupted_keeps_previous_outputs_and_resumes(longer_seq: Path, tmp_path: Path) -> None:
+    # 48 frames: the 16 of tiny_seq could all be done before the interrupt arrived on a fast machine
+    tiny_seq = longer_seq
     out = tmp_path / "run"
     first = localize_sequence(tiny_seq, out, preset="demo", progress=False)
     before = {p.name: p.read_bytes() for p in out.glob("*.csv")}
@@ -102,7 +104,7 @@ def test_localize_interrupted_keeps_previous_outputs_and_resumes(tiny_seq: Path,
     deadline = time.time() + 120
     n0 = {p: p.stat().st_size for p in cache_dir.glob("*.jsonl")}
     while time.time() < deadline and proc.poll() is None:
-        grown = [p for p in cache_dir.glob("*.jsonl") if p.stat().st_size > n0.get(p, 0) + 200]
+        grown = [p for p in cache_dir.glob("*.jsonl") if p.stat().st_size > n0.get(p, 0)]
         if grown:
             break
         time.sleep(0.05)

@@ -46,7 +46,9 @@ def test_multipath_bursts_present_and_sized() -> None:
         # the report's spikes: the error jumps from its level to 5-9 m (a little more where the bias
         # itself is large, or two bursts overlap)
         assert 5.0 <= peak <= 12.0, f"seed {seed}: burst peak {peak:.1f} m"
-        assert total[e.burst].mean() > total[~e.burst].mean() + 2.0
+        # ... above the bias where it happens (the sequence's mean level varies with the bias, and can sit
+        # near a burst's height elsewhere in the run)
+        assert (total - np.hypot(*e.bias.T))[e.burst].mean() > 1.5
 
 
 def test_errors_correlated_in_time() -> None:
