@@ -532,8 +532,9 @@ def smooth(
 def integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Estimate], gps: list[GpsFix],
                  fixes: list[AbsoluteFix], odometry: list[OdometryDelta], cfg: BackendConfig | None = None
                  ) -> IntegrityReport:
-    """The integrity report of any estimator's ``estimates`` (a causal one's, say): the screen of
-    backend.screen over the measurements it was given, and their residuals against the estimates."""
+    """The integrity report of a causal estimator's ``estimates``: the screen of backend.screen over the
+    measurements it was given, and the GPS's and fixes' residuals against the estimates (not the
+    odometry's: a causal track jumps where a measurement corrects it)."""
     cfg = cfg or BackendConfig()
     ids, t = check_frames(frame_ids, frame_t)
     chain, _extra = split_odometry(ids, odometry)
@@ -542,4 +543,4 @@ def integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Est
     if cfg.integrity:
         scr = screening.screen(ids, t, chain, gps_sorted, cfg.integrity_alpha, cfg.gps_bias_sigma_m,
                                cfg.gps_bias_tau_s)
-    return assess(ids, estimates, gps_sorted, fixes, odometry, screen=scr)
+    return assess(ids, estimates, gps_sorted, fixes, odometry, screen=scr, relative=False)

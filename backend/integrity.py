@@ -170,15 +170,18 @@ def fix_residuals(estimates: list[Estimate], fixes: list[AbsoluteFix]) -> list[f
 
 def assess(frame_ids: np.ndarray, estimates: list[Estimate], gps: list[GpsFix], fixes: list[AbsoluteFix],
            odometry: list[OdometryDelta], *, screen: Screen | None = None,
-           downweighted: dict[int, float] | None = None, fix_outliers: int = 0) -> IntegrityReport:
+           downweighted: dict[int, float] | None = None, fix_outliers: int = 0,
+           relative: bool = True) -> IntegrityReport:
     """The integrity report of a run (module docstring). ``downweighted``: frame id -> the factor on the covariance of the
     odometry pairs (ending there) that the batch solve down-weighted against the fixes; ``fix_outliers``:
-    how many fixes the solve left out."""
+    how many fixes the solve left out; ``relative`` False: no odometry check (a causal track jumps where a
+    fix or the GPS corrects it, which is no fault of the odometry)."""
     rep = IntegrityReport(n_frames=len(frame_ids), n_fixes=len(fixes), fix_outliers=fix_outliers)
     rep.gps_noise = screen.gps_noise if screen is not None else None
     if estimates:
         rep.checks["gps"] = _check("gps", gps_residuals(estimates, gps, rep.gps_noise), 2)
-        rep.checks["odometry"] = _check("odometry", list(odometry_residuals(estimates, odometry).values()), 3)
+        if relative:
+            rep.checks["odometry"] = _check("odometry", list(odometry_residuals(estimates, odometry).values()), 3)
         rep.checks["fixes"] = _check("fixes", fix_residuals(estimates, fixes), 2)
     findings = list(screen.findings) if screen is not None else []
     if downweighted:
