@@ -97,8 +97,8 @@ def test_scale_error_is_found() -> None:
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_odometry_outliers_against_the_fixes(seed: int) -> None:
-    """10 % of the pairs 2-6 m off with their small sigmas: the fixes find most and the track stays close
-    to the clean one."""
+    """10 % of the pairs 2-6 m off with their small sigmas: the fixes find those they bracket, and the
+    track stays within 1.8x of the clean one's median error."""
     seq = _seq(seed, fix_fraction=0.6)
     clean = float(np.median(errors_m(seq, _solve(seq)[0])))
     odo, hit = faults.odometry_outliers(seq.odometry, np.random.default_rng(seed + 50))
