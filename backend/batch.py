@@ -312,9 +312,8 @@ class BatchSmoother:
         gps_sorted = sorted(gps, key=lambda g: g.t)
         self.screen = None
         self.cfg = self.base_cfg
-        if self.cfg.integrity:
-            self.screen = screening.screen(ids, t, chain, gps_sorted, self.cfg.integrity_alpha,
-                                           self.cfg.gps_bias_sigma_m, self.cfg.gps_bias_tau_s)
+        self.screen = _screen(self.cfg, ids, t, chain, gps_sorted)
+        if self.screen is not None:
             chain, gps_sorted = screening.apply_screen(chain, gps_sorted, self.screen)
             self.cfg = screening.gps_model(self.cfg, self.screen)
         self.used_chain, self.used_gps = chain, gps_sorted
@@ -539,8 +538,13 @@ def integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Est
     ids, t = check_frames(frame_ids, frame_t)
     chain, _extra = split_odometry(ids, odometry)
     gps_sorted = sorted(gps, key=lambda g: g.t)
-    scr = None
-    if cfg.integrity:
-        scr = screening.screen(ids, t, chain, gps_sorted, cfg.integrity_alpha, cfg.gps_bias_sigma_m,
-                               cfg.gps_bias_tau_s)
-    return assess(ids, estimates, gps_sorted, fixes, odometry, screen=scr, relative=False)
+    return assess(ids, estimates, gps_sorted, fixes, odometry, screen=_screen(cfg, ids, t, chain, gps_sorted),
+                  relative=False)
+
+
+def _screen(cfg: BackendConfig, ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None],
+            gps_sorted: list[GpsFix]) -> screening.Screen | None:
+    """The integrity screen with the configured gate and GPS prior, None when ``backend.integrity`` is off."""
+    if not cfg.integrity:
+        return None
+    return screening.screen(ids, t, chain, gps_sorted, cfg.integrity_alpha, cfg.gps_bias_sigma_m, cfg.gps_bias_tau_s)

@@ -24,65 +24,22 @@ WALK_LAG_S = 4.0
 TAU_BOUNDS_S = (30.0, 600.0)
 
 
-def procrustes_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
-    """Rotation angle (rad) and translation minimising sum w |R p + t - q|^2 (2-D, no scale)."""
-    wn = w / w.sum()
-    pc, qc = wn @ p, wn @ q
-    a, b = p - pc, q - qc
-    h00 = np.sum(wn * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
-    h01 = np.sum(wn * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
-    th = math.atan2(h01, h00)
-    c, s = math.cos(th), math.sin(th)
-    return th, qc - np.array([[c, -s], [s, c]]) @ pc
-
-
-def apply_rigid(th: float, tr: np.ndarray, p: np.ndarray) -> np.ndarray:
-    c, s = math.cos(th), math.sin(th)
-    return np.column_stack([c * p[:, 0] - s * p[:, 1] + tr[0], s * p[:, 0] + c * p[:, 1] + tr[1]])
-
-
 def dead_reckon(chain: list[OdometryDelta | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Poses by chaining the odometry per connected stretch (a missing pair starts a new one at the
     origin): xy (N, 2), yaw (N,) and the stretch id per frame (N,)."""
     n = len(chain)
-    xy = np.zeros((n, 2))
-    yaw = np.zeros(n)
-    seg = np.zeros(n, dtype=int)
-    for i in range(1, n):
-        d = chain[i]
-        if d is None:
-            seg[i] = seg[i - 1] + 1
-            continue
-        seg[i] = seg[i - 1]
-        c, s = math.cos(yaw[i - 1]), math.sin(yaw[i - 1])
-        xy[i] = xy[i - 1] + (c * d.dx - s * d.dy, s * d.dx + c * d.dy)
-        yaw[i] = yaw[i - 1] + d.dyaw
-    return xy, yaw, seg
-
-
-def relative_variance(chain: list[OdometryDelta | None], xy: np.ndarray, yaw: np.ndarray, a: int, b: int,
-                      c: int) -> np.ndarray:
-    """Per frame a..b of one stretch: the position variance (m^2, the mean of the two axes) of its
-    dead-reckoned pose relative to frame c's, from the pairs' covariances (first order, propagated
-    outward from c in the dead-reckoning frame)."""
-    out = np.zeros(b - a + 1)
-    for direction in (1, -1):
-        P = np.zeros((3, 3))
-        k = c
-        while a <= k + direction <= b:
-            j = k + direction
-            pair = j if direction == 1 else k  # chain[m] is the pair m-1 -> m
-            d = chain[pair]
-            assert d is not None
-            y0 = yaw[pair - 1]
-            dw = xy[pair] - xy[pair - 1]  # the pair's displacement in the dead-reckoning frame
-            R = np.array([[math.cos(y0), -math.sin(y0), 0.0], [math.sin(y0), math.cos(y0), 0.0], [0.0, 0.0, 1.0]])
-            sgn = 1.0 if direction == 1 else -1.0
-            J = np.array([[1.0, 0.0, -sgn * dw[1]], [0.0, 1.0, sgn * dw[0]], [0.0, 0.0, 1.0]])
-            P = J @ P @ J.T + R @ np.asarray(d.cov) @ R.T
-            out[j - a] = 0.5 * (P[0, 0] + P[1, 1])
-            k = j
-    return out
+    brk = np.array([i == 0 or chain[i] is None for i in range(n)])
+    d = np.array([[c.dx, c.dy, c.dyaw] if c is not None else [0.0, 0.0, 0.0] for c in chain]).reshape(n, 3)
+    d[brk] = 0.0
+    seg = np.cumsum(brk) - 1
+    start = np.maximum.accumulate(np.where(brk, np.arange(n), 0))
+    yc = np.cumsum(d[:, 2])
+    yaw = yc - yc[start]
+    yprev = np.concatenate([[0.0], yaw[:-1]])
+    inc = np.column_stack([np.cos(yprev) * d[:, 0] - np.sin(yprev) * d[:, 1],
+                           np.sin(yprev) * d[:, 0] + np.cos(yprev) * d[:, 1]])
+    pc = np.cumsum(inc, axis=0)
+    return pc - pc[start], yaw, seg
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -121,7 +78,11 @@ class Window:
 
 
 class Track:
-    """The odometry's dead reckoning and the GPS fixes it is tested against."""
+    """The odometry's dead reckoning and the GPS fixes it is tested against.
+
+    The odometry's position variance of frame k relative to frame c is, to first order, the sum over the
+    pairs m between them of the pair's own position variance and its heading variance times the squared
+    lever |p_k - p_m|: with cumulative sums over the pairs it is a few array operations per query."""
 
     def __init__(self, t: np.ndarray, chain: list[OdometryDelta | None], tg: np.ndarray, zg: np.ndarray,
                  usable: np.ndarray) -> None:
@@ -134,54 +95,117 @@ class Track:
         self.k = kk
         self.inside = inside
         self.alpha = np.clip((tg - t[kk]) / np.maximum(t[kk + 1] - t[kk], 1e-9), 0.0, 1.0)
+        cov = np.array([np.asarray(d.cov) if d is not None else np.zeros((3, 3)) for d in chain]).reshape(-1, 3, 3)
+        sxy, sth = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1]), cov[:, 2, 2]
+        self._a = np.cumsum(sxy)
+        self._b = np.cumsum(sth)
+        self._bx = np.cumsum(sth[:, None] * self.xy, axis=0)
+        self._b2 = np.cumsum(sth * np.sum(self.xy**2, axis=1))
+
+    def frame_variance(self, k: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Position variance (m^2 per axis) of frames ``k`` relative to frames ``c`` (same shapes, one
+        stretch each), from the pairs between them (class docstring)."""
+        lo, hi = np.minimum(k, c), np.maximum(k, c)
+        p = self.xy[k]
+        db = self._b[hi] - self._b[lo]
+        dbx = self._bx[hi] - self._bx[lo]
+        lever = np.sum(p**2, axis=-1) * db - 2.0 * np.sum(p * dbx, axis=-1) + (self._b2[hi] - self._b2[lo])
+        return (self._a[hi] - self._a[lo]) + 0.5 * np.maximum(lever, 0.0)
+
+    def fix_variance(self, gi: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The odometry's position variance at fixes ``gi`` relative to frames ``c`` (broadcast)."""
+        k, al = self.k[gi], self.alpha[gi]
+        return (1 - al) * self.frame_variance(k, c) + al * self.frame_variance(k + 1, c)
 
     def positions(self, gi: np.ndarray) -> np.ndarray:
         """Dead-reckoned positions at the times of GPS fixes ``gi`` (linear between frames)."""
         k, a = self.k[gi], self.alpha[gi]
-        return (1 - a)[:, None] * self.xy[k] + a[:, None] * self.xy[k + 1]
+        return (1 - a)[..., None] * self.xy[k] + a[..., None] * self.xy[k + 1]
 
     def variances(self, gi: np.ndarray) -> np.ndarray:
         """The odometry's position variance (m^2 per axis) at fixes ``gi`` relative to their middle one."""
-        a, b = int(self.k[gi[0]]), int(self.k[gi[-1]]) + 1
-        v = relative_variance(self.chain, self.xy, self.yaw, a, b, (a + b) // 2)
-        k, al = self.k[gi] - a, self.alpha[gi]
-        return (1 - al) * v[k] + al * v[np.minimum(k + 1, b - a)]
+        c = np.full(len(gi), (int(self.k[gi[0]]) + int(self.k[gi[-1]]) + 1) // 2)
+        return self.fix_variance(gi, c)
 
     def stat(self, gi: np.ndarray, noise: GpsNoise) -> tuple[float, float, np.ndarray]:
-        """The generalised least-squares rigid fit of the dead reckoning onto GPS fixes ``gi`` (errors:
-        ``noise`` plus the odometry's own variance): its chi-square (2n - 3 dof), the score test of a scale
-        (chi-square, 1 dof: a stretched or shrunk dead reckoning, which the rigid fit cannot absorb and a
-        long window shows best) and the residuals (n, 2)."""
-        p, q = self.positions(gi), self.zg[gi]
-        S = noise.covariance(self.tg[gi]) + np.diag(self.variances(gi))
-        Si = np.linalg.inv(S)
-        p = p - p.mean(axis=0)
-        th, tr = procrustes_2d(p, q, np.maximum(np.diag(Si), 1e-12))
-        for it in range(4):  # Gauss-Newton on (theta, tx, ty) with the full covariance; the last pass scores
-            pr = apply_rigid(th, np.zeros(2), p)
-            r = q - pr - tr
-            A = np.zeros((3, 3))
-            g = np.zeros(3)
-            a_s = np.zeros(3)
-            i_ss = g_s = 0.0
-            for ax in (0, 1):
-                J = np.zeros((len(p), 3))
-                J[:, 0] = -pr[:, 1] if ax == 0 else pr[:, 0]
-                J[:, 1 + ax] = 1.0
-                SJ = Si @ J
-                A += J.T @ SJ
-                g += SJ.T @ r[:, ax]
-                js = pr[:, ax]  # d(s R p)/ds at s = 1
-                a_s += SJ.T @ js
-                i_ss += float(js @ Si @ js)
-                g_s += float(js @ Si @ r[:, ax])
-            if it == 3:
-                break
-            d = np.linalg.solve(A + 1e-12 * np.eye(3), g)
-            th, tr = th + float(d[0]), tr + d[1:]
-        chi = float(r[:, 0] @ Si @ r[:, 0] + r[:, 1] @ Si @ r[:, 1])
-        info = i_ss - float(a_s @ np.linalg.solve(A + 1e-12 * np.eye(3), a_s))
-        return chi, (g_s * g_s / info if info > 1e-12 else 0.0), r
+        """The generalised least-squares rigid fit of the dead reckoning onto GPS fixes ``gi``
+        (:func:`fit_windows` for one window): chi-square (2n - 3 dof), scale score (1 dof), residuals."""
+        chi, sc, r = fit_windows(self, [gi], noise)
+        return float(chi[0]), float(sc[0]), r[0]
+
+
+#: Gauss-Newton steps of the windows' rigid fit from the weighted Procrustes start (against six steps, the
+#: chi-square moved by at most 1.3e-4 of itself on the 76 windows of the four regimes' seed 1)
+GN_PASSES = 2
+
+
+def fit_windows(track: Track, groups: list[np.ndarray], noise: GpsNoise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each group of GPS fixes (one odometry stretch each), the generalised least-squares rigid fit of
+    the dead reckoning onto them, with the errors' covariance ``noise`` plus the odometry's own variance
+    relative to the group's middle frame: its chi-square (2n - 3 dof), the score test of a scale (chi-square,
+    1 dof: a stretched or shrunk dead reckoning, which the rigid fit cannot absorb and a long window shows
+    best) and the residuals (W, n_max, 2; zero past a group's end). All groups at once, padded."""
+    W = len(groups)
+    n = max(len(g) for g in groups)
+    idx = np.array([np.concatenate([g, np.full(n - len(g), g[-1])]) for g in groups])
+    real = np.arange(n)[None, :] < np.array([len(g) for g in groups])[:, None]
+    mid = np.array([(int(track.k[g[0]]) + int(track.k[g[-1]]) + 1) // 2 for g in groups])
+    p = track.positions(idx)
+    q = track.zg[idx]
+    tt = track.tg[idx]
+    S = noise.white_m**2 * np.eye(n)[None] + noise.bias_m**2 * np.exp(-np.abs(tt[:, :, None] - tt[:, None, :])
+                                                                      / noise.tau_s)
+    S += np.eye(n)[None] * track.fix_variance(idx, mid[:, None])[:, :, None]
+    both = real[:, :, None] & real[:, None, :]
+    S = np.where(both, S, 0.0) + np.where(real, 0.0, 1.0)[:, :, None] * np.eye(n)[None]  # pads: decoupled
+    Si = np.linalg.inv(S) * both
+    w = np.einsum("wii->wi", Si)
+    pc = np.sum(w[:, :, None] * p, axis=1) / np.maximum(w.sum(axis=1), 1e-12)[:, None]
+    p = (p - pc[:, None, :]) * real[:, :, None]
+    th, tr = _procrustes_batch(p, q, np.maximum(w, 1e-12) * real)
+    eye3 = 1e-12 * np.eye(3)[None]
+    for it in range(GN_PASSES + 1):  # Gauss-Newton on (theta, tx, ty) with the full covariance; the last pass scores
+        c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+        pr = np.stack([c * p[:, :, 0] - s * p[:, :, 1], s * p[:, :, 0] + c * p[:, :, 1]], axis=-1)
+        r = (q - pr - tr[:, None, :]) * real[:, :, None]
+        A = np.zeros((W, 3, 3))
+        g = np.zeros((W, 3))
+        a_s = np.zeros((W, 3))
+        i_ss = np.zeros(W)
+        g_s = np.zeros(W)
+        for ax in (0, 1):
+            J = np.zeros((W, n, 3))
+            J[:, :, 0] = -pr[:, :, 1] if ax == 0 else pr[:, :, 0]
+            J[:, :, 1 + ax] = 1.0
+            SJ = Si @ J
+            A += J.transpose(0, 2, 1) @ SJ
+            g += np.einsum("wni,wn->wi", SJ, r[:, :, ax])
+            js = pr[:, :, ax]  # d(s R p)/ds at s = 1
+            a_s += np.einsum("wni,wn->wi", SJ, js)
+            Sjs = (Si @ js[:, :, None])[:, :, 0]
+            i_ss += np.einsum("wi,wi->w", js, Sjs)
+            g_s += np.einsum("wi,wi->w", Sjs, r[:, :, ax])
+        if it == GN_PASSES:
+            break
+        d = np.linalg.solve(A + eye3, g[:, :, None])[:, :, 0]
+        th, tr = th + d[:, 0], tr + d[:, 1:]
+    chi = sum(np.einsum("wi,wij,wj->w", r[:, :, ax], Si, r[:, :, ax]) for ax in (0, 1))
+    info = i_ss - np.einsum("wi,wi->w", a_s, np.linalg.solve(A + eye3, a_s[:, :, None])[:, :, 0])
+    score = np.where(info > 1e-12, g_s * g_s / np.maximum(info, 1e-12), 0.0)
+    return chi, score, r
+
+
+def _procrustes_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point set w of (W, n, 2): the rotation angle (rad) and translation minimising
+    sum_n w |R p + t - q|^2 (2-D, no scale)."""
+    wn = w / w.sum(axis=1, keepdims=True)
+    pc, qc = np.einsum("wn,wni->wi", wn, p), np.einsum("wn,wni->wi", wn, q)
+    a, b = p - pc[:, None, :], q - qc[:, None, :]
+    h00 = np.sum(wn * (a[:, :, 0] * b[:, :, 0] + a[:, :, 1] * b[:, :, 1]), axis=1)
+    h01 = np.sum(wn * (a[:, :, 0] * b[:, :, 1] - a[:, :, 1] * b[:, :, 0]), axis=1)
+    th = np.arctan2(h01, h00)
+    c, s = np.cos(th), np.sin(th)
+    return th, qc - np.stack([c * pc[:, 0] - s * pc[:, 1], s * pc[:, 0] + c * pc[:, 1]], axis=-1)
 
 
 def windows(track: Track, length_s: float = 0.0) -> list[Window]:
@@ -217,41 +241,44 @@ class Steps:
     var: np.ndarray  # (K,) the odometry's variance over the interval, m^2 per axis
 
 
-def rotation(track: Track, gi: np.ndarray) -> float:
-    th, _ = procrustes_2d(track.positions(gi), track.zg[gi], np.ones(len(gi)))
-    return th
-
-
 def differences(track: Track, windows: list[Window], lag_fixes: int = 1) -> Steps:
-    """GPS minus odometry displacement between fixes ``lag_fixes`` apart in each window (the window whose
-    middle is nearest decides the rotation)."""
-    best: dict[int, tuple[float, np.ndarray, float, float]] = {}
-    for w in windows:
-        if len(w.gi) <= lag_fixes:
-            continue
-        th = rotation(track, w.gi)
-        c, s = math.cos(th), math.sin(th)
-        R = np.array([[c, -s], [s, c]])
-        p = track.positions(w.gi)
-        tmid = 0.5 * (track.tg[w.gi[0]] + track.tg[w.gi[-1]])
-        for q in range(len(w.gi) - lag_fixes):
-            m, m2 = int(w.gi[q]), int(w.gi[q + lag_fixes])
-            if m2 - m != lag_fixes:
-                continue  # a rejected fix in between
-            dist = abs(0.5 * (track.tg[m] + track.tg[m2]) - tmid)
-            if m in best and best[m][0] <= dist:
-                continue
-            d = (track.zg[m2] - track.zg[m]) - R @ (p[q + lag_fixes] - p[q])
-            a, b = int(track.k[m]), int(track.k[m2]) + 1
-            v = relative_variance(track.chain, track.xy, track.yaw, a, b, a)
-            al = track.alpha[m2]
-            var = float((1 - al) * v[b - 1 - a] + al * v[b - a])
-            best[m] = (dist, d, float(track.tg[m2] - track.tg[m]), var)
-    ms = np.array(sorted(best), dtype=int)
-    if not len(ms):
-        return Steps(ms, np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-    return Steps(ms, np.array([best[m][1] for m in ms]), np.array([best[m][2] for m in ms]),
-                  np.array([best[m][3] for m in ms]))
+    """GPS minus odometry displacement between usable fixes ``lag_fixes`` apart, consecutive among the
+    fixes and in one stretch, rotated by the rigid fit (unweighted) of the window whose middle is nearest
+    and that holds both."""
+    empty = Steps(np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    if not windows:
+        return empty
+    groups = [w.gi for w in windows]
+    n = max(len(g) for g in groups)
+    idx = np.array([np.concatenate([g, np.full(n - len(g), g[-1])]) for g in groups])
+    real = (np.arange(n)[None, :] < np.array([len(g) for g in groups])[:, None]).astype(float)
+    th, _ = _procrustes_batch(track.positions(idx), track.zg[idx], np.maximum(real, 1e-12))
+    m = np.arange(len(track.tg) - lag_fixes)
+    m2 = m + lag_fixes
+    ok = track.inside[m] & track.inside[m2] & (track.seg[track.k[m]] == track.seg[track.k[m2]])
+    m, m2 = m[ok], m2[ok]
+    first = np.array([g[0] for g in groups])
+    last = np.array([g[-1] for g in groups])
+    centre = 0.5 * (track.tg[first] + track.tg[last])
+    tm = 0.5 * (track.tg[m] + track.tg[m2])
+    # the nearest window's middle, then its neighbours, until one holds both fixes
+    order = np.argsort(centre)
+    pos = np.clip(np.searchsorted(centre[order], tm), 0, len(order) - 1)
+    pick = np.full(len(m), -1)
+    for off in (0, -1, 1, -2, 2):
+        cand = order[np.clip(pos + off, 0, len(order) - 1)]
+        holds = (first[cand] <= m) & (last[cand] >= m2)
+        better = holds & ((pick < 0) | (np.abs(centre[cand] - tm) < np.abs(centre[np.maximum(pick, 0)] - tm)))
+        pick = np.where(better, cand, pick)
+    keep = pick >= 0
+    m, m2, pick = m[keep], m2[keep], pick[keep]
+    if not len(m):
+        return empty
+    c, s = np.cos(th[pick]), np.sin(th[pick])
+    dp = track.positions(m2) - track.positions(m)
+    d = (track.zg[m2] - track.zg[m]) - np.column_stack([c * dp[:, 0] - s * dp[:, 1], s * dp[:, 0] + c * dp[:, 1]])
+    var = track.fix_variance(m2, track.k[m])
+    return Steps(m, d, track.tg[m2] - track.tg[m], var)
 
 
 #: the median of a chi-square with 2 dof (the squared norm of a 2-D difference, per unit variance per axis)

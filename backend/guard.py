@@ -9,10 +9,10 @@ the GPS model's sigma (bias and white noise, per axis) plus the extrapolation's.
   position sigma below the GPS's) and its estimate is within the gate of the GPS, the output is the GPS
   estimate: the first frames are never a placeholder at the origin with a sigma of 100 m. The switch to the
   estimator is therefore never a jump beyond the gate (``GATE_CHI2``, 2 dof, 99.7 %: 3 sigma).
-- **Lock-in.** An estimate beyond the gate (a wrong heading carried by odometry, an aliased fix taken) is
-  replaced by the GPS estimate for that frame; after ``RESOLVE_AFTER`` such frames in a row the estimator
-  solves its history again (``resolve()``, where it has one: the batch smoother's robust stages and the
-  integrity screen over everything received), and it is used again once it agrees with the GPS.
+- **Lock-in.** An estimate the GPS contradicts beyond the gate for ``PERSIST_S`` (a wrong heading carried
+  by odometry, an aliased fix taken; a GPS burst is shorter) is replaced by the GPS estimate, and the
+  estimator solves its history again (``resolve()``, where it has one: the batch smoother's robust stages
+  and the integrity screen over everything received); it is used again once it agrees with the GPS.
 
 ``n_gps_frames`` counts the frames output from the GPS, ``n_resolves`` the re-solves.
 """
@@ -24,13 +24,17 @@ from typing import Any
 
 import numpy as np
 
+from backend.graph import gps_white_sigma
 from fusion.core.config import BackendConfig
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 
 #: chi-square, 2 dof, 99.73 % (3 sigma): the gate between an estimate and the GPS
 GATE_CHI2 = 11.83
-#: frames in a row beyond the gate before the estimator solves its history again
-RESOLVE_AFTER = 3
+#: how long (s) the GPS must contradict a trusted estimate before the GPS's is used and the estimator
+#: solves its history again: longer than a multipath burst (backend.screen.MAX_BURST_S), which
+#: contradicts a good estimate for a few seconds (with 3 frames, a synthetic run with bursts re-solved
+#: four times in 500 frames, 0.5-0.9 s each)
+PERSIST_S = 12.0
 #: the GPS velocity's uncertainty (m/s per axis) that grows the extrapolation's sigma
 VELOCITY_SIGMA_MPS = 1.5
 #: GPS fixes further apart than this (s) give no velocity
@@ -46,7 +50,7 @@ class GpsGuard:
         self.cfg = cfg
         self._gps: list[GpsFix] = []
         self._trusted = False
-        self._bad_run = 0
+        self._outside_since: float | None = None
         self.n_gps_frames = 0
         self.n_resolves = 0
 
@@ -99,11 +103,8 @@ class GpsGuard:
 
     def _gps_var(self, g: GpsFix) -> float:
         """Per-axis variance (m^2) of a GPS fix in the back end's model: bias and white noise."""
-        c = self.cfg
-        if not c.gps_bias:
-            return g.sigma_m**2
-        white = c.gps_white_sigma_m if c.gps_white_sigma_m is not None else 0.3 * g.sigma_m
-        return max(c.gps_bias_sigma_m**2 + white**2, g.sigma_m**2)
+        white = gps_white_sigma(self.cfg, g)
+        return self.cfg.gps_bias_sigma_m**2 + white**2 if self.cfg.gps_bias else white**2
 
     def _checked(self, e: Estimate, count: bool = True) -> Estimate:
         yaw_var = float(np.asarray(e.cov)[2, 2])
@@ -115,21 +116,25 @@ class GpsGuard:
         r = e.xy - g.xy
         inside = float(r @ np.linalg.solve(P + G, r)) <= GATE_CHI2
         knows = float(np.linalg.eigvalsh(P).max()) <= float(G[0, 0])
-        if self._trusted and not inside:
+        if inside:
+            self._outside_since = None
+        elif self._outside_since is None:
+            self._outside_since = e.t
+        # a GPS burst contradicts a good estimate for a few seconds; a lock-in lasts
+        lasting = self._outside_since is not None and e.t - self._outside_since >= PERSIST_S
+        if self._trusted and lasting:
             self._trusted = False
-        elif not self._trusted and inside and knows:
-            self._trusted = True
-        if count:
-            self._bad_run = 0 if inside else self._bad_run + 1
-            if self._bad_run >= RESOLVE_AFTER and hasattr(self.inner, "resolve"):
-                self._bad_run = 0
+            if count and hasattr(self.inner, "resolve"):
                 self.n_resolves += 1
                 self.inner.resolve()
                 e2 = self.inner.estimate(e.frame)
                 r = e2.xy - g.xy
                 if float(r @ np.linalg.solve(np.asarray(e2.cov)[:2, :2] + G, r)) <= GATE_CHI2:
                     self._trusted = True
+                    self._outside_since = None
                     return e2
+        elif not self._trusted and inside and knows:
+            self._trusted = True
         if self._trusted:
             return e
         if count:

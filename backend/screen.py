@@ -34,6 +34,7 @@ batch solve tests the pairs against the visual fixes where there are any (backen
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -49,6 +50,7 @@ from backend.dead_reckoning import (
     Track,
     Window,
     differences,
+    fit_windows,
     gps_noise,
     per_axis_variance,
     windows,
@@ -115,7 +117,6 @@ class Screen:
     odometry_dropped: set[int] = field(default_factory=set)
     #: chain pair -> factor its covariance is scaled by (the pairs of a stretch no single cause explains)
     odometry_scaled: dict[int, float] = field(default_factory=dict)
-    gps_sigma_m: float | None = None
     gps_noise: GpsNoise | None = None
     n_windows: int = 0
     n_windows_flagged: int = 0
@@ -127,25 +128,27 @@ class Screen:
 
 
 def gps_point_outliers(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, float]:
-    """Indices of GPS fixes far from their neighbours' local line (module docstring, 1) and the track's
-    scatter about those lines (m, a robust sigma per axis)."""
+    """Indices of GPS fixes far from their neighbours' track (module docstring, 1) and the track's scatter
+    about it (m, a robust sigma per axis). A fix is predicted by linear interpolation of its neighbours one
+    and two fixes away on each side; the better of the two is its residual (one wrong neighbour spoils one
+    prediction, not both)."""
     n = len(t)
     if n < 5:
         return np.zeros(0, dtype=int), float("nan")
-    resid = np.full(n, np.nan)
-    for k in range(n):
-        nb = np.flatnonzero((np.abs(t - t[k]) <= LOCAL_S) & (np.arange(n) != k))
-        if len(nb) < 2:
-            continue
-        dt = t[nb] - t[k]
-        # the median velocity of pairs of neighbours, then the median position it predicts at t_k
-        i, j = np.triu_indices(len(nb), 1)
-        ok = np.abs(dt[j] - dt[i]) > 1e-6
-        if not ok.any():
-            continue
-        v = np.median((z[nb[j]][ok] - z[nb[i]][ok]) / (dt[j] - dt[i])[ok, None], axis=0)
-        pred = np.median(z[nb] - v[None, :] * dt[:, None], axis=0)
-        resid[k] = float(np.hypot(*(z[k] - pred)))
+    resid = np.full(n, np.inf)
+    for k in (1, 2):
+        i = np.arange(k, n - k)
+        lo, hi = i - k, i + k
+        span = t[hi] - t[lo]
+        near = (span > 1e-6) & (span <= 2 * LOCAL_S)
+        w = np.clip((t[i] - t[lo]) / np.maximum(span, 1e-6), 0.0, 1.0)[:, None]
+        pred = (1 - w) * z[lo] + w * z[hi]
+        r = np.where(near, np.hypot(*(z[i] - pred).T), np.inf)
+        resid[i] = np.minimum(resid[i], r)
+    for e, a, b in ((0, 1, 2), (1, 2, 3), (n - 1, n - 2, n - 3), (n - 2, n - 3, n - 4)):  # the ends: extrapolated
+        if t[b] != t[a] and abs(t[e] - t[a]) <= LOCAL_S:
+            end = z[a] + (z[a] - z[b]) * (t[e] - t[a]) / (t[a] - t[b])
+            resid[e] = min(resid[e], float(np.hypot(*(z[e] - end))))
     ok = np.isfinite(resid)
     if ok.sum() < 3:
         return np.zeros(0, dtype=int), float("nan")
@@ -158,33 +161,40 @@ def gps_point_outliers(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, float]
 # odometry against GPS
 
 
+@functools.lru_cache(maxsize=4096)
 def _gate(dof: int, alpha: float) -> float:
     return float(chi2.ppf(1.0 - alpha, max(dof, 1)))
 
 
-def _pieces_stat(track: Track, gi: np.ndarray, noise: GpsNoise, cuts: list[int], free: tuple[int, int] | None = None
-                 ) -> tuple[float, int, float]:
-    """Chi-square and dof of the GPS fixes ``gi`` when the dead reckoning is cut after fix ``m`` for every m in
-    ``cuts`` (positions in ``gi``) and every piece is fitted on its own; ``free`` (u, v): fixes u..v are not
-    tested and the dead reckoning is cut before u and after v (the pairs between them dropped). Also the
-    largest scale score of the pieces."""
-    n = len(gi)
+def _pieces(n: int, cuts: list[int], free: tuple[int, int] | None = None) -> list[np.ndarray]:
+    """The pieces (positions in a window of n fixes) when the dead reckoning is cut after fix ``m`` for every
+    m in ``cuts``; ``free`` (u, v): fixes u..v are not tested and the dead reckoning is cut before u and after
+    v (the pairs between them dropped). Pieces of one fix are left out: they fit anything."""
     keep = np.ones(n, bool)
     edges = set(cuts)
     if free is not None:
         keep[free[0]:free[1] + 1] = False
         edges |= {free[0] - 1, free[1]}
     piece = np.searchsorted(np.array(sorted(edges)), np.arange(n), side="left")
-    stat, dof, scale = 0.0, 0, 0.0
-    for p in np.unique(piece[keep]):
-        sel = keep & (piece == p)
-        if sel.sum() < 2:
-            continue  # a piece with one fix is free
-        st, sc, _ = track.stat(gi[sel], noise)
-        stat += st
-        scale = max(scale, sc)
-        dof += 2 * int(sel.sum()) - 3
-    return stat, dof, scale
+    out = [np.flatnonzero(keep & (piece == p)) for p in np.unique(piece[keep])]
+    return [q for q in out if len(q) >= 2]
+
+
+def _hypotheses(track: Track, gi: np.ndarray, noise: GpsNoise, cases: list[list[np.ndarray]]
+                ) -> list[tuple[float, int, float]]:
+    """For each case (its pieces: positions in ``gi``, each fitted on its own), the summed chi-square, its
+    dof and the largest scale score; all pieces of all cases in one batched fit."""
+    groups = [gi[q] for c in cases for q in c]
+    if not groups:
+        return [(0.0, 0, 0.0) for _ in cases]
+    chi, score, _ = fit_windows(track, groups, noise)
+    out, k = [], 0
+    for c in cases:
+        m = len(c)
+        out.append((float(chi[k:k + m].sum()), sum(2 * len(q) - 3 for q in c),
+                    float(score[k:k + m].max()) if m else 0.0))
+        k += m
+    return out
 
 
 def _consistent(stat: float, dof: int, scale: float, alpha: float) -> bool:
@@ -240,32 +250,48 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
     noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
-    out.gps_sigma_m = noise.white_m
-    # 3. windows (two lengths: a drift such as a scale error shows over the long ones) tested against that
-    # noise; those beyond the gate, and those holding a step that stage 1 flagged but did not explain
-    # Again on what is left, until nothing more is found: a stretch's edges can pass while its middle fails.
+    # 3. windows of two lengths (a drift such as a scale error shows over the long ones)
+    _window_stage(t, ids, chain, tg, zg, noise, alpha, suspects, out)
+    out.findings.sort(key=lambda f: f.first_frame)
+    return out
+
+
+def _window_stage(t: np.ndarray, ids: np.ndarray, chain: list[OdometryDelta | None], tg: np.ndarray, zg: np.ndarray,
+                  noise: GpsNoise, alpha: float, suspects: set[int], out: Screen) -> None:
+    """Stage 3 of the module docstring: the windows of both lengths tested against ``noise``, those beyond
+    the gate (and those holding a step stage 1 flagged but did not explain) attributed; then again around
+    the pairs just dropped, until nothing more is found (a stretch's edges can pass while its middle fails)."""
+    near: set[int] | None = None  # after the first pass: the frames next to the pairs the last pass dropped
     for rnd in range(STAGE3_PASSES):
-        before = (len(out.odometry_dropped), len(out.gps_rejected))
+        before = set(out.odometry_dropped)
         chain3 = [None if i in out.odometry_dropped else d for i, d in enumerate(chain)]
         track = Track(t, chain3, tg, zg, _usable(len(tg), out))
         flagged: list[Window] = []
         n_win = 0
-        for length in WINDOW_LENGTHS_S:
-            for w in windows(track, length):
-                n_win += 1
-                w.stat, w.scale, _ = track.stat(w.gi, noise)
-                w.dof = 2 * len(w.gi) - 3
+        for length in sorted(WINDOW_LENGTHS_S):
+            wins = windows(track, length)
+            if not wins:
+                continue
+            n_win += len(wins)
+            chi, score, _ = fit_windows(track, [w.gi for w in wins], noise)
+            for w, c2, sc in zip(wins, chi, score, strict=True):
+                w.stat, w.scale, w.dof = float(c2), float(sc), 2 * len(w.gi) - 3
+                if near is not None and not (near & set(range(w.a, w.b + 2))):
+                    continue
                 if (w.stat > _gate(w.dof, alpha) or w.scale > _gate(1, alpha)
                         or (rnd == 0 and any(int(m) in suspects for m in w.gi[:-1]))):
-                    flagged.append(w)
+                    # a long window only where no shorter one already holds the fault: its stretch is then
+                    # attributed on as few fixes as tell it
+                    if not any(f.a <= w.b and w.a <= f.b for f in flagged if len(f.gi) < len(w.gi)):
+                        flagged.append(w)
         if rnd == 0:
             out.n_windows, out.n_windows_flagged = n_win, len(flagged)
         for a, b in _stretches(flagged):
-            _attribute(track, ids, a, b, noise, alpha, out, suspects)
-        if (len(out.odometry_dropped), len(out.gps_rejected)) == before:
+            _attribute(track, ids, a, b, noise, alpha, out, suspects, bursts=rnd == 0)
+        new = out.odometry_dropped - before
+        if not new:
             break
-    out.findings.sort(key=lambda f: f.first_frame)
-    return out
+        near = {j + d for j in new for d in (-1, 0, 1)} - out.odometry_dropped
 
 
 def _usable(n: int, out: Screen) -> np.ndarray:
@@ -326,7 +352,7 @@ def _stretches(flagged: list[Window]) -> list[tuple[int, int]]:
 
 
 def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, alpha: float, out: Screen,
-               suspects: set[int] | None = None) -> None:
+               suspects: set[int] | None = None, bursts: bool = True) -> None:
     """Blame the GPS or the odometry for the inconsistent stretch of frames a..b (module docstring, 3): the
     first of these hypotheses that makes the extended window consistent wins: a burst of GPS fixes (at most
     ``MAX_BURST_S``, agreeing fixes on both sides), wrong pairs between one or two pairs of consecutive GPS
@@ -342,16 +368,14 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
     if n < MIN_WINDOW_FIXES:
         return
     tg = track.tg[gi]
-    # 1. a burst of GPS fixes u..v, the shortest that explains the misfit
-    for length in range(n - 2 * BURST_SIDE_FIXES):
-        for u in range(BURST_SIDE_FIXES, n - BURST_SIDE_FIXES - length):
-            v = u + length
-            if tg[v] - tg[u] > MAX_BURST_S:
-                continue
-            keep = np.r_[0:u, v + 1:n]
-            st, sc, _ = track.stat(gi[keep], noise)
-            if _consistent(st, 2 * len(keep) - 3, sc, alpha):
-                rej = gi[u:v + 1]
+    # 1. a burst of GPS fixes u..v, the shortest that explains the misfit (first pass only: a window still
+    # inconsistent once its burst is gone is the odometry's)
+    for length in range(n - 2 * BURST_SIDE_FIXES if bursts else 0):
+        us = [u for u in range(BURST_SIDE_FIXES, n - BURST_SIDE_FIXES - length) if tg[u + length] - tg[u] <= MAX_BURST_S]
+        res = _hypotheses(track, gi, noise, [[np.r_[0:u, u + length + 1:n]] for u in us])
+        for u, (st, dof, sc) in zip(us, res, strict=True):
+            if _consistent(st, dof, sc, alpha):
+                rej = gi[u:u + length + 1]
                 out.gps_rejected.update(int(k) for k in rej)
                 f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
                 out.findings.append(Finding("gps", f0, f1, "rejected",
@@ -361,9 +385,10 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
     # 2. wrong pairs between one or two pairs of consecutive fixes (greedy)
     cuts: list[int] = []
     for _ in range(MAX_BREAKS):
-        trial = [(_pieces_stat(track, gi, noise, cuts + [m]), m) for m in range(n - 1) if m not in cuts]
-        if not trial:
+        ms = [m for m in range(n - 1) if m not in cuts]
+        if not ms:
             break
+        trial = list(zip(_hypotheses(track, gi, noise, [_pieces(n, cuts + [m]) for m in ms]), ms, strict=True))
         (st, dof, sc), m = min(trial, key=lambda x: x[0][0] - x[0][1])
         cuts.append(m)
         if _consistent(st, dof, sc, alpha):
@@ -372,12 +397,11 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
             return
     # 3. the shortest run of wrong pairs (at most MAX_RUN_S), fixes u..v left free
     for length in range(n - 2):
-        for u in range(1, n - 1 - length):
-            v = u + length
-            if tg[v + 1] - tg[u - 1] > MAX_RUN_S:
-                continue
-            st, dof, sc = _pieces_stat(track, gi, noise, [], free=(u, v))
+        us = [u for u in range(1, n - 1 - length) if tg[u + length + 1] - tg[u - 1] <= MAX_RUN_S]
+        res = _hypotheses(track, gi, noise, [_pieces(n, [], free=(u, u + length)) for u in us])
+        for u, (st, dof, sc) in zip(us, res, strict=True):
             if _consistent(st, dof, sc, alpha):
+                v = u + length
                 sus = suspects or set()
                 while u > 1 and int(gi[u - 2]) in sus:  # the step from fix u-2 to u-1 was flagged too
                     u -= 1
@@ -396,24 +420,19 @@ def _inflate(track: Track, ids: np.ndarray, gi: np.ndarray, pairs: list[int], no
     Scaled pairs still carry the shape the visual fixes need to tell a wrong fix from a right one."""
     if not pairs:
         return
-    base = list(track.chain)
-
     def ok(k: float) -> bool:
-        track.chain = [replace(d, cov=np.asarray(d.cov) * k) if (j in pairs and d is not None) else d
-                       for j, d in enumerate(base)]
-        st, sc, _ = track.stat(gi, noise)
+        chain = [replace(d, cov=np.asarray(d.cov) * k) if (j in pairs and d is not None) else d
+                 for j, d in enumerate(track.chain)]
+        st, sc, _ = Track(track.t, chain, track.tg, track.zg, track.inside).stat(gi, noise)
         return _consistent(st, 2 * len(gi) - 3, sc, alpha)
 
-    try:
-        if not ok(MAX_INFLATION):
-            _drop(track, ids, pairs, out, "disagree with GPS beyond their covariance")
-            return
-        lo, hi = 0.0, math.log(MAX_INFLATION)
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (lo, mid) if ok(math.exp(mid)) else (mid, hi)
-    finally:
-        track.chain = base
+    if not ok(MAX_INFLATION):
+        _drop(track, ids, pairs, out, "disagree with GPS beyond their covariance")
+        return
+    lo, hi = 0.0, math.log(MAX_INFLATION)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(math.exp(mid)) else (mid, hi)
     k = math.exp(hi)
     for j in pairs:
         out.odometry_scaled[j] = max(out.odometry_scaled.get(j, 1.0), k)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backend import filter_online
-from backend.guard import GATE_CHI2, GpsGuard
+from backend.guard import GATE_CHI2, PERSIST_S, GpsGuard
 from backend.synthetic import make_sequence
 from fusion.core.config import BackendConfig
 from tests.backend.backend_synth import errors_m
@@ -47,8 +47,9 @@ def test_first_frames_are_gps_quality(estimator: str, seed: int) -> None:
 
 
 def test_lock_in_on_wrong_fixes_falls_back_to_gps() -> None:
-    """Eight consecutive fixes 25 m off that agree with each other: the causal estimate follows them, the
-    guard sees the GPS contradict it and hands out the GPS estimate (the history solved again)."""
+    """Eight consecutive fixes 25 m off that agree with each other: the causal estimate follows them; once
+    the GPS has contradicted it for longer than a burst (PERSIST_S), the guard hands out the GPS estimate
+    and the history is solved again."""
     seq = make_sequence(np.random.default_rng(4), n_frames=120, fix_fraction=0.0, gps_burst_prob=0.0)
     fixes = []
     truth = {int(f): xy for f, xy in zip(seq.frame_ids, seq.truth_xy, strict=True)}
@@ -59,9 +60,9 @@ def test_lock_in_on_wrong_fixes_falls_back_to_gps() -> None:
     est, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, fixes, seq.odometry, BackendConfig())
     e = errors_m(seq, est)
     g = _gps_error_at_frames(seq)
-    after = np.arange(len(e)) >= 40
-    assert np.all(e[after] <= np.maximum(2.0 * g[after], 3.0) + 6.0)
-    assert np.median(e[50:]) <= np.median(g[50:]) + 1.0
+    late = seq.frame_t >= seq.frame_t[40] + PERSIST_S + 1.0
+    assert np.all(e[late] <= np.maximum(2.0 * g[late], 3.0) + 6.0)
+    assert np.median(e[late]) <= np.median(g[late]) + 1.0
 
 
 def _fix(seq, k: int):
