@@ -15,7 +15,7 @@ update.
   rejected, those beyond ``backend.kernel_k`` down-weighted (Huber: R scaled by d/k).
 - A visual fix of the current frame: ``z = p_k``, gated by ``online.fix_gate_sigma``, Huber-weighted.
   A fix for an earlier frame cannot be applied by a filter and is counted in ``n_fixes_late``.
-- Heading bootstrap as in backend.online (``bootstrap_done``, path and frame rules only): until then,
+- Heading bootstrap as in backend.online (``backend.causal.bootstrap_done``, path and frame rules only): until then,
   the start pose comes from the batch smoother on the history so far, and the filter is re-run over the
   (short) history from it, without the fixes the batch rejected.
 """
@@ -30,8 +30,8 @@ import numpy as np
 
 from backend import factors as fx
 from backend.batch import BatchSmoother, check_frames
+from backend.causal import CausalInputs, bootstrap_done
 from backend.graph import gps_white_sigma
-from backend.online import CausalInputs, bootstrap_done
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle

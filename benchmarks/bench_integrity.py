@@ -72,15 +72,6 @@ def _names(report, case: Case) -> bool:
     return False
 
 
-def _solve(ids, t, gps, fixes, odo, cfg):
-    from backend import BatchSmoother
-
-    s = BatchSmoother(cfg.backend)
-    s.build(ids, t, gps, fixes, odo)
-    est = s.optimize()
-    return est, s.integrity(est, gps, fixes, odo)
-
-
 def _kitti_case(seq_root: Path, seq, tr, cfg, rng: np.random.Generator, frame: str):
     from frontend.odometry.external import deltas_from_file
     from fusion.sim import faults
@@ -104,7 +95,7 @@ def _kitti_case(seq_root: Path, seq, tr, cfg, rng: np.random.Generator, frame: s
 def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool) -> list[dict]:
     from fusion.core.config import load_config
     from fusion.io.sequence import load_sequence
-    from fusion.pipeline import frozen_camera_findings, localize_sequence
+    from fusion.pipeline import backend_solve, frozen_camera_findings, localize_sequence
     from fusion.sim import faults, load_truth
 
     n_frames = 70 if quick else None
@@ -136,7 +127,7 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
     k0 = int(np.searchsorted(ids, f0))
     hit = {int(f) for f in ids[k0 + 1:k0 + 41]}
     frozen_att = [_Status(s.status) for s in frozen.statuses]
-    found = frozen_camera_findings(load_sequence(frozen_root), frozen_att, gps, frozen.odometry, cfg)[1]
+    found = frozen_camera_findings(load_sequence(frozen_root), frozen_att, gps, frozen.odometry)[1]
     cases.append(Case("frozen camera", "camera", hit, gps, frozen.odometry,
                       [s.fix for s in frozen.statuses if s.fix is not None], found))
     mid = len(gps) // 2
@@ -154,7 +145,7 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
     for c in cases:
         row: dict = {"regime": regime, "seed": seed, "case": c.name}
         for mode, fx in (("gps+odo", []), ("full", c.fixes)):
-            est, report = _solve(ids, t, c.gps, fx, c.odometry, cfg)
+            est, report = backend_solve(ids, t, c.gps, fx, c.odometry, cfg)
             report.add(c.found)
             e, ns = _errors(est, truth)
             med, p95 = float(np.median(e)), float(np.percentile(e, 95))

@@ -188,7 +188,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
-    from fusion import pipeline
+    from fusion import fuse, pipeline
 
     c = args.command
     if c == "config":
@@ -221,7 +221,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     if c == "fuse":
         if args.estimator:
             overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
-        print(pipeline.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
+        print(fuse.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
                                   crs=args.crs, out=args.out, online=args.online, preset=args.config,
                                   overrides=overrides).summary())
         return 0

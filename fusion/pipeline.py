@@ -110,7 +110,7 @@ def resolve_config(preset: str | Path | None, overrides: dict[str, Any] | None) 
     return load_config(preset or "default", overrides)
 
 
-def _prepare_out(out: Path, cfg: Config) -> None:
+def prepare_out(out: Path, cfg: Config) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SkyfixError(f"{out}: exists and is not a folder")
@@ -373,10 +373,10 @@ def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
 # ---------------------------------------------------------------------------------------------
 def _backend_smooth(seq: Sequence, gps: list[GpsFix], fixes: list[AbsoluteFix], deltas: list[OdometryDelta],
                     cfg: Config) -> list[Estimate]:
-    return _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)[0]
+    return backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)[0]
 
 
-def _backend_solve(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
+def backend_solve(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix],
                    deltas: list[OdometryDelta], cfg: Config) -> tuple[list[Estimate], Any]:
     """Batch smoothing and its integrity report (backend.integrity)."""
     from backend import BatchSmoother
@@ -475,7 +475,7 @@ def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
 
 def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, debug_images: bool,
                  progress: bool) -> RunSummary:
-    _prepare_out(out, cfg)
+    prepare_out(out, cfg)
     gps = seq.gps.fixes(cfg.gps)
     timings: dict[str, float] = {}
     cache = StepCache(out / ".cache" / f"frontend-{cache_key(seq.root, cfg, 'offline')}.jsonl")
@@ -483,7 +483,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         t0 = time.perf_counter()
         fe = _FrontEnd(seq, cfg, debug_images=debug_images)
         attitudes, deltas = _pass_motion(seq, fe, cache, progress=progress)
-        zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas, cfg)
+        zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
         deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))
         timings["calibration+odometry_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -511,7 +511,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         return summary
     t0 = time.perf_counter()
     fixes = [s.fix for s in statuses if s.fix is not None]
-    summary.estimates, summary.integrity = _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)
+    summary.estimates, summary.integrity = backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)
     summary.integrity.add(frozen)
     timings["smoothing_s"] = time.perf_counter() - t0
     if cfg.registration.recheck_inconsistent and fixes:
@@ -519,7 +519,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates)
         if n_changed:
             fixes = [s.fix for s in statuses if s.fix is not None]
-            summary.estimates, summary.integrity = _backend_solve(seq.frames.frame, seq.frames.t, gps, fixes,
+            summary.estimates, summary.integrity = backend_solve(seq.frames.frame, seq.frames.t, gps, fixes,
                                                                   deltas, cfg)
             summary.integrity.add(frozen)
             summary.notes.append(f"{n_changed} fixes inconsistent with the fused track were re-registered "
@@ -640,7 +640,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
     out = Path(out)
-    _prepare_out(out, cfg)
+    prepare_out(out, cfg)
     gps = seq.gps.fixes(cfg.gps)
     fe = _FrontEnd(seq, online_frontend_config(cfg))
     est = make_online_estimator(cfg)
@@ -666,7 +666,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             delta = res.delta if (res is not None and res.ok) else None
             attitudes.append(att)
             if att.status == REPEATED and i > 0:  # zero motion at a standstill (causal GPS), else none
-                delta = standstill_delta(seq, gps[:gi], ref_row, i, int(seq.frames.frame[i - 1]), cfg)
+                delta = standstill_delta(seq, gps[:gi], ref_row, i, int(seq.frames.frame[i - 1]))
             else:
                 ref_row = i
             if delta is not None:
@@ -697,9 +697,9 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
                          latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5]
                          + ([f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []))
-    summary.integrity = _integrity_of(seq.frames.frame, seq.frames.t, estimates, gps,
+    summary.integrity = causal_integrity(seq.frames.frame, seq.frames.t, estimates, gps,
                                       [s.fix for s in statuses if s.fix is not None], deltas, cfg)
-    _zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas, cfg)
+    _zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
     summary.integrity.add(frozen)
     _write_trajectory_outputs(out, seq, summary, cfg)
     atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
@@ -707,7 +707,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     return summary
 
 
-def _integrity_of(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Estimate], gps: list[GpsFix],
+def causal_integrity(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list[Estimate], gps: list[GpsFix],
                   fixes: list[AbsoluteFix], deltas: list[OdometryDelta], cfg: Config) -> Any:
     """The integrity report of a causal run's estimates (the screen run over its inputs afterwards)."""
     from backend.batch import integrity_of
@@ -727,65 +727,6 @@ def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg
         from fusion.report import write_integrity_report
 
         write_integrity_report(out, summary, title=f"skyfix {summary.mode}: {seq.meta.name or seq.root.name}")
-
-
-def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | None, crs: str | None,
-               out: Path, online: bool = False, preset: str | Path | None = None,
-               overrides: dict[str, Any] | None = None) -> RunSummary:
-    """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes)."""
-    from fusion.core.geodesy import WorkingFrame
-    from fusion.io.run import read_fixes_csv
-    from fusion.io.sequence import read_frames_csv, read_gps_csv
-
-    cfg = resolve_config(preset, overrides)
-    fr = read_frames_csv(Path(frames))
-    track = read_gps_csv(Path(gps))
-    working = WorkingFrame(crs) if crs else WorkingFrame.utm_for(float(track.lon_deg[0]), float(track.lat_deg[0]))
-    track.x, track.y = working.to_xy(track.lon_deg, track.lat_deg)
-    g = track.fixes(cfg.gps)
-    deltas: list[OdometryDelta] = []
-    if odometry is not None:
-        deltas = _read_any_odometry(Path(odometry), fr, cfg)
-    fx: list[AbsoluteFix] = []
-    statuses: list[FrameStatus] = []
-    if fixes is not None:
-        statuses = read_fixes_csv(Path(fixes))
-        fx = [s.fix for s in statuses if s.fix is not None]
-    out = Path(out)
-    _prepare_out(out, cfg)
-    latency = None
-    if online:
-        from backend import filter_online
-
-        ests, latency = filter_online(fr.frame, fr.t, g, fx, deltas, cfg.backend, estimator=cfg.online.estimator,
-                                      online=cfg.online)
-        report = _integrity_of(fr.frame, fr.t, ests, g, fx, deltas, cfg)
-    else:
-        ests, report = _backend_solve(fr.frame, fr.t, g, fx, deltas, cfg)
-    summary = RunSummary(out, "fuse" + (" (online)" if online else ""), len(fr), statuses, deltas, ests,
-                         latency_s=latency)
-    summary.integrity = report
-    from fusion.io.trajectory import write_run_trajectory
-    from fusion.report import write_integrity_report
-
-    write_run_trajectory(out, ests, working)
-    write_integrity_report(out, summary, title=f"skyfix {summary.mode}")
-    return summary
-
-
-def _read_any_odometry(path: Path, frames: Any, cfg: Config) -> list[OdometryDelta]:
-    from fusion.io.csvtable import read_csv
-    from fusion.io.run import read_odometry_csv
-
-    try:
-        head = read_csv(path, allow_empty=True).header
-    except InputError:
-        head = []
-    if "frame_i" in head:
-        return read_odometry_csv(path)
-    from frontend.odometry.external import deltas_from_file
-
-    return deltas_from_file(path, frames.frame, frames.t, cfg.odometry)
 
 
 # ---------------------------------------------------------------------------------------------

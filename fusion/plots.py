@@ -1,6 +1,6 @@
 """PNG plots of a run, rendered with matplotlib's Agg canvas (no display, no pyplot global state).
 
-All take a :class:`fusion.report.FrameSeries` (positions in metres in the working CRS, NaN where a
+All take a :class:`fusion.series.FrameSeries` (positions in metres in the working CRS, NaN where a
 source has no position) and write one PNG; each returns the path written.
 
 - :func:`plot_errors`: error over frame index of GPS, visual fixes and fused estimates (like the
@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from fusion.core.raster import Orthophoto
 from fusion.io.csvtable import atomic_write_bytes
-from fusion.report import FrameSeries
+from fusion.series import FrameSeries
 
 _STYLE: dict[str, dict[str, Any]] = {
     "truth": {"color": "#000000", "label": "reference"},
