@@ -10,30 +10,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import resource
-import sys
-import time
 from pathlib import Path
 from typing import Any
 
-
-def machine() -> dict[str, Any]:
-    try:
-        mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError):
-        mem_gib = float("nan")
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": round(mem_gib, 1), "python": sys.version.split()[0],
-            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-
+from fusion.bench import machine
 
 #: where the benchmarks keep their simulated sequences (bench_accuracy's --cache default)
 CACHE = Path("/tmp/skyfix-bench")

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from fusion.core.errors import SkyfixError
 
@@ -33,6 +35,24 @@ QUICK_SKIP = {"bench_memory.py": "memory over a long run says little in a minute
               "bench_integrity.py": "a minute for one short sequence's faults: `skyfix bench --quick --only integrity`"}
 ORDER = ["bench_backend.py", "bench_frontend.py", "bench_calibration.py", "bench_odometry.py", "bench_sim.py",
          "bench_accuracy.py"]
+
+
+def machine() -> dict[str, Any]:
+    """The facts a benchmark's figures depend on: CPU, cores, memory, Python, the date."""
+    try:
+        mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError):
+        mem_gib = float("nan")
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": round(mem_gib, 1), "python": sys.version.split()[0],
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
 def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[str] | None = None) -> int:
@@ -77,9 +97,6 @@ def run_bench(*, quick: bool = False, json_path: Path | None = None, only: list[
     data = json.loads(Path(tmp).read_text()) if Path(tmp).exists() else {"figures": []}
     data.setdefault("figures", [])
     if "machine" not in data:
-        sys.path.insert(0, str(ROOT))
-        from benchmarks._common import machine
-
         data["machine"] = machine()
     data["printed"] = raw
     data["quick"] = quick

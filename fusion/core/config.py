@@ -7,6 +7,7 @@ own section (``SiftMatcher(cfg.matcher)``...).
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -424,6 +425,11 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def configs_dir() -> Path:
+    """The presets' folder: ``fusion/presets`` inside an installed wheel, else the source tree's ``configs/``
+    (a checkout, an editable install)."""
+    packaged = Path(str(resources.files("fusion"))) / "presets"
+    if packaged.is_dir():
+        return packaged
     return Path(__file__).resolve().parents[2] / "configs"
 
 
