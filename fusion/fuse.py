@@ -1,23 +1,69 @@
 """``skyfix fuse``: the back end alone on files a user already has (frames.csv, gps.csv, odometry as
-odometry.csv or a TUM/KITTI pose file, fixes.csv)."""
+odometry.csv or a TUM/KITTI pose file, fixes.csv), with the same run outputs as ``skyfix smooth``."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fusion.core.config import Config
 from fusion.core.errors import InputError
+from fusion.core.geodesy import WorkingFrame
 from fusion.core.types import AbsoluteFix, OdometryDelta
 from fusion.io.run import FrameStatus
-from fusion.pipeline import RunSummary, backend_solve, causal_integrity, prepare_out, resolve_config
+from fusion.io.sequence import Frames, GpsTrack, Reference
+from fusion.pipeline import (
+    RunSummary,
+    backend_solve,
+    causal_integrity,
+    prepare_out,
+    resolve_config,
+    write_run_outputs,
+)
+
+
+@dataclass(frozen=True)
+class _Meta:
+    name: str
+
+
+@dataclass
+class FuseInputs:
+    """The user's files in the shape of a loaded sequence, as far as the run's report reads one
+    (:func:`fusion.pipeline.write_run_outputs`): no images and no orthophoto."""
+
+    root: Path
+    meta: _Meta
+    frames: Frames
+    gps: GpsTrack
+    working: WorkingFrame
+    reference: Reference | None = None
+    aerial_path: Path | None = None
+
+
+def read_reference_any(path: Path, working: WorkingFrame, frames: Frames) -> Reference:
+    """Ground truth from a reference.csv or any file :func:`fusion.io.trajectory.read_trajectory` reads,
+    in ``working``; it must have times on the frames' clock (KITTI poses have none)."""
+    from fusion.io.trajectory import read_trajectory
+
+    tr = read_trajectory(path, crs=working.name)
+    if tr.t_is_index:
+        raise InputError(path, "has no time stamps (KITTI poses); expected a reference with times on the "
+                         "frames' clock, e.g. reference.csv (t,lat,lon or t,easting,northing) or TUM")
+    f0, f1 = float(frames.t[0]), float(frames.t[-1])
+    if float(tr.t[-1]) < f0 or float(tr.t[0]) > f1:
+        raise InputError(path, f"times [{tr.t[0]:.3f}, {tr.t[-1]:.3f}] s do not overlap the frames' "
+                         f"[{f0:.3f}, {f1:.3f}] s; expected the same clock (seconds)", field="t")
+    return Reference(tr.t, tr.xyz[:, 0].copy(), tr.xyz[:, 1].copy(), working.name)
 
 
 def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | None, crs: str | None,
                out: Path, online: bool = False, preset: str | Path | None = None,
-               overrides: dict[str, Any] | None = None) -> RunSummary:
-    """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes)."""
-    from fusion.core.geodesy import WorkingFrame
+               overrides: dict[str, Any] | None = None, reference: Path | None = None) -> RunSummary:
+    """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes). Writes
+    the run folder ``out`` as ``skyfix smooth`` does: trajectory files and, with ``reference`` (a
+    reference.csv or any trajectory file with times), metrics.json, report.md and the plots."""
     from fusion.io.run import read_fixes_csv
     from fusion.io.sequence import read_frames_csv, read_gps_csv
 
@@ -26,6 +72,7 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     track = read_gps_csv(Path(gps))
     working = WorkingFrame(crs) if crs else WorkingFrame.utm_for(float(track.lon_deg[0]), float(track.lat_deg[0]))
     track.x, track.y = working.to_xy(track.lon_deg, track.lat_deg)
+    ref = read_reference_any(Path(reference), working, fr) if reference is not None else None
     g = track.fixes(cfg.gps)
     deltas: list[OdometryDelta] = []
     if odometry is not None:
@@ -49,11 +96,9 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     summary = RunSummary(out, "fuse" + (" (online)" if online else ""), len(fr), statuses, deltas, ests,
                          latency_s=latency)
     summary.integrity = report
-    from fusion.io.trajectory import write_run_trajectory
-    from fusion.report import write_integrity_report
-
-    write_run_trajectory(out, ests, working)
-    write_integrity_report(out, summary, title=f"skyfix {summary.mode}")
+    root = Path(frames).resolve().parent
+    inputs = FuseInputs(root, _Meta(root.name), fr, track, working, ref)
+    write_run_outputs(out, inputs, summary, cfg)
     return summary
 
 

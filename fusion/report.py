@@ -413,18 +413,29 @@ def _evaluate_estimates(s: FrameSeries, ests: list, seq: object, notes: list[str
         return None
 
 
+def run_notes(summary: object) -> list[str]:
+    """The notes a run prints (``RunSummary.notes``, then its ``diagnostics()``): its report and
+    metrics.json carry them too."""
+    notes = [str(n) for n in (getattr(summary, "notes", None) or [])]
+    diagnostics = getattr(summary, "diagnostics", None)
+    if callable(diagnostics):
+        notes += [str(n) for n in diagnostics()]
+    return notes
+
+
 def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> dict[str, object]:
     """Evaluate one run (``skyfix smooth`` / ``filter``) against the sequence's reference: write
     ``metrics.json``, ``report.md`` and the plots into ``out``; return the headline figures (each
     {'value', 'unit'}) for the run summary. ``summary`` is the pipeline's RunSummary (statuses,
-    estimates, mode); ``cfg`` the run's Config (``cfg.evaluate.align``, ``max_dt_s``)."""
+    estimates, mode, notes); ``cfg`` the run's Config (``cfg.evaluate.align``, ``max_dt_s``). The
+    run's notes (:func:`run_notes`) and the evaluation's own are in both files."""
     out = Path(out)
     mode = str(getattr(summary, "mode", ""))
     online = mode.startswith("filter") or "online" in mode
     ests = list(getattr(summary, "estimates", []) or [])
     s = series_from_run(seq, statuses=list(getattr(summary, "statuses", []) or []),
                         offline=None if online else ests, online=ests if online else None)
-    notes: list[str] = []
+    notes = run_notes(summary)
     ate_json = None
     evaluation: dict[str, object] | None = None
     ev_cfg = getattr(cfg, "evaluate", None)
@@ -450,21 +461,26 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
     if res is not None:
         sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
     _plots_for(out, s, seq, notes)
+    extra["notes"] = notes
     write_report(out, s, title=f"skyfix {mode}: {s.name}", extra_json=extra, notes=notes, extra_sections=sections)
     return head
 
 
 def write_integrity_report(out: str | Path, summary: object, *, title: str) -> tuple[Path, Path]:
     """``metrics.json`` and ``report.md`` of a run without a reference: what it did and its integrity
-    report (``summary.integrity``, backend.integrity), written atomically; returns both paths."""
+    report (``summary.integrity``, backend.integrity) and the run's notes (:func:`run_notes`), written
+    atomically; returns both paths."""
     out = Path(out)
     integrity = getattr(summary, "integrity", None)
+    notes = run_notes(summary)
     js: dict[str, object] = {"run": {"mode": str(getattr(summary, "mode", "")), "folder": str(out),
-                                     "frames": int(getattr(summary, "n_frames", 0))}}
+                                     "frames": int(getattr(summary, "n_frames", 0))}, "notes": notes}
     md = [f"# {title}", "", "No reference: the figures below are the measurements' agreement with each other.", ""]
     if integrity is not None:
         js["integrity"] = integrity.to_json()
         md.append(integrity.markdown())
+    if notes:
+        md += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     mpath, rpath = out / "metrics.json", out / "report.md"
     atomic_write_text(mpath, json.dumps(js, indent=2, allow_nan=False) + "\n")
     atomic_write_text(rpath, "\n".join(md).rstrip() + "\n")

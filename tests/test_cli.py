@@ -57,3 +57,24 @@ def test_parse_overrides() -> None:
 
     with pytest.raises(SkyfixError, match="SECTION.KEY=VALUE"):
         parse_overrides(["matcher.name"])
+
+
+def test_export_with_a_bad_format_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    import numpy as np
+
+    from fusion.core.geodesy import WorkingFrame
+    from fusion.core.types import Estimate
+    from fusion.io.trajectory import write_run_trajectory
+
+    run = tmp_path / "run"
+    write_run_trajectory(run, [Estimate(k, 1.7e9 + k, 690000.0 + k, 5335000.0, 0.0, np.eye(3)) for k in range(3)],
+                         WorkingFrame("EPSG:32632"))
+    r = run_cli("export", str(run), "--format", "shp", "--out", str(tmp_path / "run.shp"))
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "unknown export format 'shp'" in lines[0] and "gpx" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "run.shp").exists()
+    # a good one writes the file and says so
+    r = run_cli("export", str(run), "--out", str(tmp_path / "run.gpx"))
+    assert r.returncode == 0 and r.stdout.startswith(f"wrote {tmp_path / 'run.gpx'}") and r.stderr == ""

@@ -342,6 +342,9 @@ def track_to_trajectory(track: GeoTrack, crs: str | None = None) -> Trajectory:
 # skyfix trajectory.csv
 # ---------------------------------------------------------------------------------------------
 SKYFIX_COLUMNS = ("frame", "t", "x", "y", "yaw", "sigma_x", "sigma_y", "lat", "lon")
+#: written after SKYFIX_COLUMNS, read back into ``Trajectory.extra``: the x-y covariance (m^2) and the
+#: yaw sigma (rad) of each pose, NaN (an empty cell) where unknown
+SKYFIX_COVARIANCE_COLUMNS = ("cov_xy", "sigma_yaw")
 
 
 def _metric_columns(table: CsvTable, path: Path, crs: str | None, names: tuple[str, str],
@@ -392,8 +395,9 @@ def read_skyfix_csv(path: str | Path, crs: str | None = None) -> Trajectory:
 
 
 def write_skyfix_csv(path: str | Path, traj: Trajectory, working: WorkingFrame | None = None) -> None:
-    """Write trajectory.csv: frame,t,x,y,yaw,sigma_x,sigma_y,lat,lon (lat/lon from ``working``, or
-    from ``traj.crs``; empty where neither is known). Frame ids default to the pose index."""
+    """Write trajectory.csv: frame,t,x,y,yaw,sigma_x,sigma_y,lat,lon,cov_xy,sigma_yaw (lat/lon from
+    ``working``, or from ``traj.crs``; empty where neither is known; cov_xy and sigma_yaw from
+    ``traj.extra``, empty where absent). Frame ids default to the pose index."""
     path = Path(path)
     n = len(traj)
     if working is None and traj.crs:
@@ -407,9 +411,11 @@ def write_skyfix_csv(path: str | Path, traj: Trajectory, working: WorkingFrame |
     sx = traj.sigma_x if traj.sigma_x is not None else nan
     sy = traj.sigma_y if traj.sigma_y is not None else nan
     yaw = traj.yaw
+    cov = [np.asarray(traj.extra.get(name, nan), dtype=np.float64) for name in SKYFIX_COVARIANCE_COLUMNS]
     rows = [[int(frame[k]), float(traj.t[k]), float(traj.xyz[k, 0]), float(traj.xyz[k, 1]), float(yaw[k]),
-             float(sx[k]), float(sy[k]), float(lat[k]), float(lon[k])] for k in range(n)]
-    atomic_write_text(path, format_csv(SKYFIX_COLUMNS, rows))
+             float(sx[k]), float(sy[k]), float(lat[k]), float(lon[k]), *(float(c[k]) for c in cov)]
+            for k in range(n)]
+    atomic_write_text(path, format_csv(SKYFIX_COLUMNS + SKYFIX_COVARIANCE_COLUMNS, rows))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -704,9 +710,23 @@ def read_geojson(path: str | Path, crs: str | None = None) -> Trajectory:
 # ---------------------------------------------------------------------------------------------
 # GPX
 # ---------------------------------------------------------------------------------------------
-def _iso_utc(t_s: float) -> str:
-    dt = datetime.fromtimestamp(t_s, tz=timezone.utc)
+def iso_utc(t_s: float) -> str:
+    """Unix seconds -> ISO 8601 UTC to the nearest millisecond, e.g. '2024-06-26T16:27:59.394Z'."""
+    # whole milliseconds first: float seconds near 1.7e9 carry ~0.2 us of error, never a whole ms
+    dt = datetime(1970, 1, 1, tzinfo=timezone.utc) + timedelta(milliseconds=round(t_s * 1000.0))
     return dt.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+#: a clock whose first time is at least this (s) is taken to be Unix time (1973 on)
+UNIX_CLOCK_MIN_S = 1e8
+
+
+def absolute_time_offset(t: np.ndarray, epoch_s: float | None) -> float | None:
+    """What to add to a trajectory's ``t`` for Unix seconds: ``epoch_s`` where given, 0 where ``t``
+    already looks like Unix time (>= :data:`UNIX_CLOCK_MIN_S`), else None (a relative clock has no date)."""
+    if epoch_s is not None:
+        return float(epoch_s)
+    return 0.0 if len(t) and float(t[0]) >= UNIX_CLOCK_MIN_S else None
 
 
 def write_gpx(path: str | Path, traj: Trajectory, working: WorkingFrame | None = None, *, name: str = "",
@@ -719,7 +739,7 @@ def write_gpx(path: str | Path, traj: Trajectory, working: WorkingFrame | None =
             raise InputError(path, "cannot write WGS84: the trajectory has no CRS", field="crs")
         working = WorkingFrame(traj.crs)
     lon, lat = working.to_lonlat(traj.xyz[:, 0], traj.xyz[:, 1])
-    offset = epoch_s if epoch_s is not None else (0.0 if len(traj) and traj.t[0] >= 1e8 else None)
+    offset = absolute_time_offset(traj.t, epoch_s)
     esc = name.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            '<gpx version="1.1" creator="skyfix" xmlns="http://www.topografix.com/GPX/1/1">',
@@ -727,13 +747,14 @@ def write_gpx(path: str | Path, traj: Trajectory, working: WorkingFrame | None =
     for k in range(len(traj)):
         inner = f"<ele>{float(traj.xyz[k, 2])!r}</ele>"
         if offset is not None:
-            inner += f"<time>{_iso_utc(float(traj.t[k]) + offset)}</time>"
+            inner += f"<time>{iso_utc(float(traj.t[k]) + offset)}</time>"
         out.append(f'    <trkpt lat="{float(lat[k])!r}" lon="{float(lon[k])!r}">{inner}</trkpt>')
     out += ["  </trkseg></trk>", "</gpx>", ""]
     atomic_write_text(path, "\n".join(out))
 
 
-def _parse_iso_time(text: str) -> float:
+def parse_iso_time(text: str) -> float:
+    """ISO 8601 -> Unix seconds; 'Z' or no zone is UTC. ValueError when it is not ISO 8601."""
     s = text.strip()
     if s.endswith("Z") or s.endswith("z"):
         s = s[:-1] + "+00:00"
@@ -817,7 +838,7 @@ def read_gpx_track(path: str | Path) -> GeoTrack:
             raise InputError(path, f"<{use}> has no <time>; the importer needs times", line=p.line, field="time")
         txt, ln = p.fields["time"]
         try:
-            t[k] = _parse_iso_time(txt)
+            t[k] = parse_iso_time(txt)
         except ValueError:
             raise InputError(path, f"expected an ISO 8601 time, got {txt!r}", line=ln, field="time") from None
         for key, arr in (("ele", alt), ("hdop", sig)):
@@ -830,7 +851,7 @@ def read_gpx_track(path: str | Path) -> GeoTrack:
     bad = np.nonzero(np.diff(t) <= 0)[0]
     if len(bad):
         k = int(bad[0]) + 1
-        raise InputError(path, f"time {_iso_utc(t[k])} is not after the previous point's {_iso_utc(t[k - 1])}; "
+        raise InputError(path, f"time {iso_utc(t[k])} is not after the previous point's {iso_utc(t[k - 1])}; "
                          "expected increasing times", line=points[k].line, field="time")
     sig = sig * NMEA_UERE_M
     lat = np.array([p.lat for p in points])
@@ -1012,7 +1033,8 @@ def read_nmea_track(path: str | Path) -> GeoTrack:
 # ---------------------------------------------------------------------------------------------
 def trajectory_from_estimates(estimates: list[Estimate], crs: str | None = None) -> Trajectory:
     """The back end's :class:`~fusion.core.types.Estimate` records (sorted by frame) as a planar
-    Trajectory: xy metres, yaw rad, sigma_x/sigma_y the square roots of the covariance diagonal."""
+    Trajectory: xy metres, yaw rad, sigma_x/sigma_y the square roots of the covariance diagonal;
+    ``extra`` holds cov_xy (m^2, the x-y term) and sigma_yaw (rad)."""
     es = sorted(estimates, key=lambda e: e.frame)
     n = len(es)
     t = np.array([e.t for e in es], dtype=np.float64)
@@ -1021,8 +1043,11 @@ def trajectory_from_estimates(estimates: list[Estimate], crs: str | None = None)
     yaw = np.array([e.yaw for e in es], dtype=np.float64)
     sx = np.array([math.sqrt(e.cov[0, 0]) for e in es]) if n else np.zeros(0)
     sy = np.array([math.sqrt(e.cov[1, 1]) for e in es]) if n else np.zeros(0)
+    cxy = np.array([float(e.cov[0, 1]) for e in es], dtype=np.float64)
+    syaw = np.array([math.sqrt(e.cov[2, 2]) for e in es], dtype=np.float64)
     return Trajectory.from_xy_yaw(t, x, y, yaw, frame=np.array([e.frame for e in es], dtype=np.int64),
-                                  sigma_x=sx, sigma_y=sy, crs=crs, source="estimates")
+                                  sigma_x=sx, sigma_y=sy, crs=crs, source="estimates",
+                                  extra={"cov_xy": cxy, "sigma_yaw": syaw})
 
 
 def write_run_trajectory(out: str | Path, estimates: list[Estimate], working: WorkingFrame) -> Trajectory:
