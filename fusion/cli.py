@@ -25,12 +25,14 @@ EXAMPLES = {
     "filter": "skyfix filter /tmp/seq --out /tmp/run-online --estimator ekf",
     "evaluate": "skyfix evaluate /tmp/run/trajectory.csv /tmp/seq/reference.csv --align none --json",
     "fuse": "skyfix fuse --frames seq/frames.csv --gps seq/gps.csv --odometry run/odometry.csv "
-            "--fixes run/fixes.csv --out /tmp/fused",
+            "--fixes run/fixes.csv --reference seq/reference.csv --out /tmp/fused",
+    "export": "skyfix export /tmp/run --format kml --out /tmp/run.kml",
     "import": "skyfix import ride.mp4 --track ride.gpx --aerial ortho.tif --out /tmp/seq --rate 2 "
               "--hfov 120 --height 1.9",
     "import-kitti": "skyfix import-kitti 2011_09_26/2011_09_26_drive_0001_sync --aerial ortho.tif --out /tmp/kitti01",
     "bench": "skyfix bench --quick --json bench.json",
     "config": "skyfix config show demo",
+    "check": "skyfix check /tmp/seq",
 }
 
 
@@ -58,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder (default: demo-out)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", default="demo", help="simulator preset (default: demo)")
+    p.add_argument("--frames", type=int, default=None, help="frames to simulate (default: the preset's)")
 
     p = _cmd(sub, "simulate", "write a synthetic sequence folder with ground truth")
     p.add_argument("out", type=Path)
@@ -87,7 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--est-format", default="auto")
     p.add_argument("--ref-format", default="auto")
     p.add_argument("--crs", default=None, help="working CRS for lat/lon files (default: from the sequence/UTM)")
-    p.add_argument("--dims", type=int, choices=[2, 3], default=2, help="2-D (default) or 3-D errors")
+    p.add_argument("--dims", type=int, choices=[2, 3], default=2,
+                   help="2-D errors on the ground plane (default) or 3-D errors")
+    p.add_argument("--frame", choices=["body", "camera", "auto"], default="auto",
+                   help="the reference's poses: body (ground x-y: ENU, map, TUM/EuRoC ground truth) or camera "
+                        "(x right, y down, z forward; ground x-z: KITTI, ORB-SLAM); default auto, told from its "
+                        "motion, KITTI files camera")
     p.add_argument("--interpolate", action="store_true",
                    help="interpolate the reference at the estimate's times instead of nearest-time pairing")
     p.add_argument("--max-gap", type=float, default=1.0, help="with --interpolate: largest reference gap (s)")
@@ -104,7 +112,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--online", action="store_true", help="causal estimate instead of batch smoothing")
     p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
+    p.add_argument("--reference", type=Path, default=None,
+                   help="ground truth to evaluate against: reference.csv or any trajectory file "
+                        "(metrics.json, report.md and plots as skyfix smooth writes them)")
     _add_config_args(p)
+
+    p = _cmd(sub, "export", "a run's trajectory as GPX, KML, GeoJSON, TUM, KITTI or CSV")
+    p.add_argument("run", type=Path, help="a run folder (written by smooth, filter or fuse)")
+    p.add_argument("--format", "-f", dest="fmt", default=None, metavar="FORMAT",
+                   help="gpx, kml, geojson, tum, kitti or csv (default: from the suffix of --out)")
+    p.add_argument("--out", type=Path, required=True, help="the file to write")
+    p.add_argument("--crs", default=None, help="the run's working CRS, where the run cannot tell it")
+    p.add_argument("--epoch", default=None, metavar="TIME",
+                   help="Unix seconds or ISO 8601 time of t = 0, for GPX/KML time stamps of a relative clock")
 
     p = _cmd(sub, "import", "an action-camera video, a GPX/NMEA track and an orthophoto -> a sequence")
     p.add_argument("video", type=Path)
@@ -128,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated consumer-GPS errors")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
+
+    p = _cmd(sub, "check", "validate a sequence folder against the format page, without running anything")
+    p.add_argument("seq", type=Path)
 
     p = _cmd(sub, "bench", "speed, memory and accuracy figures, as JSON too")
     p.add_argument("--quick", action="store_true", help="the two-minute version (bench_memory left out)")
@@ -203,8 +226,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed)
         print(res)
         return 0
+    if c == "check":
+        from fusion.check import check_sequence
+
+        rep = check_sequence(args.seq)
+        print(rep.text())
+        return 0 if rep.ok else 1
     if c == "demo":
-        return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset)
+        return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset, n_frames=args.frames)
     overrides = parse_overrides(getattr(args, "overrides", []) or [])
     if c == "localize":
         print(pipeline.localize_sequence(args.seq, args.out, preset=args.config, overrides=overrides,
@@ -223,7 +252,16 @@ def _dispatch(args: argparse.Namespace) -> int:
             overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
         print(fuse.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
                                   crs=args.crs, out=args.out, online=args.online, preset=args.config,
-                                  overrides=overrides).summary())
+                                  overrides=overrides, reference=args.reference).summary())
+        return 0
+    if c == "export":
+        from fusion.export import export_run, parse_epoch
+
+        notes: list[str] = []
+        path = export_run(args.run, args.fmt, args.out, crs=args.crs, epoch_s=parse_epoch(args.epoch), notes=notes)
+        print(f"wrote {path}")
+        for n in notes:
+            print(f"  note: {n}")
         return 0
     if c == "evaluate":
         from fusion.evaluate import evaluate_files
@@ -231,7 +269,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         ev = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
                              est_format=args.est_format, ref_format=args.ref_format, crs=args.crs,
                              dims=args.dims, rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit,
-                             interpolate=args.interpolate, max_gap_s=args.max_gap)
+                             interpolate=args.interpolate, max_gap_s=args.max_gap, frame=args.frame)
         if args.json:
             import json
 

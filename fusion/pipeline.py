@@ -526,7 +526,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
                                  "around it (or dropped)")
             write_fixes_csv(out / "fixes.csv", statuses)
         timings["recheck_s"] = time.perf_counter() - t0
-    _write_trajectory_outputs(out, seq, summary, cfg)
+    write_run_outputs(out, seq, summary, cfg)
     return summary
 
 
@@ -701,7 +701,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                                       [s.fix for s in statuses if s.fix is not None], deltas, cfg)
     _zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
     summary.integrity.add(frozen)
-    _write_trajectory_outputs(out, seq, summary, cfg)
+    write_run_outputs(out, seq, summary, cfg)
     atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
         f"{int(f)},{1e3 * v:.4f}\n" for f, v in zip(seq.frames.frame, latency, strict=True)))
     return summary
@@ -715,7 +715,11 @@ def causal_integrity(frame_ids: np.ndarray, frame_t: np.ndarray, estimates: list
     return integrity_of(frame_ids, frame_t, estimates, gps, fixes, deltas, cfg.backend)
 
 
-def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg: Config) -> None:
+def write_run_outputs(out: Path, seq: Any, summary: RunSummary, cfg: Config) -> None:
+    """A run's trajectory files and, with a reference, metrics.json, report.md and the plots (else the
+    integrity report), the run's notes in both. ``seq``: the loaded :class:`Sequence`, or anything with
+    its ``root``, ``meta.name``, ``frames``, ``gps``, ``working``, ``reference`` and ``aerial_path``
+    (``skyfix fuse`` builds one from its files)."""
     from fusion.io.trajectory import write_run_trajectory
 
     write_run_trajectory(out, summary.estimates, seq.working)
@@ -732,7 +736,7 @@ def _write_trajectory_outputs(out: Path, seq: Sequence, summary: RunSummary, cfg
 # ---------------------------------------------------------------------------------------------
 # simulate and demo
 # ---------------------------------------------------------------------------------------------
-def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0) -> str:
+def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0, n_frames: int | None = None) -> str:
     from fusion.sim import PRESETS, simulate
 
     if preset not in PRESETS:
@@ -746,17 +750,18 @@ def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0) -> str:
             advance(k - last[0])
             last[0] = k
 
-        res = simulate(Path(out), preset, seed, progress=cb)
+        extra = {} if n_frames is None else {"n_frames": n_frames}
+        res = simulate(Path(out), preset, seed, progress=cb, **extra)
     return f"wrote {out}: preset {preset}, seed {seed}, {res.n_frames} frames in {time.perf_counter() - t0:.1f} s"
 
 
-def run_demo(out: Path, *, seed: int = 0, preset: str = "demo",
+def run_demo(out: Path, *, seed: int = 0, preset: str = "demo", n_frames: int | None = None,
              printer: Callable[[str], None] = print) -> int:
     """Simulate the demo world, run the front end, the offline smoother and the online filter,
     print the tables and write the report folder."""
     out = Path(out)
     seq_dir = out / "sequence"
-    printer(simulate_cmd(seq_dir, preset=preset, seed=seed))
+    printer(simulate_cmd(seq_dir, preset=preset, seed=seed, n_frames=n_frames))
     t0 = time.perf_counter()
     off = smooth_sequence(seq_dir, out / "smooth", preset="demo")
     printer(off.summary())
