@@ -112,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--online", action="store_true", help="causal estimate instead of batch smoothing")
     p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
+    p.add_argument("--frame", choices=["auto", "body", "camera"], default=None,
+                   help="the frame of a TUM/KITTI pose file given as --odometry: body (x forward, z up), camera "
+                        "(x right, y down, z forward) or auto (from its motion; the default)")
     p.add_argument("--reference", type=Path, default=None,
                    help="ground truth to evaluate against: reference.csv or any trajectory file "
                         "(metrics.json, report.md and plots as skyfix smooth writes them)")
@@ -252,7 +255,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
         print(fuse.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
                                   crs=args.crs, out=args.out, online=args.online, preset=args.config,
-                                  overrides=overrides, reference=args.reference).summary())
+                                  overrides=overrides, reference=args.reference, frame=args.frame).summary())
         return 0
     if c == "export":
         from fusion.export import export_run, parse_epoch

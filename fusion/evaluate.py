@@ -8,13 +8,20 @@ its figures can serve as a test oracle:
 - association: for each pose of the trajectory with fewer poses, the nearest timestamp of the
   other within ``max_dt_s`` (ties go to the earlier); KITTI files (``t_is_index``) pair by index;
 - alignment (Umeyama 1991) maps the estimate onto the reference, ``p' = s R p + t``; ``se2`` is a
-  rotation about z and an xy translation, fitted on xy only;
-- ATE: ``|p_ref - p'_est|`` per pose, over xy (``dims=2``, after a 3-D alignment, like evo's
-  ``project_to_plane`` which it applies after aligning) or xyz;
+  rotation about the ground plane's normal and a translation in it, fitted on that plane only;
+- ground plane (``dims=2``): x-y for ENU / map / body-frame poses, x-z for camera-frame poses such as
+  KITTI's (:mod:`fusion.evaluate_plane`; ``skyfix evaluate`` tells them apart with
+  :mod:`fusion.io.pose_frame`); the library's default stays x-y;
+- ATE: ``|p_ref - p'_est|`` per pose, on the ground plane (``dims=2``, after a 3-D alignment, like
+  evo's ``project_to_plane`` which it applies after aligning) or over xyz;
 - RPE: for pose pairs (i, j) chosen on the estimate (evo's default; or on the reference) every
   ``delta`` frames, or every ``delta`` metres of its path, consecutive non-overlapping pairs, ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)``;
-  its translation norm (m) and rotation angle (rad). Where either trajectory has no orientation
+  its translation norm (m) and rotation angle (rad); with ``dims=2`` on poses projected onto the
+  ground plane after the alignment (evo's order). Where either trajectory has no orientation
   the translation part is the difference of the world-frame displacements (``mode='displacement'``).
+
+Where a figure would differ from evo's defaults (``skyfix evaluate``'s 0.05 s association against
+evo's 0.01 s; evo's x-z projection of headings in the RPE) the result says so beside it.
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ from typing import Literal
 
 import numpy as np
 
+from fusion import evaluate_plane as ep
 from fusion.core.errors import SkyfixError
+from fusion.core.pose_frame import GROUND_PLANE, FrameDecision
 from fusion.io.trajectory import Trajectory, read_trajectory
 
 AlignKind = Literal["none", "se2", "se3", "sim3"]
@@ -105,20 +114,6 @@ def associate(est: Trajectory, ref: Trajectory, max_dt_s: float = 0.01) -> Assoc
     return Association(ei, ri, est.t[ei] - ref.t[ri], False)
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Spherical interpolation of (N, 4) unit quaternions (w, x, y, z) at fractions w (N,) in [0, 1]."""
-    d = np.sum(q0 * q1, axis=1)
-    q1 = np.where(d[:, None] < 0, -q1, q1)
-    d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    small = theta < 1e-6
-    st = np.where(small, 1.0, np.sin(theta))
-    a = np.where(small, 1.0 - w, np.sin((1.0 - w) * theta) / st)
-    b = np.where(small, w, np.sin(w * theta) / st)
-    q = a[:, None] * q0 + b[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 def associate_interpolated(est: Trajectory, ref: Trajectory,
                            max_gap_s: float = 1.0) -> tuple[Association, Trajectory]:
     """Pair every estimate pose inside the reference's time span with the reference interpolated at its
@@ -145,7 +140,7 @@ def associate_interpolated(est: Trajectory, ref: Trajectory,
     lo, hi = lo[ei], hi[ei]
     w = (est.t[ei] - tr[lo]) / (tr[hi] - tr[lo])
     xyz = ref.xyz[lo] + w[:, None] * (ref.xyz[hi] - ref.xyz[lo])
-    q = None if ref.quat_wxyz is None else _slerp(ref.quat_wxyz[lo], ref.quat_wxyz[hi], w)
+    q = None if ref.quat_wxyz is None else ep.slerp_wxyz(ref.quat_wxyz[lo], ref.quat_wxyz[hi], w)
     at = Trajectory(est.t[ei].copy(), xyz, q, None, None, None, ref.crs, False, ref.source + " (interpolated)")
     return Association(ei, lo, est.t[ei] - tr[lo], False, True), at
 
@@ -165,12 +160,14 @@ def _paired(est: Trajectory, ref: Trajectory, max_dt_s: float, interpolate: bool
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Alignment:
-    """``p_ref ~ scale * R @ p_est + t``: R (3, 3), t (3,) metres, scale (unitless)."""
+    """``p_ref ~ scale * R @ p_est + t``: R (3, 3), t (3,) metres, scale (unitless); ``plane`` the
+    ground plane its yaw is measured in."""
 
     kind: str
     R: np.ndarray
     t: np.ndarray
     scale: float = 1.0
+    plane: str = "xy"
 
     def apply(self, xyz: np.ndarray) -> np.ndarray:
         """(N, 3) positions -> (N, 3) aligned positions (metres)."""
@@ -185,12 +182,13 @@ class Alignment:
 
     @property
     def yaw_rad(self) -> float:
-        """The rotation's angle about z (rad, CCW) as seen in the xy plane."""
-        return float(math.atan2(self.R[1, 0], self.R[0, 0]))
+        """The rotation's angle (rad, CCW) about the ground plane's normal (z for xy, y for xz)."""
+        u, v, _ = ep.check_plane(self.plane)
+        return float(math.atan2(self.R[v, u], self.R[u, u]))
 
     def to_json(self) -> dict[str, object]:
         return {"kind": self.kind, "rotation": [[float(v) for v in row] for row in self.R],
-                "yaw": _q(math.degrees(self.yaw_rad), "deg"),
+                "yaw": _q(math.degrees(self.yaw_rad), "deg"), "yaw_about": {"xy": "z", "xz": "y"}[self.plane],
                 "translation": {"value": [float(v) for v in self.t], "unit": "m"},
                 "scale": _q(self.scale, "1")}
 
@@ -218,12 +216,13 @@ def _umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool) -> tuple[np.ndarray
     return r, t, c
 
 
-def align(est_xyz: np.ndarray, ref_xyz: np.ndarray, kind: str = "se3") -> Alignment:
+def align(est_xyz: np.ndarray, ref_xyz: np.ndarray, kind: str = "se3", plane: str = "xy") -> Alignment:
     """The transform that best maps ``est_xyz`` (N, 3) onto ``ref_xyz`` (N, 3), metres, in least squares.
 
-    ``kind``: 'none' (identity), 'se2' (rotation about z and xy translation, fitted on xy; z is left
-    alone), 'se3' (rigid), 'sim3' (rigid and scale). Needs >= 2 poses for se2 and >= 3 for se3/sim3,
-    and non-degenerate geometry; raises SkyfixError otherwise."""
+    ``kind``: 'none' (identity), 'se2' (rotation about the normal of the ground ``plane`` and a
+    translation in it, fitted on that plane; the normal coordinate is left alone), 'se3' (rigid),
+    'sim3' (rigid and scale). Needs >= 2 poses for se2 and >= 3 for se3/sim3, and non-degenerate
+    geometry; raises SkyfixError otherwise."""
     if kind not in ALIGN_KINDS:
         raise SkyfixError(f"unknown alignment {kind!r}; expected one of {', '.join(ALIGN_KINDS)}")
     a = np.asarray(est_xyz, dtype=np.float64)
@@ -233,19 +232,22 @@ def align(est_xyz: np.ndarray, ref_xyz: np.ndarray, kind: str = "se3") -> Alignm
     n = len(a)
     if n < _MIN_POSES[kind]:
         raise SkyfixError(f"{kind} alignment needs at least {_MIN_POSES[kind]} associated poses, got {n}")
+    uv = list(ep.check_plane(plane)[:2])
     if kind == "none":
-        return Alignment(kind, np.eye(3), np.zeros(3), 1.0)
+        return Alignment(kind, np.eye(3), np.zeros(3), 1.0, plane)
     if kind == "se2":
-        r2, t2, _ = _umeyama(a[:, :2], b[:, :2], False)
+        r2, t2, _ = _umeyama(a[:, uv], b[:, uv], False)
         R = np.eye(3)
-        R[:2, :2] = r2
-        out = Alignment("se2", R, np.array([t2[0], t2[1], 0.0]), 1.0)
+        R[np.ix_(uv, uv)] = r2
+        t = np.zeros(3)
+        t[uv] = t2
+        out = Alignment("se2", R, t, 1.0, plane)
     else:
         R, t, c = _umeyama(a, b, kind == "sim3")
-        out = Alignment(kind, R, t, c)
+        out = Alignment(kind, R, t, c, plane)
     if np.array_equal(a, b):
         # identical inputs: the identity is the exact optimum (Umeyama gives it only to rounding)
-        return Alignment(kind, np.eye(3), np.zeros(3), 1.0)
+        return Alignment(kind, np.eye(3), np.zeros(3), 1.0, plane)
     return out
 
 
@@ -309,7 +311,8 @@ def recall_json(r: dict[float, float]) -> dict[str, object]:
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AteResult:
-    """Absolute trajectory error (position), metres, after ``alignment``."""
+    """Absolute trajectory error (position), metres, after ``alignment``; with ``dims=2`` on the
+    ground ``plane``."""
 
     stats: ErrorStats
     errors_m: np.ndarray
@@ -317,6 +320,7 @@ class AteResult:
     association: Association
     dims: int
     t_s: np.ndarray
+    plane: str = "xy"
 
     @property
     def rmse(self) -> float:
@@ -330,36 +334,38 @@ class AteResult:
         out: dict[str, object] = {k: _q(getattr(self.stats, k), "m")
                                   for k in ("rmse", "mean", "median", "std", "p95", "min", "max")}
         out.update({"alignment": self.alignment.kind, "alignment_parameters": self.alignment.to_json(),
-                    "n_poses": self.n_poses, "dims": self.dims, "associated_by": self.association.method,
+                    "n_poses": self.n_poses, "dims": self.dims, "plane": self.plane if self.dims == 2 else None,
+                    "measured_on": ep.plane_label(self.dims, self.plane), "associated_by": self.association.method,
                     "max_abs_dt": _q(float(np.max(np.abs(self.association.dt_s))) if self.n_poses else math.nan,
                                      "s")})
         return out
 
 
-def _check_dims(dims: int) -> None:
+def _check_dims(dims: int, plane: str) -> None:
     if dims not in (2, 3):
-        raise SkyfixError(f"dims must be 2 (xy) or 3 (xyz), got {dims}")
+        raise SkyfixError(f"dims must be 2 (the ground plane) or 3 (xyz), got {dims}")
+    ep.check_plane(plane)
 
 
 def ate(est: Trajectory, ref: Trajectory, align: str = "none", max_dt_s: float = 0.01, dims: int = 2, *,
-        interpolate: bool = False, max_gap_s: float = 1.0) -> AteResult:
+        interpolate: bool = False, max_gap_s: float = 1.0, plane: str = "xy") -> AteResult:
     """Absolute trajectory error of ``est`` against ``ref`` (positions, metres).
 
     Associate (:func:`associate`, nearest time within ``max_dt_s``; or, with ``interpolate``,
     :func:`associate_interpolated`), align on all associated poses (:func:`align`), then the per-pose
-    distance over xy (``dims=2``) or xyz (``dims=3``)."""
-    _check_dims(dims)
+    distance on the ground ``plane`` ('xy', or 'xz' for camera-frame poses; ``dims=2``) or over xyz."""
+    _check_dims(dims, plane)
     assoc, e_sub, r_sub = _paired(est, ref, max_dt_s, interpolate, max_gap_s)
     p_est = e_sub.xyz
     p_ref = r_sub.xyz
-    al = _align(p_est, p_ref, align)
+    al = _align(p_est, p_ref, align, plane)
     d = p_ref - al.apply(p_est)
-    e = np.linalg.norm(d[:, :dims], axis=1)
-    return AteResult(ErrorStats.of(e), e, al, assoc, dims, est.t[assoc.est_idx])
+    e = np.linalg.norm(ep.in_plane(d, plane) if dims == 2 else d, axis=1)
+    return AteResult(ErrorStats.of(e), e, al, assoc, dims, est.t[assoc.est_idx], plane)
 
 
-def _align(p_est: np.ndarray, p_ref: np.ndarray, kind: str) -> Alignment:
-    return align(p_est, p_ref, kind)
+def _align(p_est: np.ndarray, p_ref: np.ndarray, kind: str, plane: str = "xy") -> Alignment:
+    return align(p_est, p_ref, kind, plane)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -368,7 +374,9 @@ def _align(p_est: np.ndarray, p_ref: np.ndarray, kind: str) -> Alignment:
 @dataclass(frozen=True)
 class RpeResult:
     """Relative pose error over pairs ``pairs`` (indices into the associated poses): translation in m,
-    rotation in rad (None in displacement mode, where orientations are missing)."""
+    rotation in rad (None in displacement mode, where orientations are missing); with ``dims=2`` on
+    the ground ``plane``. ``evo_projected``: on x-z, the (translation, rotation) statistics under
+    evo's ``--project_to_plane`` convention, which differs there (:mod:`fusion.evaluate_plane`)."""
 
     translation: ErrorStats
     rotation: ErrorStats | None
@@ -382,6 +390,8 @@ class RpeResult:
     mode: str
     dims: int
     pairs_from: str = "estimate"
+    plane: str = "xy"
+    evo_projected: tuple[ErrorStats, ErrorStats | None] | None = None
 
     def to_json(self) -> dict[str, object]:
         out: dict[str, object] = {
@@ -391,7 +401,14 @@ class RpeResult:
                    for k in ("rmse", "mean", "median", "std", "p95", "min", "max")}, "n": self.rotation.n},
             "delta": _q(self.delta, "frames" if self.unit == "frames" else "m"),
             "n_pairs": len(self.pairs), "n_poses": self.n_poses, "alignment": self.alignment.kind,
-            "mode": self.mode, "dims": self.dims, "pairs_from": self.pairs_from}
+            "mode": self.mode, "dims": self.dims, "plane": self.plane if self.dims == 2 else None,
+            "measured_on": ep.plane_label(self.dims, self.plane), "pairs_from": self.pairs_from}
+        if self.evo_projected is not None:
+            tr, rot = self.evo_projected
+            out["evo_project_to_plane"] = {
+                "translation_rmse": _q(tr.rmse, "m"),
+                "rotation_rmse": None if rot is None else _q(math.degrees(rot.rmse), "deg"),
+                "why": "evo keeps the Euler y angle, folded into +-90 deg, as the heading on x-z"}
         return out
 
 
@@ -419,65 +436,36 @@ def _pairs(xyz: np.ndarray, delta: float, unit: str) -> np.ndarray:
     raise SkyfixError(f"RPE unit must be 'frames' or 'm', got {unit!r}")
 
 
-def _inv_se3(T: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) rigid transforms -> their inverses, [R^T | -R^T t] (exact, no general matrix inverse)."""
-    out = np.zeros_like(T)
-    rt = np.transpose(T[:, :3, :3], (0, 2, 1))
-    out[:, :3, :3] = rt
-    out[:, :3, 3] = -np.einsum("nij,nj->ni", rt, T[:, :3, 3])
-    out[:, 3, 3] = 1.0
-    return out
-
-
-def _rot_angle(r: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) -> (N,) rotation angles (rad) from the axis-angle form (stable near 0 and pi)."""
-    # angle = atan2(|axis * sin|, cos): |vee(R - R^T)| / 2 = sin, (trace - 1) / 2 = cos
-    s = 0.5 * np.linalg.norm(np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0],
-                                       r[:, 1, 0] - r[:, 0, 1]], axis=1), axis=1)
-    c = 0.5 * (np.trace(r, axis1=1, axis2=2) - 1.0)
-    return np.arctan2(s, c)
-
-
 def rpe(est: Trajectory, ref: Trajectory, delta: float = 1, unit: str = "frames", align: str = "none",
         max_dt_s: float = 0.01, dims: int = 3, pairs_from: str = "estimate", *, interpolate: bool = False,
-        max_gap_s: float = 1.0) -> RpeResult:
+        max_gap_s: float = 1.0, plane: str = "xy") -> RpeResult:
     """Relative pose error of ``est`` against ``ref``: pairs every ``delta`` frames or metres along the
-    path of ``pairs_from`` ('estimate', evo's default, or 'reference'; consecutive, non-overlapping); translation part (m), rotation part
-    (rad). ``align`` matters only through scale (sim3) and for displacement mode. ``dims=2`` zeroes z
-    of both before the comparison."""
-    _check_dims(dims)
+    path of ``pairs_from`` ('estimate', evo's default, or 'reference'; consecutive, non-overlapping);
+    translation part (m), rotation part (rad). ``align`` matters only through scale (sim3), for
+    displacement mode and before a projection. ``dims=2`` projects both onto the ground ``plane``
+    after aligning (:func:`fusion.evaluate_plane.project_poses`)."""
+    _check_dims(dims, plane)
+    if pairs_from not in ("estimate", "reference"):
+        raise SkyfixError(f"pairs_from must be 'estimate' or 'reference', got {pairs_from!r}")
     assoc, e_sub, r_sub = _paired(est, ref, max_dt_s, interpolate, max_gap_s)
     if len(assoc) < 2:
         raise SkyfixError(f"RPE needs at least 2 associated poses, got {len(assoc)}")
-    al = _align(e_sub.xyz, r_sub.xyz, align)
-    P = al.apply_poses(e_sub.poses_se3())
-    Q = r_sub.poses_se3()
-    if dims == 2:
-        P[:, 2, 3] = 0.0
-        Q[:, 2, 3] = 0.0
-    if pairs_from not in ("estimate", "reference"):
-        raise SkyfixError(f"pairs_from must be 'estimate' or 'reference', got {pairs_from!r}")
+    al = _align(e_sub.xyz, r_sub.xyz, align, plane)
+    P3 = al.apply_poses(e_sub.poses_se3())
+    Q3 = r_sub.poses_se3()
+    P, Q = (ep.project_poses(P3, plane), ep.project_poses(Q3, plane)) if dims == 2 else (P3, Q3)
     pairs = _pairs((P if pairs_from == "estimate" else Q)[:, :3, 3], delta, unit)
     if len(pairs) == 0:
         raise SkyfixError(f"RPE: no pose pairs {delta} {unit} apart among {len(assoc)} associated poses")
-    i, j = pairs[:, 0], pairs[:, 1]
     mode = "pose" if (est.has_orientation and ref.has_orientation) else "displacement"
-    if mode == "pose":
-        rel_p = _inv_se3(P[i]) @ P[j]
-        rel_q = _inv_se3(Q[i]) @ Q[j]
-        E = _inv_se3(rel_q) @ rel_p
-        te = np.linalg.norm(E[:, :3, 3], axis=1)
-        re = _rot_angle(E[:, :3, :3])
-        same = np.all(rel_p == rel_q, axis=(1, 2))  # identical relative motion: exactly zero, not rounding
-        te[same] = 0.0
-        re[same] = 0.0
-        return RpeResult(ErrorStats.of(te), ErrorStats.of(re, "rad"), te, re, pairs, float(delta), unit, al,
-                         len(assoc), mode, dims, pairs_from)
-    dp = P[j, :3, 3] - P[i, :3, 3]
-    dq = Q[j, :3, 3] - Q[i, :3, 3]
-    te = np.linalg.norm(dp - dq, axis=1)
-    return RpeResult(ErrorStats.of(te), None, te, None, pairs, float(delta), unit, al, len(assoc), mode, dims,
-                     pairs_from)
+    te, re = ep.relative_errors(P, Q, pairs, mode)
+    evo_proj = None
+    if dims == 2 and plane != "xy" and mode == "pose":
+        # evo projects rotations onto x-z otherwise (same positions, so the same pairs): its figures too
+        et, er = ep.relative_errors(ep.project_poses(P3, plane, evo=True), ep.project_poses(Q3, plane, evo=True), pairs, mode)
+        evo_proj = (ErrorStats.of(et), None if er is None else ErrorStats.of(er, "rad"))
+    return RpeResult(ErrorStats.of(te), None if re is None else ErrorStats.of(re, "rad"), te, re, pairs,
+                     float(delta), unit, al, len(assoc), mode, dims, pairs_from, plane, evo_proj)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,7 +473,8 @@ def rpe(est: Trajectory, ref: Trajectory, delta: float = 1, unit: str = "frames"
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class EvaluationResult:
-    """ATE, RPE (None where it could not be computed, with the reason) and recall of one estimate."""
+    """ATE, RPE (None where it could not be computed, with the reason) and recall of one estimate;
+    ``frame`` the reference's convention where it was decided (``skyfix evaluate``)."""
 
     est_path: str
     ref_path: str
@@ -494,10 +483,12 @@ class EvaluationResult:
     recall: dict[float, float]
     rpe_skipped: str = ""
     notes: list[str] = field(default_factory=list)
+    frame: FrameDecision | None = None
 
     def to_json(self) -> dict[str, object]:
         return {"estimate": self.est_path, "reference": self.ref_path, "alignment": self.ate.alignment.kind,
-                "n_poses": self.ate.n_poses, "ate": self.ate.to_json(),
+                "n_poses": self.ate.n_poses, "measured_on": ep.plane_label(self.ate.dims, self.ate.plane),
+                "frame": None if self.frame is None else self.frame.to_json(), "ate": self.ate.to_json(),
                 "rpe": None if self.rpe is None else self.rpe.to_json(),
                 "rpe_skipped": self.rpe_skipped or None, "recall": recall_json(self.recall), "notes": self.notes}
 
@@ -506,66 +497,93 @@ class EvaluationResult:
         s = a.stats
         how = {"index": "by index", "time": "by time", "interpolated": "reference interpolated"}[
             a.association.method]
-        lines = [f"ATE ({'xy' if a.dims == 2 else 'xyz'}), alignment {a.alignment.kind}, "
+        lines = [f"ATE ({ep.plane_label(a.dims, a.plane)}), alignment {a.alignment.kind}, "
                  f"{a.n_poses} associated poses ({how})",
                  f"  rmse {s.rmse:.3f} m  mean {s.mean:.3f} m  median {s.median:.3f} m  p95 {s.p95:.3f} m  "
                  f"max {s.max:.3f} m"]
         if a.alignment.kind != "none":
             al = a.alignment
-            lines.append(f"  alignment: yaw {math.degrees(al.yaw_rad):.3f} deg, translation "
+            lines.append(f"  alignment: yaw {math.degrees(al.yaw_rad):.3f} deg (about {'z' if al.plane == 'xy' else 'y'}), translation "
                          f"({al.t[0]:.3f}, {al.t[1]:.3f}, {al.t[2]:.3f}) m, scale {al.scale:.6f}")
         lines.append("  recall: " + "  ".join(f"<= {th:g} m: {100 * v:.1f} %" for th, v in self.recall.items()))
         if self.rpe is not None:
-            r = self.rpe
-            d = f"{r.delta:g} {'frames' if r.unit == 'frames' else 'm'}"
-            lines.append(f"RPE (delta {d}, {len(r.pairs)} pairs, {r.mode}), alignment {r.alignment.kind}, "
-                         f"{r.n_poses} associated poses")
-            lines.append(f"  translation rmse {r.translation.rmse:.3f} m  mean {r.translation.mean:.3f} m  "
-                         f"max {r.translation.max:.3f} m")
-            if r.rotation is not None:
-                lines.append(f"  rotation rmse {math.degrees(r.rotation.rmse):.3f} deg  "
-                             f"mean {math.degrees(r.rotation.mean):.3f} deg  max {math.degrees(r.rotation.max):.3f} deg")
+            lines.extend(_rpe_text(self.rpe))
         elif self.rpe_skipped:
             lines.append(f"RPE: not computed ({self.rpe_skipped})")
         lines.extend(f"note: {n}" for n in self.notes)
         return "\n".join(lines)
 
 
+def _rpe_text(r: RpeResult) -> list[str]:
+    d = f"{r.delta:g} {'frames' if r.unit == 'frames' else 'm'}"
+    lines = [f"RPE ({ep.plane_label(r.dims, r.plane)}, delta {d}, {len(r.pairs)} pairs, {r.mode}), alignment "
+             f"{r.alignment.kind}, {r.n_poses} associated poses",
+             f"  translation rmse {r.translation.rmse:.3f} m  mean {r.translation.mean:.3f} m  "
+             f"max {r.translation.max:.3f} m"]
+    if r.rotation is not None:
+        lines.append(f"  rotation rmse {math.degrees(r.rotation.rmse):.3f} deg  "
+                     f"mean {math.degrees(r.rotation.mean):.3f} deg  max {math.degrees(r.rotation.max):.3f} deg")
+    if r.evo_projected is not None and abs(r.evo_projected[0].rmse - r.translation.rmse) > 1e-3 * r.translation.rmse:
+        tr, rot = r.evo_projected
+        lines.append(f"  evo_rpe --project_to_plane {r.plane} gives translation rmse {tr.rmse:.3f} m"
+                     + ("" if rot is None else f", rotation rmse {math.degrees(rot.rmse):.3f} deg")
+                     + f" here: it takes the Euler y angle, folded into +-90 deg, as the heading on {r.plane}")
+    return lines
+
+
+def _evo_pairs(est: Trajectory, ref: Trajectory) -> int:
+    """How many pose pairs evo's default association (nearest time within 0.01 s) finds."""
+    try:
+        return len(associate(est, ref, ep.EVO_T_MAX_DIFF_S))
+    except SkyfixError:
+        return 0
+
+
 def evaluate(est: Trajectory, ref: Trajectory, *, align: str = "none", max_dt_s: float = 0.05, dims: int = 2,
              rpe_delta: float = 1, rpe_unit: str = "frames",
              thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0), est_path: str = "",
-             ref_path: str = "", interpolate: bool = False, max_gap_s: float = 1.0) -> EvaluationResult:
-    """ATE, RPE and recall of an estimate against a reference (both in the same working CRS).
+             ref_path: str = "", interpolate: bool = False, max_gap_s: float = 1.0, plane: str = "xy",
+             frame: FrameDecision | None = None) -> EvaluationResult:
+    """ATE, RPE and recall of an estimate against a reference (both in the same working CRS), 2-D
+    errors on the ground ``plane`` ('xy'; 'xz' for camera-frame poses; ``frame`` is recorded).
     ``interpolate``: the reference is interpolated at the estimate's times (for a reference on
     another clock rate) instead of nearest-time association within ``max_dt_s``."""
-    notes = []
+    notes = [] if frame is None else [frame.note()]
     if est.crs and ref.crs and est.crs != ref.crs:
         notes.append(f"the estimate is in {est.crs} and the reference in {ref.crs}; compared as given")
-    a = ate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, interpolate=interpolate, max_gap_s=max_gap_s)
-    if a.association.by_index and len(est) != len(ref):
-        notes.append(f"paired by index (a file without timestamps): the first {a.n_poses} poses of "
-                     f"{len(est)} (estimate) and {len(ref)} (reference)")
+    a = ate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, interpolate=interpolate, max_gap_s=max_gap_s,
+            plane=plane)
+    by_time = a.association.method == "time"
+    note = ep.evo_association_note(a.association, len(est), len(ref), max_dt_s, _evo_pairs(est, ref) if by_time else None)
+    notes.extend([note] if note else [])
     r: RpeResult | None = None
     skipped = ""
     try:
         r = rpe(est, ref, delta=rpe_delta, unit=rpe_unit, align=align, max_dt_s=max_dt_s, dims=dims,
-                interpolate=interpolate, max_gap_s=max_gap_s)
+                interpolate=interpolate, max_gap_s=max_gap_s, plane=plane)
     except SkyfixError as e:
         skipped = str(e)
     return EvaluationResult(est_path or est.source, ref_path or ref.source, a, r, recall(a.errors_m, thresholds),
-                            skipped, notes)
+                            skipped, notes, frame)
 
 
 def evaluate_files(est_path: str | Path, ref_path: str | Path, *, align: str = "none", max_dt_s: float = 0.05,
                    est_format: str = "auto", ref_format: str = "auto", crs: str | None = None, dims: int = 2,
                    rpe_delta: float = 1, rpe_unit: str = "frames", interpolate: bool = False,
-                   max_gap_s: float = 1.0) -> EvaluationResult:
+                   max_gap_s: float = 1.0, frame: str = "auto") -> EvaluationResult:
     """Read two trajectory files (any format of :mod:`fusion.io.trajectory`) and evaluate the first
     against the second. The reference is read first; its CRS (given, or its sequence's, or the
-    UTM zone of its first point) becomes the estimate's where the estimate is in WGS84."""
+    UTM zone of its first point) becomes the estimate's where the estimate is in WGS84. ``frame``
+    ('body', 'camera' or 'auto': told from the reference's motion, KITTI files camera unless it says
+    otherwise) picks the ground plane of the 2-D errors; an undecided 'auto' with ``dims=2`` is refused."""
     if align not in ALIGN_KINDS:
         raise SkyfixError(f"unknown alignment {align!r}; expected one of {', '.join(ALIGN_KINDS)}")
     ref = read_trajectory(ref_path, ref_format, crs)
     est = read_trajectory(est_path, est_format, crs or ref.crs)
-    return evaluate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
-                    est_path=str(est_path), ref_path=str(ref_path), interpolate=interpolate, max_gap_s=max_gap_s)
+    decision = ep.frame_for_evaluation(ref, ref_path, ref_format, frame, dims)
+    res = evaluate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
+                   est_path=str(est_path), ref_path=str(ref_path), interpolate=interpolate, max_gap_s=max_gap_s,
+                   plane=GROUND_PLANE[decision.frame], frame=decision)
+    mismatch = ep.frame_mismatch_note(est, est_path, est_format, decision)
+    res.notes.extend([mismatch] if mismatch else [])
+    return res

@@ -60,13 +60,19 @@ def read_reference_any(path: Path, working: WorkingFrame, frames: Frames) -> Ref
 
 def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | None, crs: str | None,
                out: Path, online: bool = False, preset: str | Path | None = None,
-               overrides: dict[str, Any] | None = None, reference: Path | None = None) -> RunSummary:
+               overrides: dict[str, Any] | None = None, reference: Path | None = None,
+               frame: str | None = None) -> RunSummary:
     """The back end alone on files a user already has (frames.csv, gps.csv, odometry, fixes). Writes
     the run folder ``out`` as ``skyfix smooth`` does: trajectory files and, with ``reference`` (a
-    reference.csv or any trajectory file with times), metrics.json, report.md and the plots."""
+    reference.csv or any trajectory file with times), metrics.json, report.md and the plots. ``frame``:
+    the convention of a pose file given as ``odometry`` (body, camera or auto; default the config's
+    ``odometry.external_frame``)."""
     from fusion.io.run import read_fixes_csv
     from fusion.io.sequence import read_frames_csv, read_gps_csv
 
+    if frame is not None:
+        overrides = {**(overrides or {})}
+        overrides["odometry"] = {**overrides.get("odometry", {}), "external_frame": frame}
     cfg = resolve_config(preset, overrides)
     fr = read_frames_csv(Path(frames))
     track = read_gps_csv(Path(gps))
@@ -75,8 +81,9 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     ref = read_reference_any(Path(reference), working, fr) if reference is not None else None
     g = track.fixes(cfg.gps)
     deltas: list[OdometryDelta] = []
+    notes: list[str] = []
     if odometry is not None:
-        deltas = _read_any_odometry(Path(odometry), fr, cfg)
+        deltas = _read_any_odometry(Path(odometry), fr, cfg, notes)
     fx: list[AbsoluteFix] = []
     statuses: list[FrameStatus] = []
     if fixes is not None:
@@ -94,7 +101,7 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     else:
         ests, report = backend_solve(fr.frame, fr.t, g, fx, deltas, cfg)
     summary = RunSummary(out, "fuse" + (" (online)" if online else ""), len(fr), statuses, deltas, ests,
-                         latency_s=latency)
+                         latency_s=latency, notes=notes)
     summary.integrity = report
     root = Path(frames).resolve().parent
     inputs = FuseInputs(root, _Meta(root.name), fr, track, working, ref)
@@ -102,7 +109,7 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     return summary
 
 
-def _read_any_odometry(path: Path, frames: Any, cfg: Config) -> list[OdometryDelta]:
+def _read_any_odometry(path: Path, frames: Any, cfg: Config, notes: list[str]) -> list[OdometryDelta]:
     from fusion.io.csvtable import read_csv
     from fusion.io.run import read_odometry_csv
 
@@ -114,4 +121,4 @@ def _read_any_odometry(path: Path, frames: Any, cfg: Config) -> list[OdometryDel
         return read_odometry_csv(path)
     from frontend.odometry.external import deltas_from_file
 
-    return deltas_from_file(path, frames.frame, frames.t, cfg.odometry)
+    return deltas_from_file(path, frames.frame, frames.t, cfg.odometry, notes=notes)

@@ -11,8 +11,11 @@ Two file formats:
 
 ``external_frame`` says which frame the poses describe: ``body`` (x forward, y left, z up) or
 ``camera`` (OpenCV x right, y down, z forward, as ORB-SLAM and the KITTI odometry benchmark write
-them); camera poses are turned into body motion with the mount's rotation ``R_body_from_cam(pitch,
-roll)`` (sequence.yaml's pitch/roll, else 0). ``external_scale`` multiplies the translations (for a
+them), or ``auto`` (the default): decided from the motion itself (:mod:`fusion.core.pose_frame`: the
+axis that carries the forward motion, the axis of the turns), a KITTI file being camera-frame unless
+its motion clearly says body; a file whose motion decides nothing is refused. Camera poses are turned
+into body motion with the mount's rotation ``R_body_from_cam(pitch, roll)`` (sequence.yaml's
+pitch/roll, else 0). ``external_scale`` multiplies the translations (for a
 monocular SLAM's arbitrary scale). Covariance: the OdometryConfig floor only (the file has none).
 """
 
@@ -27,6 +30,7 @@ from frontend.odometry.common import OdometryFrame, OdometryResult, fail, make_d
 from fusion.core.camera import CameraMount, R_body_from_cam
 from fusion.core.config import OdometryConfig
 from fusion.core.errors import InputError
+from fusion.core.pose_frame import detect_frame_poses
 from fusion.core.types import OdometryDelta
 
 
@@ -124,8 +128,15 @@ class ExternalOdometry:
         if p is None:
             raise ValueError("external odometry needs a trajectory file (odometry.external_path)")
         self.poses = PoseFile(p, cfg.external_format)
+        self.frame: str = cfg.external_frame
+        #: the auto decision in one line for the run's notes ("" when the frame was given)
+        self.note = ""
+        if self.frame == "auto":
+            d = detect_frame_poses(self.poses.T, fmt=self.poses.format, path=self.poses.path).require_confident(
+                "give it with odometry.external_frame=body|camera (skyfix fuse --frame)")
+            self.frame, self.note = d.frame, d.note()
         T_bs = np.eye(4)
-        if cfg.external_frame == "camera":
+        if self.frame == "camera":
             pitch = np.deg2rad(camera.pitch_deg) if camera is not None and camera.pitch_deg is not None else 0.0
             roll = np.deg2rad(camera.roll_deg) if camera is not None and camera.roll_deg is not None else 0.0
             T_bs[:3, :3] = R_body_from_cam(pitch, roll)
@@ -158,10 +169,13 @@ class ExternalOdometry:
 
 
 def deltas_from_file(path: str | Path, frame_ids: np.ndarray, times_s: np.ndarray, cfg: OdometryConfig,
-                     camera: CameraMount | None = None) -> list[OdometryDelta]:
+                     camera: CameraMount | None = None, notes: list[str] | None = None) -> list[OdometryDelta]:
     """All deltas between consecutive frames (ids, times in seconds) from a TUM/KITTI pose file;
-    pairs without a pose on both sides are left out."""
+    pairs without a pose on both sides are left out. The frame decision (``external_frame: auto``)
+    is appended to ``notes``."""
     odo = ExternalOdometry(cfg, camera, path)
+    if notes is not None and odo.note:
+        notes.append(odo.note)
     out: list[OdometryDelta] = []
     for k, (f, t) in enumerate(zip(frame_ids, times_s, strict=True)):
         r = odo.push(OdometryFrame(int(f), float(t), index=k))

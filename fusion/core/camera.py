@@ -1,6 +1,6 @@
 """The pinhole camera, its mounting, and the ground plane.
 
-Frames (see ../shared/sequence-format.md):
+Frames (see docs/sequence-format.md):
 
 - body: origin at the camera's optical centre, x forward (level), y left, z up; yaw is the body's
   heading, radians counter-clockwise from east.

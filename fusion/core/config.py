@@ -288,7 +288,8 @@ class OdometryConfig(Section):
     lidar_ground_clearance_m: float | None = Field(0.3, ge=0)
     # --- external trajectories ---
     external_format: Literal["auto", "tum", "kitti"] = "auto"
-    external_frame: Literal["body", "camera"] = "body"
+    # the frame the pose file's poses are in; auto: told from the motion (KITTI files: camera unless it says body)
+    external_frame: Literal["auto", "body", "camera"] = "auto"
     external_scale: float = Field(1.0, gt=0)
     external_max_gap_s: float = Field(0.5, gt=0)
 

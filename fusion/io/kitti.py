@@ -1,4 +1,4 @@
-"""KITTI raw drives -> skyfix sequence folders (v1, ../shared/sequence-format.md).
+"""KITTI raw drives -> skyfix sequence folders (v1, docs/sequence-format.md).
 
 A drive folder (``2011_09_26_drive_0001_sync``) holds ``oxts/`` (``dataformat.txt``,
 ``timestamps.txt``, ``data/0000000000.txt``...: one GPS/IMU record of 30 numbers per frame),

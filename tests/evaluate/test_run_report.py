@@ -39,7 +39,7 @@ def test_evaluate_run_writes_metrics_report_and_plots(tmp_path: Path) -> None:
     assert seq_js["frames"]["with_visual_fix"] == 7
     assert abs(seq_js["fixes_vs_gps"]["fix_mean"]["value"] - 0.5) < 1e-9
     md = (run / "report.md").read_text()
-    assert "ATE (xy), alignment none, 25 associated poses" in md
+    assert "ATE (ground plane xy), alignment none, 25 associated poses" in md  # an ENU run: errors on x-y
     for name in ("trajectories.png", "errors.png", "sigma_fused_offline.png", "fix_status.png"):
         check_png(run / name)
 

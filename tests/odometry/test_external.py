@@ -80,8 +80,14 @@ def test_kitti_camera_poses_by_index(tmp_path):
         assert d.dx == pytest.approx(tx, abs=3e-3) and d.dy == pytest.approx(ty, abs=3e-3)
         assert d.dyaw == pytest.approx(tyaw, abs=1e-3)
     # without the camera-frame conversion the motion comes out along the optical axis (z), not x
-    wrong = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(), cam)
+    wrong = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(external_frame="body"),
+                             cam)
     assert abs(wrong[5].dx) < 0.5 * abs(deltas[5].dx)
+    # the default (auto) tells the camera frame from the motion and says so
+    notes: list[str] = []
+    auto = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(), cam, notes=notes)
+    assert [(d.dx, d.dy, d.dyaw) for d in auto] == [(d.dx, d.dy, d.dyaw) for d in deltas]
+    assert len(notes) == 1 and "camera-frame" in notes[0] and "poses.txt" in notes[0]
     # a frame row beyond the file has no pose
     odo = ExternalOdometry(cfg, cam)
     odo.push(OdometryFrame(0, 0.0, index=len(ft) - 1))
