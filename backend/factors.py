@@ -165,11 +165,25 @@ def motion_prior_cov(sigma_m: float, sigma_yaw_rad: float) -> np.ndarray:
     return np.diag([sigma_m**2, sigma_m**2, sigma_yaw_rad**2])
 
 
+def fix_corr_factor(lags_s: np.ndarray, corr: float, tau_s: float) -> float:
+    """The variance factor of one fix for the correlation of fix errors in time, ``rho(lag) = corr *
+    exp(-lag / tau_s)``: ``1 + sum_j rho(|t - t_j|)`` over the other fixes' lags (s). A run of n fixes
+    whose errors are correlated carries the information of n / factor independent ones (the variance of
+    the mean of correlated errors, 1 + sum of the correlations), at 1.6 Hz as at 10 Hz."""
+    lags = np.abs(np.asarray(lags_s, dtype=np.float64))
+    lags = lags[lags < FIX_CORR_HORIZON * tau_s]
+    return 1.0 + corr * float(np.exp(-lags / tau_s).sum())
+
+
+#: fixes further apart than this many time constants add less than e^-6 each: left out of the sum
+FIX_CORR_HORIZON = 6.0
+
+
 def correlated_fix(fix: AbsoluteFix, gap_s: float | None, corr: float, tau_s: float) -> AbsoluteFix:
-    """``fix`` with its covariance scaled for the correlation of fix errors in time: with
-    rho = corr * exp(-gap_s / tau_s) to the nearest other fix, by the AR(1) factor (1 + rho) / (1 - rho)
-    (the variance of the mean of a long run of AR(1) errors, per measurement). ``gap_s`` None: no
-    neighbour, unchanged."""
+    """Causal: ``fix`` with its covariance scaled for the correlation with the previous fix's error,
+    rho = corr * exp(-gap_s / tau_s), by the AR(1) factor (1 + rho) / (1 - rho). The batch sums over all
+    its neighbours instead (:func:`decorrelated_fixes`); a causal sum over the past only would give the
+    first fix of a run full weight and its followers less. ``gap_s`` None: no previous fix, unchanged."""
     if gap_s is None or corr <= 0.0:
         return fix
     rho = corr * math.exp(-max(gap_s, 0.0) / tau_s)
@@ -177,17 +191,18 @@ def correlated_fix(fix: AbsoluteFix, gap_s: float | None, corr: float, tau_s: fl
 
 
 def decorrelated_fixes(fixes: list[AbsoluteFix], corr: float, tau_s: float) -> list[AbsoluteFix]:
-    """Batch: every fix scaled by :func:`correlated_fix` for its nearest other fix in time (either side)."""
+    """Batch: every fix scaled by :func:`fix_corr_factor` for all the other fixes, on both sides."""
     if corr <= 0.0 or len(fixes) < 2:
         return list(fixes)
-    order = sorted(range(len(fixes)), key=lambda k: fixes[k].t)
-    ts = [fixes[k].t for k in order]
+    t = np.array([f.t for f in fixes], dtype=np.float64)
+    order = np.argsort(t)
+    ts = t[order]
+    w = FIX_CORR_HORIZON * tau_s
     out = list(fixes)
     for n, k in enumerate(order):
-        gaps = [ts[n] - ts[n - 1]] if n > 0 else []
-        if n + 1 < len(ts):
-            gaps.append(ts[n + 1] - ts[n])
-        out[k] = correlated_fix(fixes[k], min(gaps), corr, tau_s)
+        lo, hi = np.searchsorted(ts, ts[n] - w), np.searchsorted(ts, ts[n] + w)
+        lags = np.delete(ts[lo:hi], n - lo) - ts[n]
+        out[k] = replace(fixes[k], cov=np.asarray(fixes[k].cov, dtype=np.float64) * fix_corr_factor(lags, corr, tau_s))
     return out
 
 

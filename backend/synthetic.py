@@ -42,8 +42,9 @@ class SynthParams:
     fix_fraction: float = 0.6
     fix_sigma_m: tuple[float, float] = (0.15, 0.28)  # per-axis sigma range (anisotropic, random axes)
     wrong_fraction: float = 0.03  # share of the fixes replaced by wrong ones
-    # fix errors correlated in time (AR(1) in whitened units, rho = corr * exp(-dt / tau) between
-    # consecutive fixes), as measured on the pipeline's fixes (fusion.core.config BackendConfig)
+    # fix errors correlated in time, corr * exp(-lag / tau) at every lag (in whitened units: a share corr
+    # of the variance from a Gauss-Markov process of time constant tau, the rest white), as measured on
+    # the pipeline's fixes (fusion.core.config BackendConfig)
     fix_error_corr: float = 0.5
     fix_error_corr_tau_s: float = 2.5
     wrong_m: tuple[float, float] = (5.0, 30.0)
@@ -186,20 +187,16 @@ def make_sequence(
     # visual fixes, a share of them wrong
     fixes: list[AbsoluteFix] = []
     wrong: set[int] = set()
-    z_prev: np.ndarray | None = None
-    t_prev = 0.0
+    g = rng.standard_normal(2)  # the correlated part, whitened, at every frame
     for i in range(p.n_frames):
+        if i > 0:
+            a = np.exp(-(t_rel[i] - t_rel[i - 1]) / p.fix_error_corr_tau_s)
+            g = a * g + np.sqrt(1.0 - a * a) * rng.standard_normal(2)
         if rng.random() >= p.fix_fraction:
             continue
         cov = _random_cov2(rng, *p.fix_sigma_m)
-        e = rng.multivariate_normal(np.zeros(2), cov)
-        L = np.linalg.cholesky(cov)
-        z = np.linalg.solve(L, e)  # whitened
-        if z_prev is not None and p.fix_error_corr > 0:
-            rho = p.fix_error_corr * np.exp(-(t_rel[i] - t_prev) / p.fix_error_corr_tau_s)
-            z = rho * z_prev + np.sqrt(1.0 - rho * rho) * z
-            e = L @ z
-        z_prev, t_prev = z, float(t_rel[i])
+        z = np.sqrt(p.fix_error_corr) * g + np.sqrt(1.0 - p.fix_error_corr) * rng.standard_normal(2)
+        e = np.linalg.cholesky(cov) @ z
         if rng.random() < p.wrong_fraction:
             a = rng.uniform(-np.pi, np.pi)
             e = rng.uniform(*p.wrong_m) * np.array([np.cos(a), np.sin(a)])

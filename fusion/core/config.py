@@ -15,6 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fusion.core.errors import ConfigError
+from fusion.core.yamlload import load_yaml
 
 
 class Section(BaseModel):
@@ -316,11 +317,12 @@ class BackendConfig(Section):
     fixes whose Mahalanobis residual is below ``fix_gate_sigma`` (Gaussian) when ``refit_inliers``; an
     inlier needs another inlier within ``fix_support_s`` (0: no such rule), since wrong fixes disagree
     with each other while good ones agree along the odometry. Fix errors are correlated in time,
-    ``rho = fix_error_corr * exp(-gap / fix_error_corr_tau_s)`` to the nearest other fix (online: the
-    previous one), so a run of fixes is worth what its correlated errors allow, not n independent
-    fixes: batch, the marginals come from the graph with each fix's covariance scaled by the AR(1)
-    factor (1 + rho) / (1 - rho) while the solution keeps each fix's own covariance; online, where
-    iSAM2 and the EKF cannot keep the two apart, each fix enters with the scaled covariance.
+    ``rho(lag) = fix_error_corr * exp(-lag / fix_error_corr_tau_s)``, so a run of fixes is worth what
+    its correlated errors allow, not n independent fixes: batch, the marginals come from the graph with
+    each fix's covariance scaled by ``1 + sum of rho`` over all the other fixes (the variance of the mean
+    of correlated errors; at 10 Hz that is many neighbours) while the solution keeps each fix's own
+    covariance; online, where iSAM2 and the EKF cannot keep the two apart, each fix enters with its
+    covariance scaled by the AR(1) factor (1 + rho) / (1 - rho) to the previous fix.
     Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
     ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
     """
@@ -445,7 +447,7 @@ def read_yaml_mapping(path: Path) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""

@@ -105,6 +105,24 @@ def test_sigmas_are_honest():
     assert 0.60 <= frac <= 0.78, f"{frac:.2f} of frames within 1.5 sigma (2-D Gaussian: 0.675)"
 
 
+@pytest.mark.parametrize("rate_hz", [1.6, 10.0])
+def test_sigmas_are_honest_at_the_camera_rate(rate_hz):
+    """Fix errors correlated over seconds (corr 0.5 e^(-lag/2.5 s), as measured on the pipeline) are worth
+    fewer independent fixes the denser they come: at 10 Hz the batch's covariance must count every
+    neighbour within a few seconds, not only the nearest. Measured (6 draws, 90 s each): within 1.5 sigma
+    0.71 at 1.6 Hz and 0.63 at 10 Hz, no frame beyond 5 sigma; with the correlation ignored 0.52 and 0.21,
+    683 frames beyond 5 sigma at 10 Hz."""
+    inside, beyond = [], 0
+    for seed in range(6):
+        s = make_sequence(np.random.default_rng(300 + seed), n_frames=int(90 * rate_hz), rate_hz=rate_hz)
+        m = mahalanobis_2d(s, _run(s))
+        inside.append(m <= 1.5)
+        beyond += int((m > 5).sum())
+    frac = float(np.mean(np.concatenate(inside)))
+    assert 0.55 <= frac <= 0.80, f"{frac:.2f} of frames within 1.5 sigma"
+    assert beyond == 0
+
+
 def test_gps_bias_states_let_a_few_fixes_correct_the_gps_around_them():
     # no odometry, a burst of good fixes in the middle: only the bias model carries them to other frames
     errs = {True: [], False: []}
