@@ -10,6 +10,12 @@ Everything that does not depend on the frame is computed once per orthophoto in
 :class:`AerialBase`: the orthophoto resampled to the working gsd, its grey image, its gradients
 and its validity mask. A window is then one ``warpAffine`` of those rasters.
 
+Coverage: an orthophoto may end (its extent, nodata, alpha) inside a window. ``AerialWindow.valid`` marks
+the covered pixels; a window is cut wherever it holds any, and the share of the BEV's ground that lands on
+covered pixels (:func:`best_cover` over the placements searched, :func:`cover_at` at a pose) decides
+whether a frame is searched at all (``AerialConfig.min_valid_fraction``, carried as ``AerialWindow.min_cover``
+for the matcher, which searches only placements with at least that share).
+
 Policies (``AerialConfig.policy``):
 
 - ``prior``: one window, continuous heading, sized by the BEV's extent swept over
@@ -102,7 +108,9 @@ class AerialWindow:
     pixels), each warped from ``base`` on first access unless given (``image_``, ``gray_``, ``grad_``); ``valid``: HxW bool; ``georef``: window pixel -> map (m); ``prior_px``: the prior position
     (u, v); ``base_from_window``: 2x3, window pixel -> pixel of ``base``; ``heading_sweep_rad``: the
     half-range of heading error (rad) that a matcher should search; ``heading_sigma_rad`` and
-    ``prior_cov_px`` (2x2, window px^2) the prior's uncertainty, for matchers that weigh modes by it."""
+    ``prior_cov_px`` (2x2, window px^2) the prior's uncertainty, for matchers that weigh modes by it;
+    ``min_cover``: the least share of the BEV's ground on covered (``valid``) pixels a searched placement
+    needs."""
 
     image_: np.ndarray | None
     gray_: np.ndarray | None
@@ -116,6 +124,7 @@ class AerialWindow:
     heading_sweep_rad: float = 0.0
     heading_sigma_rad: float = 0.0
     prior_cov_px: np.ndarray | None = None
+    min_cover: float = 0.0
 
     # image, gray and grad are warped from the base on first use (a matcher needs one or none of them)
     @cached_property
@@ -241,14 +250,15 @@ class AerialWindower:
                 bev_size_px: tuple[int, int], origin_px: tuple[float, float]) -> list[AerialWindow]:
         """The windows to search for a BEV of ``bev_size_px`` = (width, height) with its camera point at
         ``origin_px``, given the prior (map m, 2x2 cov m^2) and the heading (rad, sigma rad).
-        Empty when the prior lies outside the orthophoto or over nodata."""
-        if not self.contains(prior_xy):
-            return []
+        Only windows that hold covered ground (valid orthophoto pixels); the prior itself may lie off
+        the orthophoto or over its nodata. Empty when none does."""
         if self.cfg.policy == "report":
-            return self._report_windows(prior_xy, heading_rad, bev_size_px, origin_px, heading_sigma_rad)
-        box = self.extent(prior_cov, heading_sigma_rad, bev_size_px, origin_px)
-        win = self.cut_box(prior_xy, heading_rad, box, self.heading_sweep_rad(heading_sigma_rad))
-        return [] if win is None else [self._with_prior(win, prior_cov, heading_sigma_rad)]
+            wins = self._report_windows(prior_xy, heading_rad, bev_size_px, origin_px, heading_sigma_rad)
+        else:
+            box = self.extent(prior_cov, heading_sigma_rad, bev_size_px, origin_px)
+            win = self.cut_box(prior_xy, heading_rad, box, self.heading_sweep_rad(heading_sigma_rad))
+            wins = [] if win is None else [self._with_prior(win, prior_cov, heading_sigma_rad)]
+        return [replace(w, min_cover=self.cfg.min_valid_fraction) for w in wins if w.valid.any()]
 
     @staticmethod
     def _with_prior(win: AerialWindow, prior_cov: np.ndarray, heading_sigma_rad: float) -> AerialWindow:
@@ -271,3 +281,61 @@ class AerialWindower:
             if win is not None:
                 out.append(win)  # the report searched without a prior: none attached
         return out
+
+
+# --- coverage: the share of the BEV's ground that lands on covered orthophoto pixels ------------------
+def rotated_mask(mask: np.ndarray, origin_px: tuple[float, float], phi_rad: float) -> np.ndarray:
+    """float32 ``mask`` (HxW) turned by ``phi_rad`` about ``origin_px`` (x' = R(phi) (x - o) + o_c) into the
+    smallest canvas that holds it; values in [0, 1]."""
+    h, w = mask.shape
+    o = np.asarray(origin_px, dtype=np.float64)
+    c, s = np.cos(phi_rad), np.sin(phi_rad)
+    R = np.array([[c, -s], [s, c]])
+    corners = (np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]]) - o) @ R.T
+    lo, hi = np.floor(corners.min(axis=0)), np.ceil(corners.max(axis=0))
+    M = np.hstack([R, (-lo - 0.5 - R @ o)[:, None]])
+    size = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+    return cv2.warpAffine(mask.astype(np.float32), M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=0)
+
+
+def best_cover(window: AerialWindow, bev_valid: np.ndarray, origin_px: tuple[float, float], factor: int = 4,
+               n_angles: int = 5) -> float:
+    """The largest share of ``bev_valid`` (the BEV's ground, HxW bool) that one placement inside the window
+    puts on covered pixels, over translations (every ``factor`` px) and ``n_angles`` rotations within the
+    window's heading sweep. 1.0 for a window without nodata; 0.0 when the BEV does not fit in the window."""
+    if window.valid.all():
+        return 1.0
+    h, w = window.valid.shape
+    cov = cv2.resize(window.valid.astype(np.float32), (max(w // factor, 1), max(h // factor, 1)),
+                     interpolation=cv2.INTER_AREA)
+    sweep = float(window.heading_sweep_rad)
+    best = 0.0
+    for phi in (np.linspace(-sweep, sweep, n_angles) if sweep > 0 else [0.0]):
+        m = rotated_mask(bev_valid, origin_px, float(phi))
+        mh, mw = m.shape
+        m = cv2.resize(m, (max(mw // factor, 1), max(mh // factor, 1)), interpolation=cv2.INTER_AREA)
+        n = float(m.sum())
+        if n <= 0 or m.shape[0] > cov.shape[0] or m.shape[1] > cov.shape[1]:
+            continue
+        best = max(best, float(cv2.matchTemplate(cov, m, cv2.TM_CCORR).max()) / n)
+    return float(min(best, 1.0))
+
+
+def cover_at(window: AerialWindow, bev_valid: np.ndarray, A_window_from_bev: np.ndarray, step: int = 2) -> float:
+    """The share of ``bev_valid`` (HxW bool; every ``step``-th pixel) that ``A_window_from_bev`` (2x3 or 3x3,
+    BEV px -> window px) puts on covered window pixels."""
+    vv, uu = np.nonzero(bev_valid[::step, ::step])
+    if len(vv) == 0:
+        return 0.0
+    A = np.eye(3)
+    a = np.asarray(A_window_from_bev, dtype=np.float64)
+    A[:a.shape[0]] = a
+    p = np.stack([uu * step, vv * step, np.ones(len(uu))], axis=1) @ A.T
+    xy = p[:, :2] / p[:, 2:3]
+    h, w = window.valid.shape
+    u, v = np.round(xy[:, 0]).astype(int), np.round(xy[:, 1]).astype(int)
+    inside = (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    on = np.zeros(len(u), bool)
+    on[inside] = window.valid[v[inside], u[inside]]
+    return float(on.mean())

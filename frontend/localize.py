@@ -1,9 +1,14 @@
 """The per-frame visual localizer: image + prior -> an absolute fix of the camera's ground point.
 
-Stages (each timed, in ms): ``gate`` (roll gate, prior on the orthophoto), ``ipm`` (metric BEV),
-``aerial`` (window(s) around the prior), ``match`` (the configured matcher), ``register`` (robust
-fit, gates, covariance). Positions are map metres (working CRS, x east, y north); headings radians
-CCW from east; covariances m^2 in the world frame.
+Stages (each timed, in ms): ``gate`` (roll gate), ``aerial`` (window(s) around the prior, cut before
+the BEV: their size depends only on the BEV grid; then the covered share of each), ``ipm`` (metric BEV),
+``match`` (the configured matcher), ``register`` (robust fit, gates, covariance). Positions are map
+metres (working CRS, x east, y north); headings radians CCW from east; covariances m^2 in the world
+frame.
+
+Coverage: the orthophoto may end, or hold nodata, inside a window (a tile along the road). A frame is
+searched when some placement puts at least ``aerial.min_valid_fraction`` of the BEV's ground on covered
+pixels, else refused as ``no-aerial``; ``LocalizeResult.aerial_cover`` reports the share.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from frontend.aerial import AerialWindow, AerialWindower
+from frontend.aerial import AerialWindow, AerialWindower, best_cover, cover_at
 from frontend.ipm import Bev
 from frontend.ipm_report import make_ipm
 from frontend.matchers import DenseAlignment, Matches, make_matcher
@@ -34,7 +39,11 @@ class LocalizeResult:
     ``quality``: the evidence (also inside ``fix``); ``timings_ms``: per stage; ``debug``: name -> BGR
     uint8 image (``bev``, ``matches``, ``overlay``) when debug images were asked for; ``candidate``:
     for status ``far-from-prior``, the fix the registration would give (the prior may be the one that
-    is wrong: a causal caller can check such candidates against each other)."""
+    is wrong: a causal caller can check such candidates against each other). ``aerial_cover``: the share of
+    the BEV's ground on covered orthophoto pixels, at the registered pose when there is one, else the
+    largest over the placements searched (below ``aerial.min_valid_fraction`` for ``no-aerial``, unless the
+    best placement was held back at the edge of the covered ones); 0 when no window holds covered ground,
+    None when the frame was refused before the aerial stage."""
 
     frame: int
     t: float
@@ -45,6 +54,7 @@ class LocalizeResult:
     registration: Registration | None = None
     debug: dict[str, np.ndarray] | None = None
     candidate: AbsoluteFix | None = None
+    aerial_cover: float | None = None
 
 
 class FrameLocalizer:
@@ -100,43 +110,66 @@ class FrameLocalizer:
         prior_xy = np.asarray(prior_xy, dtype=np.float64).reshape(2)
         prior_cov = np.asarray(prior_cov, dtype=np.float64).reshape(2, 2)
 
+        cover: float | None = None
+
         def done(status: str, reg: Registration | None = None, fix: AbsoluteFix | None = None,
                  dbg: dict[str, np.ndarray] | None = None, candidate: AbsoluteFix | None = None) -> LocalizeResult:
             tm["total"] = (time.perf_counter() - t0) * 1e3
             q = fix.quality if fix is not None else _quality(reg)
-            return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg, candidate)
+            return LocalizeResult(frame, t, status, fix, q, tm, reg, dbg, candidate, cover)
 
-        # gate: attitude and the prior on the orthophoto
+        # gate: attitude
         # the roll gate is the calibration's (its Attitude.status); a fixed mount is gated here on its roll
         pitch, roll, att_status = self._angles(attitude)
         max_roll = np.deg2rad(self.cfg.calibration.max_abs_roll_deg)
-        if att_status == "roll-gate" or (attitude is None and abs(roll) > max_roll):
-            tm["gate"] = (time.perf_counter() - t0) * 1e3
-            return done("roll-gate")
-        if att_status != "ok" or not (np.isfinite(pitch) and np.isfinite(roll)):
-            tm["gate"] = (time.perf_counter() - t0) * 1e3
-            return done(att_status if att_status != "ok" else "no-attitude")
-        if not self.windower.contains(prior_xy):
-            tm["gate"] = (time.perf_counter() - t0) * 1e3
-            return done("no-aerial")
         t1 = time.perf_counter()
         tm["gate"] = (t1 - t0) * 1e3
+        if att_status == "roll-gate" or (attitude is None and abs(roll) > max_roll):
+            return done("roll-gate")
+        if att_status != "ok" or not (np.isfinite(pitch) and np.isfinite(roll)):
+            return done(att_status if att_status != "ok" else "no-attitude")
+
+        # aerial windows (their size is the BEV grid's): none holds covered ground -> no BEV needed
+        wins = self.windower.windows(prior_xy, prior_cov, heading_rad, heading_sigma_rad,
+                                     (self.ipm.width, self.ipm.height), self.ipm.origin_px)
+        t2 = time.perf_counter()
+        tm["aerial"] = (t2 - t1) * 1e3
+        if not wins:
+            cover = 0.0
+            return done("no-aerial")
 
         # ipm
         bev = self.ipm.project(image, pitch, roll)
-        t2 = time.perf_counter()
-        tm["ipm"] = (t2 - t1) * 1e3
-
-        # aerial windows
-        h, w = bev.valid.shape
-        wins = self.windower.windows(prior_xy, prior_cov, heading_rad, heading_sigma_rad, (w, h), bev.origin_px)
-        wins = [x for x in wins if x.valid_fraction >= self.cfg.aerial.min_valid_fraction]
         t3 = time.perf_counter()
-        tm["aerial"] = (t3 - t2) * 1e3
+        tm["ipm"] = (t3 - t2) * 1e3
+
+        # the windows where some placement puts enough of this BEV's ground on covered pixels
+        covers = [best_cover(x, bev.valid, bev.origin_px) for x in wins]
+        cover = max(covers)
+        wins = [x for x, c in zip(wins, covers, strict=True) if c >= self.cfg.aerial.min_valid_fraction]
+        tm["aerial"] += (time.perf_counter() - t3) * 1e3
         if not wins:
             return done("no-aerial")
 
-        # match + register every window; keep the best registration
+        reg, win, res = self._match_best(bev, wins, prior_xy, prior_cov, tm)
+        if reg.A_window_from_bev is not None:
+            cover = cover_at(win, bev.valid, reg.A_window_from_bev)
+        dbg = self._debug(bev, win, res, reg) if want_debug else None
+        if reg.xy_m is None or reg.cov_m2 is None or not (reg.ok or reg.status == "far-from-prior"):
+            return done(reg.status, reg, dbg=dbg)
+        yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
+        q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
+        cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
+                                          float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
+        fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
+        if not reg.ok:  # far from the prior: kept aside, not emitted
+            return done(reg.status, reg, dbg=dbg, candidate=fix)
+        return done("ok", reg, fix, dbg)
+
+    def _match_best(self, bev: Bev, wins: list[AerialWindow], prior_xy: np.ndarray, prior_cov: np.ndarray,
+                    tm: dict[str, float]) -> tuple[Registration, AerialWindow, Matches | DenseAlignment | None]:
+        """Match and register every window; the best registration (:func:`_rank`), its window and match.
+        Adds the ``match``, ``match.*`` and ``register`` stage times to ``tm``."""
         tm["match"] = tm["register"] = 0.0
         best: tuple[Registration, AerialWindow, Matches | DenseAlignment | None] | None = None
         for win in wins:
@@ -152,18 +185,7 @@ class FrameLocalizer:
             if best is None or _rank(reg) > _rank(best[0]):
                 best = (reg, win, res)
         assert best is not None
-        reg, win, res = best
-        dbg = self._debug(bev, win, res, reg) if want_debug else None
-        if reg.xy_m is None or reg.cov_m2 is None or not (reg.ok or reg.status == "far-from-prior"):
-            return done(reg.status, reg, dbg=dbg)
-        yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
-        q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
-        cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
-                                          float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
-        fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
-        if not reg.ok:  # far from the prior: kept aside, not emitted
-            return done(reg.status, reg, dbg=dbg, candidate=fix)
-        return done("ok", reg, fix, dbg)
+        return best
 
     def pitch_cov(self, bev: Bev, yaw_rad: float, sigma_pitch_rad: float) -> np.ndarray:
         """2x2 world covariance (m^2) that a pitch uncertainty adds to the fix, along the heading.

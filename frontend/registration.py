@@ -9,7 +9,8 @@ least-squares parameter covariance, propagated to the extrapolated camera point,
 frame (m^2, x east, y north), with eigenvalues floored at ``min_sigma_m``^2.
 
 A dense alignment (``frontend.matchers.DenseAlignment``) brings its own camera point and pixel
-covariance; it is gated on its peak.
+covariance; it is gated on its peak, and refused as ``no-aerial`` when the peak lies at the edge of the
+placements the orthophoto covers enough.
 
 Every rejection has a reason string (:data:`REASONS`).
 """
@@ -145,6 +146,9 @@ class Registrar:
         cfg = self.cfg
         A = np.vstack([a.matrix(), [0.0, 0.0, 1.0]])
         ev: dict[str, Any] = dict(score=a.score, scale=1.0, A_window_from_bev=A)
+        if a.at_cover_edge:  # the answer may lie where the orthophoto ends: too little aerial to tell
+            return Registration("no-aerial", detail="the peak lies at the edge of the placements with enough "
+                                "orthophoto cover", **ev)
         if a.score < cfg.min_score or a.peak_ratio < cfg.min_peak_ratio or a.alias_prob > cfg.max_alias_prob:
             return Registration("weak-peak", detail=f"peak {a.score:.3f} (min {cfg.min_score}), ratio "
                                 f"{a.peak_ratio:.3f} (min {cfg.min_peak_ratio}), alias probability "

@@ -58,7 +58,8 @@ class DenseAlignment:
     in pixel coordinates (u right, v down; a positive ``rotation_rad`` turns the BEV clockwise on
     screen). ``cov_camera_px``: 2x2 covariance (px^2) of ``camera_window_px``; ``sigma_rotation_rad``.
     ``score``: peak correlation in [-1, 1]; ``peak_ratio``: best peak / best peak elsewhere (>= 1);
-    ``alias_prob``: the posterior probability that the true pose is one of the other modes."""
+    ``alias_prob``: the posterior probability that the true pose is one of the other modes;
+    ``at_cover_edge``: the peak lies next to placements left out for too little orthophoto cover."""
 
     camera_window_px: tuple[float, float]
     rotation_rad: float
@@ -70,6 +71,7 @@ class DenseAlignment:
     n_support_px: int = 0
     alias_prob: float = 0.0  # posterior mass of the other modes (0: one clear peak)
     surface: np.ndarray | None = field(default=None, repr=False)
+    at_cover_edge: bool = False
 
     def matrix(self) -> np.ndarray:
         """2x3 BEV px -> window px."""

@@ -157,7 +157,10 @@ class AerialConfig(Section):
     min_margin_m: float = Field(5.0, ge=0)
     max_margin_m: float = Field(40.0, gt=0)
     max_heading_search_deg: float = Field(30.0, ge=0, le=90)
-    min_valid_fraction: float = Field(0.5, ge=0, le=1)
+    # least share of the BEV's ground on covered orthophoto (not nodata, not past its edge) at a searched
+    # placement, else no-aerial. Fixes on tiles ending 3 m beside the road / a 15-m strip / a cut 3 m right
+    # of the road (set-like, docs/tuning.md): 0.5 gave 65 / 159 / 164, 0.25 gives 94 / 169 / 169
+    min_valid_fraction: float = Field(0.25, ge=0, le=1)
 
 
 class MatcherConfig(Section):

@@ -1,7 +1,9 @@
 """The front end's run files: fixes.csv (one row per frame) and odometry.csv (one row per pair).
 
-fixes.csv: ``frame,t,status,x,y,sigma_x,sigma_y,cov_xy,matches,inliers,residual_px,score`` — status
-``ok`` for a fix; any other value is the reason there is none (then x, y, ... are empty).
+fixes.csv: ``frame,t,status,x,y,sigma_x,sigma_y,cov_xy,matches,inliers,residual_px,score,aerial_cover`` —
+status ``ok`` for a fix; any other value is the reason there is none (then x, y, ... are empty).
+``aerial_cover``: the share of the BEV's ground on covered orthophoto pixels (at the fix; for a frame without
+one, the largest share searched; empty where the frame never reached the aerial stage).
 odometry.csv: ``frame_i,frame_j,dx,dy,dyaw,sigma_dx,sigma_dy,sigma_dyaw,source`` (body frame of
 frame_i; extra optional columns ``cov_dxdy,cov_dxdyaw,cov_dydyaw`` carry the off-diagonal terms).
 """
@@ -19,7 +21,7 @@ from fusion.core.types import AbsoluteFix, FixQuality, OdometryDelta
 from fusion.io.csvtable import read_csv, write_csv
 
 FIX_COLUMNS = ["frame", "t", "status", "x", "y", "sigma_x", "sigma_y", "cov_xy", "matches", "inliers",
-               "residual_px", "score"]
+               "residual_px", "score", "aerial_cover"]
 ODO_COLUMNS = ["frame_i", "frame_j", "dx", "dy", "dyaw", "sigma_dx", "sigma_dy", "sigma_dyaw", "source",
                "cov_dxdy", "cov_dxdyaw", "cov_dydyaw"]
 
@@ -32,6 +34,7 @@ class FrameStatus:
     t: float
     status: str
     fix: AbsoluteFix | None = None
+    aerial_cover: float | None = None  # share of the BEV's ground on covered orthophoto; None: not measured
 
 
 def write_fixes_csv(path: Path, rows: list[FrameStatus]) -> None:
@@ -41,9 +44,9 @@ def write_fixes_csv(path: Path, rows: list[FrameStatus]) -> None:
             f = r.fix
             q = f.quality
             out.append([r.frame, r.t, r.status, f.x, f.y, math.sqrt(f.cov[0, 0]), math.sqrt(f.cov[1, 1]),
-                        f.cov[0, 1], q.matches, q.inliers, q.residual_px, q.score])
+                        f.cov[0, 1], q.matches, q.inliers, q.residual_px, q.score, r.aerial_cover])
         else:
-            out.append([r.frame, r.t, r.status] + [None] * (len(FIX_COLUMNS) - 3))
+            out.append([r.frame, r.t, r.status] + [None] * (len(FIX_COLUMNS) - 4) + [r.aerial_cover])
     write_csv(path, FIX_COLUMNS, out)
 
 
@@ -54,9 +57,11 @@ def read_fixes_csv(path: Path) -> list[FrameStatus]:
     t = table.floats("t")
     status = table.strings("status")
     ok = [s == "ok" for s in status]
+    shares = table.floats("aerial_cover", optional_empty=True) if table.has("aerial_cover") else np.full(len(fid), np.nan)
+    cover = [float(c) if math.isfinite(c) else None for c in shares]
     out: list[FrameStatus] = []
     if not any(ok):
-        return [FrameStatus(int(f), float(tt), s) for f, tt, s in zip(fid, t, status, strict=True)]
+        return [FrameStatus(int(f), float(tt), s, None, c) for f, tt, s, c in zip(fid, t, status, cover, strict=True)]
     table.require("x", "y", "sigma_x", "sigma_y")
     cols = {c: table.floats(c, optional_empty=True) for c in ("x", "y", "sigma_x", "sigma_y")}
     cxy = table.floats("cov_xy", optional_empty=True) if table.has("cov_xy") else np.zeros(len(fid))
@@ -64,7 +69,7 @@ def read_fixes_csv(path: Path) -> list[FrameStatus]:
              for c in ("matches", "inliers", "residual_px", "score")}
     for k in range(len(fid)):
         if not ok[k]:
-            out.append(FrameStatus(int(fid[k]), float(t[k]), status[k]))
+            out.append(FrameStatus(int(fid[k]), float(t[k]), status[k], None, cover[k]))
             continue
         for c in ("x", "y", "sigma_x", "sigma_y"):
             if not math.isfinite(cols[c][k]):
@@ -79,7 +84,7 @@ def read_fixes_csv(path: Path) -> list[FrameStatus]:
         q = FixQuality(matches=int(np.nan_to_num(extra["matches"][k])), inliers=int(np.nan_to_num(extra["inliers"][k])),
                        residual_px=float(extra["residual_px"][k]), score=float(extra["score"][k]))
         fix = AbsoluteFix(int(fid[k]), float(t[k]), float(cols["x"][k]), float(cols["y"][k]), cov, q)
-        out.append(FrameStatus(int(fid[k]), float(t[k]), "ok", fix))
+        out.append(FrameStatus(int(fid[k]), float(t[k]), "ok", fix, cover[k]))
     return out
 
 

@@ -110,5 +110,9 @@ def test_real_orthophoto_windows_and_nodata(shared_data) -> None:  # noqa: ANN00
     assert np.linalg.norm(centre - inside) < 1e-6
     nv, nu = np.nonzero(~ortho.valid)
     if len(nv):
+        # a prior over nodata: a window is still cut where it holds covered ground, with its nodata marked
         out = g.map_from_px(np.array([[nu[0], nv[0]]], float))[0]
-        assert wdr.windows(out, np.eye(2), 0.0, 0.05, (60, 60), (29.5, 65.0)) == []
+        wins = wdr.windows(out, np.eye(2), 0.0, 0.05, (60, 60), (29.5, 65.0))
+        assert all(0.0 < w.valid_fraction < 1.0 for w in wins)
+    far = g.map_from_px(np.array([[-500.0, -500.0]]))[0]  # 176 m beyond the corner: nothing covered
+    assert wdr.windows(far, np.eye(2), 0.0, 0.05, (60, 60), (29.5, 65.0)) == []
