@@ -9,13 +9,15 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fusion.core.errors import SkyfixError
+from fusion.core.errors import SkyfixError, os_error_message
 
 EXAMPLES = {
     "demo": "skyfix demo --out demo-out",
@@ -34,6 +36,10 @@ EXAMPLES = {
     "config": "skyfix config show demo",
     "check": "skyfix check /tmp/seq",
 }
+
+
+FORCE_HELP = ("replace the output folder if it is a previous skyfix output (it carries .skyfix-output); a "
+              "folder skyfix did not write is never replaced")
 
 
 def _cmd(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -66,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path)
     p.add_argument("--preset", default="demo")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     p = _cmd(sub, "localize", "front end only: visual fixes and odometry to files")
     p.add_argument("seq", type=Path)
@@ -143,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="video start on the track's clock (s, or ISO 8601); default: the track's first time")
     p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
     p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     p = _cmd(sub, "import-kitti", "a KITTI raw drive (OXTS as reference, a simulated consumer GPS) -> a sequence")
     p.add_argument("drive", type=Path, help="the drive folder (..._sync) with oxts/, image_02/, velodyne_points/")
@@ -151,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated consumer-GPS errors")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     p = _cmd(sub, "check", "validate a sequence folder against the format page, without running anything")
     p.add_argument("seq", type=Path)
@@ -196,7 +205,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.print_help()
         return 1
     try:
-        return int(_dispatch(args) or 0)
+        rc = int(_dispatch(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers, not at interpreter exit
+        return rc
     except SkyfixError as e:
         if args.debug:
             traceback.print_exc()
@@ -205,12 +216,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"skyfix {args.command}: interrupted; finished outputs are intact", file=sys.stderr)
         return 130
-    except Exception as e:  # an unexpected failure: still one line unless --debug
+    except OSError as e:  # the file system's refusal (missing, a folder, read-only, full): the user's to fix
+        msg = os_error_message(e)
+        if msg is None:
+            return _internal_error(args, e)
         if args.debug:
             traceback.print_exc()
-        print(f"skyfix {args.command}: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
-              "traceback)", file=sys.stderr)
-        return 2
+        if isinstance(e, BrokenPipeError) or e.errno == errno.EPIPE:
+            _silence_stdout()
+        print(f"skyfix {args.command}: error: {msg}", file=sys.stderr)
+        return 1
+    except Exception as e:  # an unexpected failure: still one line unless --debug
+        return _internal_error(args, e)
+
+
+def _internal_error(args: argparse.Namespace, e: BaseException) -> int:
+    if args.debug:
+        traceback.print_exc()
+    print(f"skyfix {args.command}: internal error: {type(e).__name__}: {e} (rerun with --debug for the "
+          "traceback)", file=sys.stderr)
+    return 2
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that flushing it at exit does not raise the broken pipe again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -226,7 +261,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(config_to_yaml(load_config(args.preset)), end="")
         return 0
     if c == "simulate":
-        res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed)
+        res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force)
         print(res)
         return 0
     if c == "check":
@@ -299,14 +334,15 @@ def _dispatch(args: argparse.Namespace) -> int:
             except ValueError:
                 pass
         p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
-                         time_offset_s=args.time_offset, start_time=start, max_width=args.max_width)
+                         time_offset_s=args.time_offset, start_time=start, max_width=args.max_width,
+                         force=args.force)
         print(f"wrote sequence {p}")
         return 0
     if c == "import-kitti":
         from fusion.io.kitti import convert_kitti_raw
 
         p = convert_kitti_raw(args.drive, args.out, aerial=args.aerial, seed=args.seed, lidar=not args.no_lidar,
-                              max_frames=args.max_frames)
+                              max_frames=args.max_frames, force=args.force)
         print(f"wrote sequence {p}")
         return 0
     if c == "bench":

@@ -27,6 +27,7 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.errors import InputError
 from fusion.io.aerial import read_orthophoto
 from fusion.io.csvtable import atomic_write_text
+from fusion.io.outdir import check_output_folder
 from fusion.io.sequence import (
     Frames,
     GpsTrack,
@@ -39,6 +40,7 @@ from fusion.io.sequence import (
     write_sequence_yaml,
 )
 from fusion.io.trajectory import GeoTrack, detect_format, read_gpx_track, read_nmea_track
+from fusion.io.validate import check_intrinsics, check_mount
 
 CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "hfov_deg", "distortion", "height_m", "pitch_deg",
                "roll_deg", "lever_arm_m")
@@ -107,9 +109,6 @@ def _camera_mount(camera: dict[str, Any], width: int, height: int, video: Path) 
     if "height_m" not in camera:
         raise InputError(None, "missing: the camera's optical centre above the ground in metres", field="camera.height_m")
     h_m = float(camera["height_m"])
-    if not h_m > 0:
-        raise InputError(None, f"expected a positive height in metres, got {camera['height_m']!r}",
-                         field="camera.height_m")
     dist = tuple((list(camera.get("distortion") or []) + [0.0] * 5)[:5])
     pin = [camera.get(k) for k in ("fx", "fy", "cx", "cy")]
     if "hfov_deg" in camera:
@@ -125,14 +124,14 @@ def _camera_mount(camera: dict[str, Any], width: int, height: int, video: Path) 
             raise InputError(None, "the camera needs hfov_deg (skyfix import --hfov) or all of fx, fy, cx, cy "
                              "(pixels)", field=f"camera.{missing[0]}")
         fx, fy, cx, cy = (float(v) for v in pin)  # type: ignore[arg-type]
-        if not (fx > 0 and fy > 0):
-            raise InputError(None, "fx and fy must be positive pixels", field="camera.fx")
+        check_intrinsics(None, width, height, fx, fy, cx, cy)
         intr = Intrinsics(width, height, fx, fy, cx, cy, dist)  # type: ignore[arg-type]
     lever = tuple(float(v) for v in camera.get("lever_arm_m", (0.0, 0.0, 0.0)))
     if len(lever) != 3:
         raise InputError(None, "expected 3 numbers (x forward, y left, z up)", field="camera.lever_arm_m")
     pitch = camera.get("pitch_deg")
     roll = camera.get("roll_deg")
+    check_mount(None, h_m, pitch, roll, lever)
     return CameraMount(intr, h_m, None if pitch is None else float(pitch), None if roll is None else float(roll),
                        lever)  # type: ignore[arg-type]
 
@@ -161,7 +160,7 @@ def _copy_aerial(aerial: Path, dest: Path) -> None:
 def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: float, camera: dict[str, Any],
                  time_offset_s: float = 0.0, start_time: float | str | datetime | None = None,
                  name: str | None = None, crs: str | None = None, image_ext: str = ".jpg",
-                 max_width: int | None = None) -> Path:
+                 max_width: int | None = None, force: bool = False) -> Path:
     """Write the sequence folder ``out`` from a video, a GPX/NMEA track and an orthophoto; returns ``out``.
 
     ``rate_hz``: frames per second to keep (at most the video's rate); ``camera``: ``height_m`` and
@@ -169,7 +168,8 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
     video), ``distortion``, ``pitch_deg``, ``roll_deg``, ``lever_arm_m``; ``crs``: the working CRS
     written to sequence.yaml (default: the UTM zone of the first GPS fix); ``max_width``: frames wider
     than this many pixels are downscaled (aspect kept, INTER_AREA) and the intrinsics scaled with them
-    (pixel-centre convention), so that 4K action-camera video does not become 4K sequences."""
+    (pixel-centre convention), so that 4K action-camera video does not become 4K sequences. ``out`` must
+    be new or empty; ``force`` replaces a previous skyfix output (:func:`fusion.io.outdir.staged_folder`)."""
     import cv2
 
     video, track, aerial, out = Path(video), Path(track), Path(aerial), Path(out)
@@ -177,8 +177,9 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
         raise InputError(None, f"expected a positive rate in Hz, got {rate_hz}", field="rate_hz")
     if image_ext not in (".jpg", ".png"):
         raise InputError(None, f"expected '.jpg' or '.png', got {image_ext!r}", field="image_ext")
-    if not video.exists():
-        raise InputError(video, "video not found")
+    if not video.is_file():
+        raise InputError(video, "video not found" if not video.exists() else "is a folder; expected a video file")
+    check_output_folder(out, force=force)  # before minutes of decoding, not after
     trk = read_track(track)
     if len(trk) < 2:
         raise InputError(track, f"the track has {len(trk)} point(s); expected at least 2")
@@ -203,7 +204,7 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
                 mount = _scaled_mount(mount, out_size)
         step = max(1.0, fps / rate_hz)  # video frames per kept frame
         t_lo, t_hi = float(trk.t[0]), float(trk.t[-1])
-        with staged_folder(out) as tmp:
+        with staged_folder(out, force=force, command="import") as tmp:
             ids: list[int] = []
             times: list[float] = []
             images: list[str] = []

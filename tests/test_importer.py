@@ -131,6 +131,11 @@ def test_bad_inputs_name_what_is_wrong(tmp_path: Path, inputs: tuple[Path, Path,
         import_video(tmp_path / "none.avi", gpx, aerial, tmp_path / "a", rate_hz=2, camera=CAM)
     with pytest.raises(InputError, match="'rate_hz'"):
         import_video(video, gpx, aerial, tmp_path / "a", rate_hz=0, camera=CAM)
+    with pytest.raises(InputError, match=r"'camera.height_m': expected metres above the ground in \[0.2, 5\], got 19.0"):
+        import_video(video, gpx, aerial, tmp_path / "a", rate_hz=2, camera={**CAM, "height_m": 19.0})
+    with pytest.raises(InputError, match=r"'camera.cx': expected pixels inside the image .*\[0, 64\], got 640.0"):
+        import_video(video, gpx, aerial, tmp_path / "a", rate_hz=2,
+                     camera={"height_m": 1.5, "fx": 50.0, "fy": 50.0, "cx": 640.0, "cy": 24.0})
     assert not (tmp_path / "a").exists()  # nothing half-written
     assert not list(tmp_path.glob(".a.partial-*"))
 

@@ -94,6 +94,8 @@ def read_csv(path: Path, *, required: Sequence[str] = (), allow_empty: bool = Fa
     path = Path(path)
     if not path.exists():
         raise InputError(path, "file not found")
+    if path.is_dir():
+        raise InputError(path, "is a folder; expected a CSV file")
     try:
         raw = path.read_bytes()
     except OSError as e:
@@ -116,9 +118,9 @@ def read_csv(path: Path, *, required: Sequence[str] = (), allow_empty: bool = Fa
                 dup = sorted({h for h in header if header.count(h) > 1})
                 raise InputError(path, f"duplicate column(s) {', '.join(dup)} in the header", line=line)
             continue
-        if len(row) < len(header) and not (len(row) == len(header) - 1 and False):
-            # short rows: missing trailing cells are empty
-            row = row + [""] * (len(header) - len(row))
+        if len(row) != len(header):  # a cell lost or added shifts every column after it: refuse, never guess
+            raise InputError(path, f"{len(row)} fields in this row, the header has {len(header)} "
+                             f"({', '.join(header)}); expected one value per column (empty ones too)", line=line)
         rows.append(row)
         lines.append(line)
     if header is None:
@@ -164,11 +166,13 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and e.filename is None:  # a failed write (disk full) names no file itself
+            e.filename = str(path)
         raise
 
 

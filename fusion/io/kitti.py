@@ -45,6 +45,7 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.io.csvtable import write_csv
+from fusion.io.outdir import check_output_folder
 from fusion.io.sequence import (
     Frames,
     GpsTrack,
@@ -349,14 +350,17 @@ def _copy_aerial(aerial: Path, out: Path) -> None:
 
 def convert_kitti_raw(drive: str | Path, out: str | Path, *, aerial: str | Path | None = None, seed: int = 0,
                       noise: GpsNoise | None = None, imu_height_m: float = KITTI_IMU_HEIGHT_M,
-                      lidar: bool = True, max_frames: int | None = None, name: str | None = None) -> Path:
+                      lidar: bool = True, max_frames: int | None = None, name: str | None = None,
+                      force: bool = False) -> Path:
     """Write the KITTI raw ``drive`` as a sequence folder ``out`` (whole or not at all) and return it.
 
     ``seed`` drives the GPS noise (:class:`GpsNoise`); ``lidar`` copies velodyne scans where the
-    drive has them; ``max_frames`` keeps the first frames only."""
+    drive has them; ``max_frames`` keeps the first frames only; ``force`` replaces a previous skyfix output
+    at ``out`` (:func:`fusion.io.outdir.staged_folder`; anything else there is refused)."""
     drive = Path(drive)
     if not drive.is_dir():
         raise InputError(drive, "not a folder; expected a KITTI raw drive (oxts/, image_02/, ...)")
+    check_output_folder(out, force=force)  # refused before the drive is read, not after
     calib = read_calibration(drive)
     oxts = read_oxts(drive)
     if len(oxts) < 2:
@@ -396,7 +400,7 @@ def convert_kitti_raw(drive: str | Path, out: str | Path, *, aerial: str | Path 
     images = [f"images/{int(k):06d}.png" for k in idx]
     lidars = [f"lidar/{int(k):06d}.bin" if b is not None else "" for k, b in zip(idx, bins, strict=True)]
     frames = Frames(idx.astype(np.int64), t_frames, images, lidars if has_lidar else None)
-    with staged_folder(Path(out)) as tmp:
+    with staged_folder(Path(out), force=force, command="import-kitti") as tmp:
         write_sequence_yaml(tmp, meta)
         write_frames_csv(tmp, frames)
         write_gps_csv(tmp, GpsTrack(tg, np.asarray(lat), np.asarray(lon), alt, sg))

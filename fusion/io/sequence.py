@@ -1,4 +1,4 @@
-"""Sequence folders, version 1 (../shared/sequence-format.md): the loader and the writer.
+"""Sequence folders, version 1 (docs/sequence-format.md): the loader and the writer.
 
 ``load_sequence(path)`` validates everything that can be validated without decoding every image
 and raises :class:`~fusion.core.errors.InputError` naming the file, line/column and expectation.
@@ -7,10 +7,6 @@ Images and LiDAR scans are read lazily, one at a time (``seq.read_image(i)``), s
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,12 +22,24 @@ from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.core.raster import Orthophoto
 from fusion.core.types import GpsFix
+from fusion.core.yamlload import load_yaml
 from fusion.io.aerial import find_aerial, read_orthophoto, write_orthophoto
 from fusion.io.csvtable import CsvTable, atomic_write_bytes, atomic_write_text, read_csv, write_csv
+from fusion.io.outdir import staged_folder
+from fusion.io.validate import (
+    Integer,
+    Number,
+    check_finite,
+    check_intrinsics,
+    check_mount,
+    check_range,
+    check_rigid_transform,
+    pydantic_message,
+    show,
+    time_unit,
+)
 
 FORMAT = "skyfix-sequence/1"
-#: timestamps above this are taken for milliseconds (Unix ms are ~1.7e12; Unix s ~1.7e9)
-_MS_EPOCH = 1e11
 
 
 # ---------------------------------------------------------------------------------------------
@@ -42,17 +50,17 @@ class _Strict(BaseModel):
 
 
 class _CameraYaml(_Strict):
-    width: int
-    height: int
-    fx: float | None = None
-    fy: float | None = None
-    cx: float | None = None
-    cy: float | None = None
-    hfov_deg: float | None = None
-    distortion: list[float] | None = None
-    height_m: float
-    pitch_deg: float | None = None
-    roll_deg: float | None = None
+    width: Integer
+    height: Integer
+    fx: Number | None = None
+    fy: Number | None = None
+    cx: Number | None = None
+    cy: Number | None = None
+    hfov_deg: Number | None = None
+    distortion: list[Number] | None = None
+    height_m: Number
+    pitch_deg: Number | None = None
+    roll_deg: Number | None = None
 
     @model_validator(mode="after")
     def _check(self) -> _CameraYaml:
@@ -61,21 +69,26 @@ class _CameraYaml(_Strict):
             raise ValueError("give either fx, fy, cx, cy or hfov_deg")
         if self.hfov_deg is not None and any(v is not None for v in pin):
             raise ValueError("give either fx, fy, cx, cy or hfov_deg, not both")
-        if self.hfov_deg is not None and not (0 < self.hfov_deg < 180):
-            raise ValueError(f"hfov_deg must be in (0, 180), got {self.hfov_deg}")
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError("width and height must be positive")
-        if self.fx is not None and (self.fx <= 0 or (self.fy or 0) <= 0):
-            raise ValueError("fx and fy must be positive")
-        if self.height_m <= 0:
-            raise ValueError(f"height_m must be positive, got {self.height_m}")
         if self.distortion is not None and len(self.distortion) not in (4, 5):
             raise ValueError(f"distortion needs 4 or 5 numbers (k1 k2 p1 p2 [k3]), got {len(self.distortion)}")
         return self
 
 
+def _check_camera(path: Path, c: _CameraYaml, lever_arm_m: list[float]) -> None:
+    """The ranges of sequence.yaml's camera values (types and finiteness are the model's)."""
+    check_range(path, "camera.width", c.width, 0, 100_000, "pixels", open_lo=True)
+    check_range(path, "camera.height", c.height, 0, 100_000, "pixels", open_lo=True)
+    if c.hfov_deg is not None:
+        check_range(path, "camera.hfov_deg", c.hfov_deg, 0.5, 179.0, "degrees of horizontal field of view")
+    else:
+        check_intrinsics(path, c.width, c.height, float(c.fx), float(c.fy), float(c.cx),  # type: ignore[arg-type]
+                         float(c.cy))  # type: ignore[arg-type]
+    check_finite(path, "camera.distortion", c.distortion or [])
+    check_mount(path, c.height_m, c.pitch_deg, c.roll_deg, lever_arm_m)
+
+
 class _GpsYaml(_Strict):
-    lever_arm_m: list[float] = [0.0, 0.0, 0.0]
+    lever_arm_m: list[Number] = [0.0, 0.0, 0.0]
 
     @model_validator(mode="after")
     def _check(self) -> _GpsYaml:
@@ -86,7 +99,7 @@ class _GpsYaml(_Strict):
 
 class _LidarYaml(_Strict):
     format: str = "kitti-bin"
-    T_body_from_lidar: list[float] | list[list[float]] | None = None
+    T_body_from_lidar: list[Number] | list[list[Number]] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> _LidarYaml:
@@ -129,7 +142,12 @@ def parse_sequence_yaml(path: Path) -> SequenceMeta:
     if not path.exists():
         raise InputError(path, "file not found (every sequence needs sequence.yaml)")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        why = e.strerror if isinstance(e, OSError) else f"not UTF-8 text, byte {e.start}"
+        raise InputError(path, f"cannot read ({why})") from None
+    try:
+        data = load_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         raise InputError(path, f"not valid YAML ({getattr(e, 'problem', e)})",
@@ -144,13 +162,9 @@ def parse_sequence_yaml(path: Path) -> SequenceMeta:
     try:
         y = _SequenceYaml.model_validate(data)
     except ValidationError as e:
-        msgs = []
-        for err in e.errors():
-            loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-            msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-            msgs.append(f"'{loc}': {msg}")
-        raise InputError(path, "; ".join(msgs)) from None
+        raise InputError(path, pydantic_message(e)) from None
     c = y.camera
+    _check_camera(path, c, list(y.gps.lever_arm_m) if y.gps else [0.0, 0.0, 0.0])
     dist = tuple((list(c.distortion or []) + [0.0] * 5)[:5])
     if c.hfov_deg is not None:
         intr = Intrinsics.from_hfov(c.width, c.height, c.hfov_deg, dist)
@@ -163,6 +177,7 @@ def parse_sequence_yaml(path: Path) -> SequenceMeta:
     if y.lidar is not None:
         T = np.eye(4) if y.lidar.T_body_from_lidar is None else np.asarray(y.lidar.T_body_from_lidar,
                                                                              dtype=np.float64).reshape(4, 4)
+        check_rigid_transform(path, "lidar.T_body_from_lidar", T)
         lidar = LidarMeta(y.lidar.format, T)
     if y.crs is not None:
         try:
@@ -243,16 +258,17 @@ class Reference:
 
 
 def _check_times(table: CsvTable, t: np.ndarray, *, strict: bool = True) -> None:
-    if len(t) and np.nanmax(np.abs(t)) > _MS_EPOCH:
-        k = int(np.argmax(np.abs(t) > _MS_EPOCH))
-        raise InputError(table.path, f"time {t[k]!r} looks like milliseconds; expected seconds",
-                         line=table.lines[k], field="t")
+    for k, v in enumerate(t):
+        unit = time_unit(v)
+        if unit is not None:
+            raise InputError(table.path, f"time {show(v)} looks like {unit}; expected seconds",
+                             line=table.lines[k], field="t")
     d = np.diff(t)
     bad = np.nonzero(d <= 0 if strict else d < 0)[0]
     if len(bad):
         k = int(bad[0]) + 1
         what = "duplicated" if d[k - 1] == 0 else "out of order"
-        raise InputError(table.path, f"time {t[k]!r} is {what} (previous row has {t[k - 1]!r}); "
+        raise InputError(table.path, f"time {show(t[k])} is {what} (previous row has {show(t[k - 1])}); "
                          "expected strictly increasing times", line=table.lines[k], field="t")
 
 
@@ -285,7 +301,7 @@ def read_gps_csv(path: Path) -> GpsTrack:
         bad = np.nonzero(np.abs(v) > lim)[0]
         if len(bad):
             k = int(bad[0])
-            raise InputError(path, f"{v[k]!r} is not a WGS84 {'latitude' if name == 'lat' else 'longitude'} in "
+            raise InputError(path, f"{show(v[k])} is not a WGS84 {'latitude' if name == 'lat' else 'longitude'} in "
                              f"degrees (|{name}| <= {lim:g})", line=table.lines[k], field=name)
     alt = table.floats("alt", optional_empty=True) if table.has("alt") else None
     sig = table.floats("sigma_h", optional_empty=True) if table.has("sigma_h") else None
@@ -293,7 +309,7 @@ def read_gps_csv(path: Path) -> GpsTrack:
         bad = np.nonzero(sig <= 0)[0]
         if len(bad):
             k = int(bad[0])
-            raise InputError(path, f"expected a positive accuracy in metres, got {sig[k]!r}",
+            raise InputError(path, f"expected a positive accuracy in metres, got {show(sig[k])}",
                              line=table.lines[k], field="sigma_h")
     return GpsTrack(t, lat, lon, alt, sig)
 
@@ -347,9 +363,7 @@ class Sequence:
         """Frame ``i`` (row index) as HxWx3 uint8 BGR; InputError naming the file when unreadable
         or of another size than sequence.yaml says."""
         p = self.image_path(i)
-        if not p.exists():
-            raise InputError(p, f"image of frame {int(self.frames.frame[i])} not found")
-        raw = np.fromfile(p, dtype=np.uint8)
+        raw = _read_bytes(p, f"image of frame {int(self.frames.frame[i])}")
         img = cv2.imdecode(raw, cv2.IMREAD_COLOR) if raw.size else None
         if img is None:
             raise InputError(p, f"image of frame {int(self.frames.frame[i])} is not a readable PNG/JPEG"
@@ -373,7 +387,8 @@ class Sequence:
     def read_aerial(self) -> Orthophoto:
         """The orthophoto in the working CRS (reprojected once if the file uses another CRS)."""
         if self.aerial_path is None:
-            raise InputError(self.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
+            raise InputError(self.root, "no orthophoto: expected aerial.tif, aerial.vrt, a folder aerial/ of "
+                             "GeoTIFF tiles, or aerial.png + aerial.json")
         ortho = read_orthophoto(self.aerial_path)
         if not self.working.same_as(ortho.georef.crs):
             from fusion.io.reproject import reproject_orthophoto
@@ -385,12 +400,23 @@ class Sequence:
 def read_kitti_bin(path: Path) -> np.ndarray:
     """A KITTI Velodyne scan: float32 x, y, z, intensity; InputError when the length is not 16*N."""
     path = Path(path)
+    raw = _read_bytes(path, "LiDAR scan")
+    if raw.size % 16 != 0:
+        raise InputError(path, f"{raw.size} bytes is not a multiple of 16; expected float32 x, y, z, intensity "
+                         "per point")
+    return raw.view(np.float32).reshape(-1, 4)
+
+
+def _read_bytes(path: Path, what: str) -> np.ndarray:
+    """A file's bytes as uint8; InputError naming it when missing, a folder or unreadable."""
     if not path.exists():
-        raise InputError(path, "LiDAR scan not found")
-    n = path.stat().st_size
-    if n % 16 != 0:
-        raise InputError(path, f"{n} bytes is not a multiple of 16; expected float32 x, y, z, intensity per point")
-    return np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+        raise InputError(path, f"{what} not found")
+    if path.is_dir():
+        raise InputError(path, f"{what} is a folder; expected a file")
+    try:
+        return np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        raise InputError(path, f"{what}: cannot read ({e.strerror})") from None
 
 
 def load_sequence(path: str | Path, *, require_gps: bool = True) -> Sequence:
@@ -435,33 +461,6 @@ def _check_clock_overlap(root: Path, frames: Frames, gps: GpsTrack) -> None:
 # ---------------------------------------------------------------------------------------------
 # the writer
 # ---------------------------------------------------------------------------------------------
-@contextlib.contextmanager
-def staged_folder(root: Path, *, overwrite: bool = True) -> Iterator[Path]:
-    """Yield a temporary sibling folder; on success it replaces ``root`` whole, on failure it is
-    removed and ``root`` is untouched."""
-    root = Path(root)
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = root.with_name(f".{root.name}.partial-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if root.exists():
-        if not overwrite:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise FileExistsError(f"{root} exists")
-        old = root.with_name(f".{root.name}.old-{os.getpid()}")
-        root.rename(old)
-        tmp.rename(root)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.rename(root)
-
-
 def write_sequence_yaml(root: Path, meta: SequenceMeta) -> None:
     atomic_write_text(Path(root) / "sequence.yaml", sequence_yaml_text(meta))
 
@@ -523,9 +522,10 @@ def write_aerial(root: Path, ortho: Orthophoto, fmt: str = "tif") -> Path:
 def write_sequence(root: Path, meta: SequenceMeta, frames: Frames, gps: GpsTrack, *,
                    images: dict[str, np.ndarray] | None = None, aerial: Orthophoto | None = None,
                    aerial_format: str = "tif", reference: Reference | None = None,
-                   lidar: dict[str, np.ndarray] | None = None) -> None:
-    """Write a whole sequence folder atomically (small sequences; the simulator streams instead)."""
-    with staged_folder(Path(root)) as tmp:
+                   lidar: dict[str, np.ndarray] | None = None, force: bool = False) -> None:
+    """Write a whole sequence folder atomically (small sequences; the simulator streams instead);
+    ``force`` replaces a previous skyfix output there (:func:`fusion.io.outdir.staged_folder`)."""
+    with staged_folder(Path(root), force=force, command="write_sequence") as tmp:
         write_sequence_yaml(tmp, meta)
         write_frames_csv(tmp, frames)
         write_gps_csv(tmp, gps)

@@ -458,8 +458,8 @@ def _check_increasing(path: Path, t: np.ndarray, lines: list[int], name: str = "
     bad = np.nonzero(d <= 0)[0]
     if len(bad):
         k = int(bad[0]) + 1
-        raise InputError(path, f"time {t[k]!r} is not after the previous {t[k - 1]!r}; expected strictly "
-                         "increasing timestamps", line=lines[k], field=name)
+        raise InputError(path, f"time {float(t[k])!r} is not after the previous {float(t[k - 1])!r}; expected "
+                         "strictly increasing timestamps", line=lines[k], field=name)
 
 
 def _check_quats(path: Path, q: np.ndarray, lines: list[int]) -> np.ndarray:

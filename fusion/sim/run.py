@@ -25,6 +25,7 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.io.csvtable import read_csv, write_csv
+from fusion.io.outdir import check_output_folder
 from fusion.io.sequence import (
     Frames,
     GpsTrack,
@@ -171,12 +172,14 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
 
 
 def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
-             progress: Callable[[int, int], None] | None = None, **overrides: object) -> SimResult:
+             progress: Callable[[int, int], None] | None = None, force: bool = False,
+             **overrides: object) -> SimResult:
     """Generate a world for ``preset`` (a name in :data:`fusion.sim.PRESETS`, fields replaced by
     ``overrides``) from ``seed`` and write its sequence folder to ``out``. ``progress(done, total)``
-    is called after each frame. Returns a :class:`SimResult`."""
+    is called after each frame. ``out`` must be new or empty; ``force`` replaces a previous skyfix output
+    (:func:`fusion.io.outdir.staged_folder`). Returns a :class:`SimResult`."""
     t_start = time.perf_counter()
-    out = Path(out)
+    out = check_output_folder(out, force=force)  # refused before the world is built, not after
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     plan = plan_sequence(preset, seed, **overrides)
@@ -191,7 +194,7 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
     image_rel = [f"images/{int(f):06d}.{ext}" for f in ids]
     lidar_rel = [f"lidar/{int(f):06d}.bin" for f in ids] if pr.lidar else None
     timings["world_motion_gps"] = time.perf_counter() - tick
-    with staged_folder(out) as tmp:
+    with staged_folder(out, force=force, command="simulate") as tmp:
         tick = time.perf_counter()
         write_sequence_yaml(tmp, meta)
         write_frames_csv(tmp, Frames(ids.astype(np.int64), truth.t, image_rel, lidar_rel))

@@ -167,8 +167,10 @@ def test_generated_drive_round_trips_through_load_sequence(shared_data, tmp_path
     truth = read_csv(out / "truth.csv")
     assert np.allclose(truth.floats("x"), cam["x"], atol=1e-6)
     assert np.allclose(truth.floats("yaw"), np.deg2rad(45.0), atol=1e-9)
-    # the same seed writes the same folder, a second conversion replaces the first whole
-    again = convert_kitti_raw(drive, tmp_path / "seq", seed=3)
+    # the same seed writes the same folder; a second conversion replaces the first whole with --force
+    with pytest.raises(InputError, match="previous skyfix output.*--force"):
+        convert_kitti_raw(drive, tmp_path / "seq", seed=3)
+    again = convert_kitti_raw(drive, tmp_path / "seq", seed=3, force=True)
     assert (again / "gps.csv").read_text() == (out / "gps.csv").read_text()
     assert not (again / "aerial.png").exists()
 

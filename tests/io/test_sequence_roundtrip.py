@@ -64,14 +64,15 @@ def test_write_load_round_trip(tmp_path: Path, aerial_format: str) -> None:
 
 def test_failed_write_leaves_previous_folder(tmp_path: Path) -> None:
     root = tmp_path / "seq"
-    root.mkdir()
-    (root / "keep.txt").write_text("old")
     meta = SequenceMeta("x", CameraMount(Intrinsics.from_hfov(8, 8, 90), 2.0))
+    frames = Frames(np.array([0]), np.array([1.0]), ["images/000000.png"])
+    gps = GpsTrack(np.array([1.0]), np.array([48.0]), np.array([11.0]))
+    write_sequence(root, meta, frames, gps)  # a previous skyfix output, which force may replace
+    before = {p.name: p.read_bytes() for p in root.iterdir()}
     with pytest.raises(ValueError):
-        write_sequence(root, meta, Frames(np.array([0]), np.array([1.0]), ["images/000000.png"]),
-                       GpsTrack(np.array([1.0]), np.array([48.0]), np.array([11.0])),
-                       lidar={"lidar/0.bin": np.zeros((3, 3))})  # wrong shape -> fails midway
-    assert (root / "keep.txt").read_text() == "old"
+        write_sequence(root, meta, frames, gps, lidar={"lidar/0.bin": np.zeros((3, 3))},  # wrong shape: fails
+                       force=True)                                                      # midway
+    assert {p.name: p.read_bytes() for p in root.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]
 
 

@@ -27,10 +27,12 @@ def test_unreadable_frames_are_localised_without_a_fix(tiny_seq: Path, tmp_path:
     imgs = read_csv(seq / "frames.csv").strings("image")
     (seq / imgs[3]).write_bytes(b"")  # zero bytes
     (seq / imgs[7]).write_bytes(b"\x89PNG not really")  # corrupt
+    (seq / imgs[10]).unlink()
+    (seq / imgs[10]).mkdir()  # a folder where the image should be
     s = smooth_sequence(seq, tmp_path / "run", preset="demo", progress=False)
     st = {f.frame: f.status for f in s.statuses}
     fr = read_csv(seq / "frames.csv").ints("frame")
-    assert st[int(fr[3])] == "bad-image" and st[int(fr[7])] == "bad-image"
+    assert st[int(fr[3])] == "bad-image" and st[int(fr[7])] == "bad-image" and st[int(fr[10])] == "bad-image"
     assert len(s.estimates) == len(fr)  # still every frame
     assert any("unreadable image" in n for n in s.diagnostics())
     assert any("zero bytes" in n for n in s.notes)
