@@ -15,10 +15,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter, deque
-from collections.abc import Callable, Iterator
-from collections.abc import Sequence as Sequence_
-from contextlib import ExitStack
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,10 +26,13 @@ import numpy as np
 from fusion.cache import StepCache, cache_key
 from fusion.core.config import Config, config_to_yaml, load_config
 from fusion.core.errors import InputError, SkyfixError
-from fusion.core.types import AbsoluteFix, Estimate, FixQuality, GpsFix, OdometryDelta
+from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
+from fusion.frames import WARNED, localize_one, read_frame, warn_once
 from fusion.io.csvtable import atomic_write_text
+from fusion.io.manifest import check_not_foreign, make_folder, start_run
 from fusion.io.run import FrameStatus, write_fixes_csv, write_odometry_csv
 from fusion.io.sequence import Sequence, load_sequence
+from fusion.passes import localize_pass, pass_motion, resume_note, status_from_json, status_to_json
 from fusion.progress import progress_bar
 from fusion.repeats import REPEATED, frozen_camera_findings, standstill_delta
 
@@ -54,6 +55,7 @@ class RunSummary:
     notes: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
     resumed_steps: int = 0
+    resumed_saved_s: float = 0.0  # the compute time the resumed steps had cost when first computed
     #: the back end's integrity report (backend.integrity.IntegrityReport), where the run fused anything
     integrity: Any = None
 
@@ -111,10 +113,11 @@ def resolve_config(preset: str | Path | None, overrides: dict[str, Any] | None) 
 
 
 def prepare_out(out: Path, cfg: Config) -> None:
+    """The run folder and its config.yaml, without a manifest (``skyfix fuse``); the pipeline's
+    commands use :func:`fusion.io.manifest.start_run`."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SkyfixError(f"{out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
+    check_not_foreign(out)
     atomic_write_text(out / "config.yaml", config_to_yaml(cfg))
 
 
@@ -152,7 +155,7 @@ class _FrontEnd:
                                       lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None,
                                       calibration=cfg.calibration)
         if getattr(self.odometry, "note", ""):  # an external pose file's frame, told from its motion
-            _warn_once(seq, self.odometry.note)
+            warn_once(seq, self.odometry.note)
         # the ground-flow calibrator's features of each frame and their fit, which the ground odometry reuses
         self._flow: Any = getattr(self.calibrator, "flow", self.calibrator)
         if not hasattr(self._flow, "last_keypoints"):
@@ -170,10 +173,10 @@ class _FrontEnd:
         self.timings_ms: dict[str, float] = {}  # of the last motion() call
 
     def read(self, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str, Any]:
-        """Row ``i``'s image, scan and read status (:func:`_read_frame`) and the calibrator's work on the
+        """Row ``i``'s image, scan and read status (:func:`fusion.frames.read_frame`) and the calibrator's work on the
         image alone (``prepare``): nothing in it depends on another frame, so pass 1 runs it a few rows
-        ahead in a thread (:func:`_prefetched`)."""
-        img, scan, st = _read_frame(self.seq, i)
+        ahead in a thread (:func:`fusion.frames.prefetched`)."""
+        img, scan, st = read_frame(self.seq, i)
         return img, scan, st, (self.calibrator.prepare(img) if img is not None else None)
 
     def track(self, row: tuple[np.ndarray | None, np.ndarray | None, str, Any]) -> tuple[Any, ...]:
@@ -236,140 +239,6 @@ class _FrontEnd:
         return att, res
 
 
-def _attitude_to_json(att: Any) -> dict[str, Any]:
-    return {"pitch": float(att.pitch_rad), "roll": float(att.roll_rad), "sp": float(att.sigma_pitch_rad),
-            "sr": float(att.sigma_roll_rad), "status": str(att.status), "method": str(att.method)}
-
-
-def _attitude_from_json(d: dict[str, Any]) -> Any:
-    from frontend.calibration import Attitude
-
-    return Attitude(d["pitch"], d["roll"], d["sp"], d["sr"], d["status"], d["method"])
-
-
-def _delta_to_json(d: OdometryDelta | None, status: str) -> dict[str, Any]:
-    if d is None:
-        return {"status": status}
-    return {"status": status, "i": d.frame_i, "j": d.frame_j, "v": [d.dx, d.dy, d.dyaw],
-            "cov": np.asarray(d.cov).tolist(), "src": d.source}
-
-
-def _delta_from_json(v: dict[str, Any]) -> OdometryDelta | None:
-    if "v" not in v:
-        return None
-    dx, dy, dyaw = (float(a) for a in v["v"])
-    return OdometryDelta(int(v["i"]), int(v["j"]), dx, dy, dyaw, np.array(v["cov"]), str(v["src"]))
-
-
-def _status_to_json(s: FrameStatus) -> dict[str, Any]:
-    d: dict[str, Any] = {"status": s.status, "t": s.t}
-    if s.fix is not None:
-        q = s.fix.quality
-        d.update(x=s.fix.x, y=s.fix.y, cov=np.asarray(s.fix.cov).tolist(),
-                 q=[q.matches, q.inliers, q.residual_px, q.score, q.scale, q.yaw_rad])
-    return d
-
-
-def _status_from_json(frame: int, d: dict[str, Any]) -> FrameStatus:
-    if "x" not in d:
-        return FrameStatus(frame, d["t"], d["status"])
-    q = d["q"]
-    fix = AbsoluteFix(frame, d["t"], d["x"], d["y"], np.array(d["cov"]),
-                      FixQuality(int(q[0]), int(q[1]), float(q[2]), float(q[3]), float(q[4]), float(q[5])))
-    return FrameStatus(frame, d["t"], "ok", fix)
-
-
-def _read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-    """Image and LiDAR scan of row ``i``; an unreadable file becomes a status, not a crash."""
-    img = scan = None
-    status = "ok"
-    try:
-        img = seq.read_image(i)
-    except InputError as e:
-        status = "bad-image"
-        _warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
-    if seq.frames.lidar is not None:
-        try:
-            scan = seq.read_lidar(i)
-        except InputError as e:
-            _warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
-    return img, scan, status
-
-
-_WARNED: dict[str, list[str]] = {}
-
-
-def _prefetched(fn: Callable[[int], Any], n: int, ahead: int = 2, workers: int = 1,
-                then: Sequence_[Callable[[Any], Any]] = ()) -> Iterator[Any]:
-    """``fn(0)``, ..., ``fn(n - 1)`` in order, computed by ``workers`` background threads up to
-    ``ahead`` rows before each is asked for; with ``then`` (stages g1, g2, ...), ``g2(g1(fn(i)))``
-    instead, each stage in a thread of its own that takes the rows in order (a stage may keep state
-    from row to row). For the offline passes only: pass 1 decodes and finds line segments, tracks the
-    horizon and finds the ground features, each a row ahead of the next, while the main thread fuses
-    the previous row; pass 3 localizes independent rows side by side. An exception in any stage is
-    raised where its row is asked for. (The online loop does not read ahead: a frame's latency there
-    includes its own decode and line detection.)"""
-    from concurrent.futures import Future, ThreadPoolExecutor
-
-    with ExitStack() as stack:
-        ex = stack.enter_context(ThreadPoolExecutor(max_workers=workers, thread_name_prefix="skyfix"))
-        # one worker per stage, rows submitted in order: each stage sees the rows in order
-        stage_ex = [stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"skyfix-stage{k}"))
-                    for k in range(len(then))]
-        pending: deque[Future[Any]] = deque()
-        nxt = 0
-        for i in range(n):
-            while nxt < n and nxt <= i + ahead:
-                fut = ex.submit(fn, nxt)
-                for g, sx in zip(then, stage_ex, strict=True):
-                    fut = sx.submit(lambda f=fut, g=g: g(f.result()))
-                pending.append(fut)
-                nxt += 1
-            yield pending.popleft().result()
-
-
-def _warn_once(seq: Sequence, msg: str) -> None:
-    _WARNED.setdefault(str(seq.root), []).append(msg)
-
-
-# ---------------------------------------------------------------------------------------------
-# pass 1: attitude and odometry
-# ---------------------------------------------------------------------------------------------
-def _pass_motion(seq: Sequence, fe: _FrontEnd, cache: StepCache, *,
-                 progress: bool) -> tuple[list[Any], list[OdometryDelta]]:
-    """Pass 1: every row's attitude and the odometry deltas, from the cache when it holds all of them."""
-    n = len(seq)
-    attitudes: list[Any] = []
-    deltas: list[OdometryDelta] = []
-    fids = seq.frames.frame
-    all_cached = all(cache.get("att", int(f)) is not None and (k == 0 or cache.get("odo", int(f)) is not None)
-                     for k, f in enumerate(fids))
-    with progress_bar("calibration + odometry", n, enabled=None if progress else False) as advance:
-        rows = iter(()) if all_cached else _prefetched(fe.read, n, ahead=3, then=(fe.track, fe.detect))
-        for i in range(n):
-            f = int(fids[i])
-            ca, co = cache.get("att", f), cache.get("odo", f)
-            if all_cached and ca is not None:
-                att = _attitude_from_json(ca)
-                if i > 0:
-                    d = _delta_from_json(co)
-                    if d is not None:
-                        deltas.append(d)
-                attitudes.append(att)
-                advance(1)
-                continue
-            img, scan, st, prepared, tracked = next(rows)
-            att, res = fe.motion(i, img, scan, st, prepared, tracked)
-            attitudes.append(att)
-            cache.put("att", f, _attitude_to_json(att))
-            if res is not None:
-                if res.ok and res.delta is not None:
-                    deltas.append(res.delta)
-                cache.put("odo", f, _delta_to_json(res.delta if res.ok else None, res.status))
-            advance(1)
-    return attitudes, deltas
-
-
 # ---------------------------------------------------------------------------------------------
 # the commands
 # ---------------------------------------------------------------------------------------------
@@ -387,74 +256,6 @@ def backend_solve(frame_ids: np.ndarray, frame_t: np.ndarray, gps: list[GpsFix],
     s.build(frame_ids, frame_t, gps, fixes, deltas)
     est = s.optimize()
     return est, s.integrity(est, gps, fixes, deltas)
-
-
-def _localize_pass(seq: Sequence, fe: _FrontEnd, attitudes: list[Any], priors: list[Estimate] | None,
-                   cache: StepCache, *, progress: bool, debug_dir: Path | None) -> list[FrameStatus]:
-    """Pass 3: every row's visual fix around its prior, in ``localize_threads`` threads (each with its
-    own clone of the localizer), handed out and cached in row order."""
-    import threading
-
-    out: list[FrameStatus] = []
-    n = len(seq)
-    threads = int(fe.cfg.localize_threads)
-    local = threading.local()
-
-    def one(i: int) -> tuple[FrameStatus, bool]:
-        f = int(seq.frames.frame[i])
-        c = cache.get("fix", f)
-        if c is not None and debug_dir is None:
-            return _status_from_json(f, c), False
-        loc = getattr(local, "localizer", None)
-        if loc is None:  # the first row this thread computes
-            loc = local.localizer = fe.localizer if threads == 1 else fe.localizer.clone()
-        return _localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir, localizer=loc)[0], True
-
-    with progress_bar("visual fixes", n, enabled=None if progress else False) as advance:
-        for i, (st, new) in enumerate(_prefetched(one, n, ahead=2 * threads, workers=threads)):
-            if new:
-                cache.put("fix", int(seq.frames.frame[i]), _status_to_json(st))
-            out.append(st)
-            advance(1)
-    return out
-
-
-def _localize_one(seq: Sequence, fe: _FrontEnd, i: int, att: Any, prior: Estimate | None,
-                  debug_dir: Path | None, image: np.ndarray | None = None, localizer: Any = None
-                  ) -> tuple[FrameStatus, AbsoluteFix | None]:
-    """The visual fix of row ``i`` around ``prior`` (position, covariance and heading from the
-    fused or predicted estimate), or the reason there is none; and the fix a far-from-prior
-    registration would have given (else None). ``image``: already decoded, if so; ``localizer``: the
-    FrameLocalizer to use (default ``fe.localizer``)."""
-    f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
-    if att.status != "ok":
-        return FrameStatus(f, t, str(att.status)), None
-    if prior is None:
-        return FrameStatus(f, t, "no-prior"), None
-    img, st = image, "ok"
-    if img is None:
-        img, _, st = _read_frame(seq, i)
-    if img is None:
-        return FrameStatus(f, t, st), None
-    cov = np.asarray(prior.cov)
-    res = (localizer or fe.localizer).localize(f, t, img, prior.xy, cov[:2, :2], float(prior.yaw),
-                                               float(math.sqrt(max(cov[2, 2], 1e-8))), attitude=att)
-    if debug_dir is not None and res.debug:
-        _write_debug(debug_dir, f, res.debug)
-    if res.status == "ok" and res.fix is not None:
-        return FrameStatus(f, t, "ok", res.fix), None
-    return FrameStatus(f, t, str(res.status)), res.candidate
-
-
-def _write_debug(debug_dir: Path, frame: int, images: dict[str, np.ndarray]) -> None:
-    import cv2
-
-    from fusion.io.csvtable import atomic_write_bytes
-
-    for name, img in images.items():
-        ok, buf = cv2.imencode(".png", img)
-        if ok:
-            atomic_write_bytes(debug_dir / f"{frame:06d}_{name}.png", buf.tobytes())
 
 
 def localize_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
@@ -477,40 +278,62 @@ def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
 
 def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, debug_images: bool,
                  progress: bool) -> RunSummary:
-    prepare_out(out, cfg)
+    run = start_run(out, cfg, seq, command=("smooth" if smooth_final else "localize")
+                    + (" --debug-images" if debug_images else ""))
+    WARNED.pop(str(seq.root), None)  # an interrupted run in this process may have left its warnings
     gps = seq.gps.fixes(cfg.gps)
-    timings: dict[str, float] = {}
     cache = StepCache(out / ".cache" / f"frontend-{cache_key(seq.root, cfg, 'offline')}.jsonl")
     try:
-        t0 = time.perf_counter()
-        fe = _FrontEnd(seq, cfg, debug_images=debug_images)
-        attitudes, deltas = _pass_motion(seq, fe, cache, progress=progress)
-        zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
-        deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))
-        timings["calibration+odometry_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        # the windows are cut around GPS + odometry weighed by the receiver's accuracy, not the GPS model the
-        # run measures (backend.gps_noise_from_run): with that, the priors' sigmas shrank to the GPS's white
-        # noise and sim set-like seed 11's fixes fell from 0.16 to 0.25 m (offline median)
-        prior_cfg = cfg.model_copy(update={"backend": cfg.backend.model_copy(update={"gps_noise_from_run": False})})
-        priors = _backend_smooth(seq, gps, [], deltas, prior_cfg) if (gps or deltas) else None
-        timings["prior_smoothing_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        debug_dir = out / "debug" if debug_images else None
-        statuses = _localize_pass(seq, fe, attitudes, priors, cache, progress=progress, debug_dir=debug_dir)
-        timings["visual_fixes_s"] = time.perf_counter() - t0
+        fe, attitudes, deltas, frozen, statuses, timings = _front_end_passes(seq, cfg, out, gps, cache,
+                                                                             debug_images, progress)
+        write_fixes_csv(out / "fixes.csv", statuses)
+        write_odometry_csv(out / "odometry.csv", deltas)
+        summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
+                             timings_s=timings, notes=run.notes + list(WARNED.pop(str(seq.root), []))[:5])
+        if smooth_final:
+            _final_smoothing(seq, fe, cfg, out, gps, summary, attitudes, frozen, cache)
     finally:
         cache.close()
-    resumed = cache.hits
-    write_fixes_csv(out / "fixes.csv", statuses)
-    write_odometry_csv(out / "odometry.csv", deltas)
-    summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
-                         timings_s=timings, notes=list(_WARNED.pop(str(seq.root), []))[:5])
-    summary.resumed_steps = resumed
-    if resumed:
-        summary.notes.append(f"resumed {resumed} front-end steps from {cache.path}")
-    if not smooth_final:
-        return summary
+    summary.resumed_steps, summary.resumed_saved_s = cache.hits, cache.saved_s
+    if cache.hits:
+        summary.notes.append(resume_note(cache))
+    if smooth_final:
+        write_run_outputs(out, seq, summary, cfg)
+    run.finish(resumed_steps=cache.hits, resumed_saved_s=round(cache.saved_s, 3))
+    return summary
+
+
+def _front_end_passes(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], cache: StepCache,
+                      debug_images: bool, progress: bool) -> tuple[Any, ...]:
+    """Pass 1 (attitude, odometry), the priors and pass 3 (visual fixes): the front end, its
+    attitudes, the deltas (with the standstills' zero motion), the frozen-camera findings, the
+    frames' statuses and the passes' timings."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    fe = _FrontEnd(seq, cfg, debug_images=debug_images)
+    attitudes, deltas = pass_motion(seq, fe, cache, progress=progress)
+    zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
+    deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))
+    timings["calibration+odometry_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    # the windows are cut around GPS + odometry weighed by the receiver's accuracy, not the GPS model the
+    # run measures (backend.gps_noise_from_run): with that, the priors' sigmas shrank to the GPS's white
+    # noise and sim set-like seed 11's fixes fell from 0.16 to 0.25 m (offline median)
+    prior_cfg = cfg.model_copy(update={"backend": cfg.backend.model_copy(update={"gps_noise_from_run": False})})
+    priors = _backend_smooth(seq, gps, [], deltas, prior_cfg) if (gps or deltas) else None
+    timings["prior_smoothing_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    debug_dir = out / "debug" if debug_images else None
+    statuses = localize_pass(seq, fe, attitudes, priors, cache, progress=progress, debug_dir=debug_dir)
+    timings["visual_fixes_s"] = time.perf_counter() - t0
+    return fe, attitudes, deltas, frozen, statuses, timings
+
+
+def _final_smoothing(seq: Sequence, fe: _FrontEnd, cfg: Config, out: Path, gps: list[GpsFix], summary: RunSummary,
+                     attitudes: list[Any], frozen: Any, cache: StepCache) -> None:
+    """The batch smoothing of GPS, odometry and fixes into ``summary``, with the re-check of the
+    fixes the fused track contradicts (fixes.csv written again where it changed any)."""
+    timings, statuses, deltas = summary.timings_s, summary.statuses, summary.odometry
     t0 = time.perf_counter()
     fixes = [s.fix for s in statuses if s.fix is not None]
     summary.estimates, summary.integrity = backend_solve(seq.frames.frame, seq.frames.t, gps, fixes, deltas, cfg)
@@ -518,7 +341,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     timings["smoothing_s"] = time.perf_counter() - t0
     if cfg.registration.recheck_inconsistent and fixes:
         t0 = time.perf_counter()
-        n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates)
+        n_changed = _recheck_inconsistent(seq, fe, cfg, attitudes, statuses, summary.estimates, cache)
         if n_changed:
             fixes = [s.fix for s in statuses if s.fix is not None]
             summary.estimates, summary.integrity = backend_solve(seq.frames.frame, seq.frames.t, gps, fixes,
@@ -528,8 +351,6 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
                                  "around it (or dropped)")
             write_fixes_csv(out / "fixes.csv", statuses)
         timings["recheck_s"] = time.perf_counter() - t0
-    write_run_outputs(out, seq, summary, cfg)
-    return summary
 
 
 def predict_prior(prev: Estimate | None, delta: OdometryDelta | None, gps: list[GpsFix], gi: int, t: float,
@@ -598,13 +419,15 @@ def _inconsistent(fix: AbsoluteFix, est: Estimate) -> bool:
 
 
 def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: list[Any],
-                          statuses: list[FrameStatus], estimates: list[Estimate]) -> int:
+                          statuses: list[FrameStatus], estimates: list[Estimate], cache: StepCache | None = None
+                          ) -> int:
     """Offline only: a fix that the fused track (all the other fixes, GPS and odometry) contradicts
     is registered again with the fused estimate as its prior (covariance widened by
     ``registration.recheck_prior_sigma_m``). A re-registration that agrees with the track replaces
     the fix; one that does not is dropped (status ``inconsistent``). Frames without a fix are not
     re-tried, so this can correct or remove fixes but never creates one where the front end found
-    none. Returns the number of fixes changed. ``statuses`` is updated in place."""
+    none. Returns the number of fixes changed. ``statuses`` is updated in place. ``cache``: the run's
+    StepCache, whose ``recheck`` entries (each with the prior it was registered around) are reused."""
     by_frame = {int(e.frame): e for e in estimates}
     changed = 0
     widen = cfg.registration.recheck_prior_sigma_m ** 2
@@ -615,11 +438,19 @@ def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: 
         cov = np.array(e.cov, dtype=np.float64)
         cov[:2, :2] += widen * np.eye(2)
         prior = Estimate(e.frame, e.t, e.x, e.y, e.yaw, cov)
-        new = _localize_one(seq, fe, k, attitudes[k], prior, None)[0]
+        c = cache.get("recheck", int(st.frame)) if cache is not None else None
+        if c is not None and c.get("prior") == [e.x, e.y]:
+            new = status_from_json(int(st.frame), c)
+        else:
+            t0 = time.perf_counter()
+            new = localize_one(seq, fe, k, attitudes[k], prior, None)[0]
+            if cache is not None:
+                cache.put("recheck", int(st.frame), {**status_to_json(new), "prior": [e.x, e.y]},
+                          1e3 * (time.perf_counter() - t0))
         if new.fix is not None and not _inconsistent(new.fix, e):
             statuses[k] = new
         else:
-            statuses[k] = FrameStatus(st.frame, st.t, "inconsistent")
+            statuses[k] = FrameStatus(st.frame, st.t, "inconsistent", None, st.aerial_cover)
         changed += 1
     return changed
 
@@ -642,7 +473,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
     out = Path(out)
-    prepare_out(out, cfg)
+    run = start_run(out, cfg, seq, command="filter")
     gps = seq.gps.fixes(cfg.gps)
     fe = _FrontEnd(seq, online_frontend_config(cfg))
     est = make_online_estimator(cfg)
@@ -659,7 +490,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
-            img, scan, st = _read_frame(seq, i)
+            img, scan, st = read_frame(seq, i)
             t_start = time.perf_counter()
             while gi < len(gps) and gps[gi].t <= t:
                 est.add_gps(gps[gi])
@@ -675,7 +506,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
             prior = predict_prior(prev_est, delta, gps, gi, t, dt)
-            fs, cand = _localize_one(seq, fe, i, att, prior, None, image=img)
+            fs, cand = localize_one(seq, fe, i, att, prior, None, image=img)
             if fs.fix is not None:
                 est.add_fix(fs.fix)
                 rejected.clear()
@@ -697,7 +528,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     write_fixes_csv(out / "fixes.csv", statuses)
     write_odometry_csv(out / "odometry.csv", deltas)
     summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
-                         latency_s=latency, notes=list(_WARNED.pop(str(seq.root), []))[:5]
+                         latency_s=latency, notes=run.notes + list(WARNED.pop(str(seq.root), []))[:5]
                          + ([f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []))
     summary.integrity = causal_integrity(seq.frames.frame, seq.frames.t, estimates, gps,
                                       [s.fix for s in statuses if s.fix is not None], deltas, cfg)
@@ -706,6 +537,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     write_run_outputs(out, seq, summary, cfg)
     atomic_write_text(out / "latency.csv", "frame,latency_ms\n" + "".join(
         f"{int(f)},{1e3 * v:.4f}\n" for f, v in zip(seq.frames.frame, latency, strict=True)))
+    run.finish()
     return summary
 
 
@@ -738,7 +570,8 @@ def write_run_outputs(out: Path, seq: Any, summary: RunSummary, cfg: Config) -> 
 # ---------------------------------------------------------------------------------------------
 # simulate and demo
 # ---------------------------------------------------------------------------------------------
-def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0, n_frames: int | None = None) -> str:
+def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0, n_frames: int | None = None,
+                 force: bool = False) -> str:
     from fusion.sim import PRESETS, simulate
 
     if preset not in PRESETS:
@@ -753,7 +586,7 @@ def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0, n_frames: in
             last[0] = k
 
         extra = {} if n_frames is None else {"n_frames": n_frames}
-        res = simulate(Path(out), preset, seed, progress=cb, **extra)
+        res = simulate(Path(out), preset, seed, progress=cb, force=force, **extra)
     return f"wrote {out}: preset {preset}, seed {seed}, {res.n_frames} frames in {time.perf_counter() - t0:.1f} s"
 
 
@@ -763,7 +596,12 @@ def run_demo(out: Path, *, seed: int = 0, preset: str = "demo", n_frames: int | 
     print the tables and write the report folder."""
     out = Path(out)
     seq_dir = out / "sequence"
-    printer(simulate_cmd(seq_dir, preset=preset, seed=seed, n_frames=n_frames))
+    # the demo replaces its own previous sequence (one an older skyfix wrote without a marker too); a
+    # folder skyfix did not write is still refused
+    from fusion.io.outdir import adopt_simulated
+
+    adopt_simulated(seq_dir)
+    printer(simulate_cmd(seq_dir, preset=preset, seed=seed, n_frames=n_frames, force=True))
     t0 = time.perf_counter()
     off = smooth_sequence(seq_dir, out / "smooth", preset="demo")
     printer(off.summary())

@@ -96,11 +96,13 @@ def test_localize_interrupted_keeps_previous_outputs_and_resumes(longer_seq: Pat
     first = localize_sequence(tiny_seq, out, preset="demo", progress=False)
     before = {p.name: p.read_bytes() for p in out.glob("*.csv")}
     assert first.resumed_steps == 0
-    # a second run into the same folder with another config starts from scratch; interrupt it
-    cmd = [sys.executable, "-m", "fusion", "localize", str(tiny_seq), "--out", str(out), "--config", "demo",
-           "--set", "registration.min_inliers=13"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a second run of the same config into the same folder, its cache gone so that it has work to do
+    # (another config starts clean instead: tests/pipeline/test_resume.py); interrupt it
     cache_dir = out / ".cache"
+    for p in cache_dir.glob("*.jsonl"):
+        p.unlink()
+    cmd = [sys.executable, "-m", "fusion", "localize", str(tiny_seq), "--out", str(out), "--config", "demo"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     n0 = {p: p.stat().st_size for p in cache_dir.glob("*.jsonl")}
     while time.time() < deadline and proc.poll() is None:
@@ -116,7 +118,8 @@ def test_localize_interrupted_keeps_previous_outputs_and_resumes(longer_seq: Pat
     after = {p.name: p.read_bytes() for p in out.glob("*.csv")}
     assert after == before  # nothing already written was lost or half-written
     assert not list(out.glob(".*.tmp"))
+    assert json.loads((out / "run.json").read_text())["complete"] is False  # the folder says it is half-updated
     # the re-run resumes from the interrupted run's cache
-    again = localize_sequence(tiny_seq, out, preset="demo", overrides={"registration": {"min_inliers": 13}},
-                              progress=False)
+    again = localize_sequence(tiny_seq, out, preset="demo", progress=False)
     assert again.resumed_steps > 0
+    assert {p.name: p.read_bytes() for p in out.glob("*.csv")} == before

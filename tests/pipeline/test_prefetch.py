@@ -1,4 +1,4 @@
-"""The offline passes' read-ahead (fusion.pipeline._prefetched): order, bounded look-ahead, errors."""
+"""The offline passes' read-ahead (fusion.frames.prefetched): order, bounded look-ahead, errors."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from fusion.pipeline import _prefetched
+from fusion.frames import prefetched
 
 
 def test_rows_come_in_order_computed_in_another_thread_at_most_ahead_rows_early() -> None:
@@ -19,7 +19,7 @@ def test_rows_come_in_order_computed_in_another_thread_at_most_ahead_rows_early(
         return i * i
 
     got = []
-    for k, v in enumerate(_prefetched(fn, 10, ahead=2)):
+    for k, v in enumerate(prefetched(fn, 10, ahead=2)):
         got.append(v)
         assert max(asked) <= k + 2  # never more than `ahead` rows before the one handed out
     assert got == [i * i for i in range(10)]
@@ -32,14 +32,14 @@ def test_an_error_is_raised_at_its_row() -> None:
             raise ValueError("row 3 is bad")
         return i
 
-    it = _prefetched(fn, 6)
+    it = prefetched(fn, 6)
     assert [next(it) for _ in range(3)] == [0, 1, 2]
     with pytest.raises(ValueError, match="row 3"):
         next(it)
 
 
 def test_no_rows() -> None:
-    assert list(_prefetched(lambda i: i, 0)) == []
+    assert list(prefetched(lambda i: i, 0)) == []
 
 
 def test_then_sees_the_rows_in_order_on_one_thread_of_its_own() -> None:
@@ -59,7 +59,7 @@ def test_then_sees_the_rows_in_order_on_one_thread_of_its_own() -> None:
         seen.append(i)
         return i, len(seen)
 
-    got = list(_prefetched(fn, 12, ahead=4, workers=3, then=(then,)))
+    got = list(prefetched(fn, 12, ahead=4, workers=3, then=(then,)))
     assert got == [(i, i + 1) for i in range(12)] and seen == list(range(12))
     assert len(threads) == 1 and threading.current_thread().name not in threads
 
@@ -70,7 +70,7 @@ def test_an_error_in_then_is_raised_at_its_row() -> None:
             raise ValueError("then failed on row 2")
         return -i
 
-    it = _prefetched(lambda i: i, 5, then=(then,))
+    it = prefetched(lambda i: i, 5, then=(then,))
     assert [next(it) for _ in range(2)] == [0, -1]
     with pytest.raises(ValueError, match="row 2"):
         next(it)
@@ -89,7 +89,7 @@ def test_stages_chain_in_order_each_on_its_own_thread() -> None:
             return v + add
         return g
 
-    got = list(_prefetched(lambda i: 10 * i, 8, ahead=3, then=(stage("g1", 1), stage("g2", 100))))
+    got = list(prefetched(lambda i: 10 * i, 8, ahead=3, then=(stage("g1", 1), stage("g2", 100))))
     assert got == [10 * i + 101 for i in range(8)]
     assert seen["g1"] == [10 * i for i in range(8)] and seen["g2"] == [10 * i + 1 for i in range(8)]
     assert len(names["g1"]) == len(names["g2"]) == 1 and names["g1"] != names["g2"]

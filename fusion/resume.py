@@ -1,0 +1,173 @@
+"""Pass 1 resumed part way: the front end brought to its state after the last cached row.
+
+Pass 1's calibrator and odometry carry state from row to row, so row N cannot be computed alone. To
+give exactly the values an uninterrupted run gives, a resumed pass 1 restores two kinds of state:
+
+- small state, recorded with every row's cache entry (:func:`snapshot`, as JSON): the horizon's own
+  track and inlier count, the ground-flow calibrator's random generator (its bootstrap draws), VO's
+  speed and BEV's last step (their constant-velocity guesses). The horizon's part is taken in the
+  calibrator's ``track`` stage, which runs rows ahead of the main thread, the rest after ``motion``;
+- heavy state, recomputed from the images (:func:`reprime`): the last image's repeat signature, the
+  ground features of the last row the calibrator measured (on the BEV for the prior it was drawn
+  for), and the odometry source's previous frame (pushed to it again).
+
+Components this module does not know (KISS-ICP keeps a map of every scan) make :func:`resumable`
+false: pass 1 is then computed whole, and its cached rows are not written again.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from fusion.repeats import REPEATED
+
+
+def _plain(v: Any) -> Any:
+    return v
+
+
+def _tuple(v: Any) -> Any:
+    return None if v is None else tuple(v)
+
+
+#: the attributes that carry information from one row to the next, per class, with their decoder
+_STATE: dict[str, dict[str, Callable[[Any], Any]]] = {
+    "FixedCalibrator": {},
+    "HorizonCalibrator": {"_last_n": _plain, "last_fit": _plain},
+    "FusedCalibrator": {"_track": _tuple},
+    "GroundFlowCalibrator": {"_rng": _plain},
+    "FallbackOdometry": {},
+    "NoOdometry": {},
+    "ExternalOdometry": {},
+    "GroundOdometry": {},
+    "MonoVo": {"_speed": _plain},
+    "BevOdometry": {"_last": _tuple},
+}
+
+
+def _components(fe: Any) -> list[tuple[str, str, Any]]:
+    """(name, stage, object) of every stateful part of the front end; stage ``track`` for the parts
+    the calibrator's track stage advances (in its own thread), ``main`` for the others."""
+    cal = fe.calibrator
+    staged = "track" if hasattr(cal, "track") else "main"
+    out = [("cal", staged, cal)]
+    if hasattr(cal, "horizon"):
+        out.append(("cal.horizon", staged, cal.horizon))
+    if hasattr(cal, "flow"):
+        out.append(("cal.flow", "main", cal.flow))
+    od = fe.odometry
+    out.append(("odo", "main", od))
+    if hasattr(od, "primary"):
+        out += [(f"odo.{k}", "main", s) for k, s in enumerate([od.primary, *od.secondaries])]
+    return out
+
+
+def resumable(fe: Any) -> bool:
+    """Whether :func:`reprime` can restore this front end's state (every part known; the fused
+    calibrator's ground BEV drawn for the horizon's track, the prior a cached row records)."""
+    if not all(type(obj).__name__ in _STATE for _n, _s, obj in _components(fe)):
+        return False
+    cal = fe.calibrator
+    return not (type(cal).__name__ == "FusedCalibrator" and not cal.cfg.flow_prior_from_horizon)
+
+
+def snapshot(fe: Any, stage: str) -> dict[str, dict[str, Any]]:
+    """The small state of ``stage``'s parts, as JSON values (a copy: later rows do not change it)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, st, obj in _components(fe):
+        attrs = _STATE.get(type(obj).__name__, {})
+        if st != stage or not attrs:
+            continue
+        vals = {}
+        for a in attrs:
+            v = getattr(obj, a)
+            vals[a] = v.bit_generator.state if isinstance(v, np.random.Generator) else v
+        out[name] = vals
+    return json.loads(json.dumps(out))
+
+
+def restore(fe: Any, state: dict[str, dict[str, dict[str, Any]]]) -> None:
+    """Set the small state a row recorded (``{"track": snapshot, "main": snapshot}``)."""
+    objs = {name: obj for name, _s, obj in _components(fe)}
+    for part in state.values():
+        for name, vals in part.items():
+            obj = objs[name]
+            decoders = _STATE[type(obj).__name__]
+            for a, v in vals.items():
+                cur = getattr(obj, a)
+                if isinstance(cur, np.random.Generator):
+                    cur.bit_generator.state = v
+                else:
+                    setattr(obj, a, decoders[a](v))
+
+
+def _finite(att: Any) -> bool:
+    return bool(np.isfinite(att.pitch_rad))
+
+
+def _flow_prior(fe: Any, recs: list[dict[str, Any]], atts: list[Any], q: int) -> tuple[float, float] | None:
+    """The prior attitude the ground-flow features of row ``q`` were detected for."""
+    if type(fe.calibrator).__name__ == "FusedCalibrator":  # the horizon's track after row q
+        tr = recs[q]["st"]["track"]["cal"]["_track"]
+        return None if tr is None else (float(tr[0]), float(tr[1]))
+    prev = next((atts[k] for k in range(q - 1, -1, -1) if _finite(atts[k])), None)  # fe._prev_att at row q
+    if prev is not None and np.isfinite(prev.roll_rad):
+        return float(prev.pitch_rad), float(prev.roll_rad)
+    return None
+
+
+def _quiet_read(seq: Any, i: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Row ``i``'s image and scan, None where unreadable (the run warned about those already)."""
+    from fusion.core.errors import InputError
+
+    img = scan = None
+    try:
+        img = seq.read_image(i)
+    except InputError:
+        pass
+    if seq.frames.lidar is not None:
+        try:
+            scan = seq.read_lidar(i)
+        except InputError:
+            pass
+    return img, scan
+
+
+def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> None:
+    """Bring a freshly built front end to its state after rows ``0 .. len(recs) - 1``, whose cache
+    records ``recs`` and attitudes ``atts`` are given (see the module docstring)."""
+    from frontend.odometry import OdometryFrame
+
+    n = len(recs)
+    fids, ts = seq.frames.frame, seq.frames.t
+    with_image = [k for k in range(n) if recs[k]["img"]]
+    pushed = [k for k in range(n) if atts[k].status != REPEATED]  # repeated rows never reach the odometry
+    measured = [k for k in pushed if recs[k]["img"]]  # rows the calibrator measured
+    fe._prev_att = next((atts[k] for k in range(n - 1, -1, -1) if _finite(atts[k])), None)
+    fe._last_pushed = int(fids[pushed[-1]]) if pushed else None
+    if with_image:
+        img, _ = _quiet_read(seq, with_image[-1])
+        if img is not None:
+            fe.repeat.repeats(img)
+    kp = None
+    q = measured[-1] if measured else None
+    if q is not None and fe._flow is not None:
+        img, _ = _quiet_read(seq, q)
+        kp = fe._flow.detect(img, _flow_prior(fe, recs, atts, q))
+        fe._flow._prev_feats = kp
+    # the odometry's previous frame: the last measured row, then the last pushed one if it had no image
+    again = ([q] if q is not None else []) + ([pushed[-1]] if pushed and pushed[-1] != q else [])
+    for k in again:
+        img, scan = _quiet_read(seq, k)
+        att = atts[k]
+        known = _finite(att)
+        fe.odometry.push(OdometryFrame(
+            frame=int(fids[k]), t=float(ts[k]), index=k, image=img, scan=scan,
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
+            ground=kp if k == q else None))
+    restore(fe, recs[-1]["st"])  # last: the pushes above may have touched it
+
