@@ -18,7 +18,7 @@ its own figure and reports evo's beside it (:func:`evo_heading`).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -26,8 +26,14 @@ from fusion.core.errors import SkyfixError
 from fusion.core.pose_frame import FRAMES, FrameDecision, detect_frame
 from fusion.io.trajectory import Trajectory, detect_format
 
-if TYPE_CHECKING:
-    from fusion.evaluate import Association
+
+class _Paired(Protocol):
+    """What :func:`evo_association_note` reads of a :class:`fusion.evaluate.Association` (typed by shape,
+    so that this module does not import fusion.evaluate, which imports it)."""
+
+    by_index: bool
+
+    def __len__(self) -> int: ...
 
 PLANES = ("xy", "xz")
 PLANE_AXES = {"xy": (0, 1, 2), "xz": (2, 0, 1)}
@@ -110,7 +116,7 @@ def frame_mismatch_note(est: Trajectory, est_path: str | Path, est_format: str,
             "pose's own axes")
 
 
-def evo_association_note(assoc: Association, n_est: int, n_ref: int, max_dt_s: float,
+def evo_association_note(assoc: _Paired, n_est: int, n_ref: int, max_dt_s: float,
                          n_evo: int | None) -> str | None:
     """A note where evo's default association would pair other poses: files without timestamps of
     different lengths (evo refuses them), or ``n_evo`` (pairs within 0.01 s) != the pairs found."""
