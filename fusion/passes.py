@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from fusion import frames
 from fusion.cache import StepCache
 from fusion.core.types import AbsoluteFix, Estimate, FixQuality, OdometryDelta
-from fusion.frames import WARNED, localize_one, prefetched, warn_once
+from fusion.frames import WARNED, prefetched, warn_once
 from fusion.io.run import FrameStatus
 from fusion.progress import progress_bar
 from fusion.resume import reprime, resumable, snapshot
@@ -164,7 +165,7 @@ def localize_pass(seq: Any, fe: Any, attitudes: list[Any], priors: list[Estimate
         loc = getattr(local, "localizer", None)
         if loc is None:  # the first row this thread computes
             loc = local.localizer = fe.localizer if threads == 1 else fe.localizer.clone()
-        return localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir,
+        return frames.localize_one(seq, fe, i, attitudes[i], priors[i] if priors else None, debug_dir,
                                 localizer=loc)[0], True
 
     with progress_bar("visual fixes", len(seq), enabled=None if progress else False) as advance:

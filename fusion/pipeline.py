@@ -23,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from fusion import frames
 from fusion.cache import StepCache, cache_key
 from fusion.core.config import Config, config_to_yaml, load_config
 from fusion.core.errors import InputError, SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
-from fusion.frames import WARNED, localize_one, read_frame, warn_once
+from fusion.frames import WARNED, read_frame, warn_once
 from fusion.io.csvtable import atomic_write_text
 from fusion.io.manifest import check_not_foreign, make_folder, start_run
 from fusion.io.run import FrameStatus, write_fixes_csv, write_odometry_csv
@@ -443,7 +444,7 @@ def _recheck_inconsistent(seq: Sequence, fe: _FrontEnd, cfg: Config, attitudes: 
             new = status_from_json(int(st.frame), c)
         else:
             t0 = time.perf_counter()
-            new = localize_one(seq, fe, k, attitudes[k], prior, None)[0]
+            new = frames.localize_one(seq, fe, k, attitudes[k], prior, None)[0]
             if cache is not None:
                 cache.put("recheck", int(st.frame), {**status_to_json(new), "prior": [e.x, e.y]},
                           1e3 * (time.perf_counter() - t0))
@@ -506,7 +507,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 deltas.append(delta)
             dt = t - float(seq.frames.t[i - 1]) if i else 0.0
             prior = predict_prior(prev_est, delta, gps, gi, t, dt)
-            fs, cand = localize_one(seq, fe, i, att, prior, None, image=img)
+            fs, cand = frames.localize_one(seq, fe, i, att, prior, None, image=img)
             if fs.fix is not None:
                 est.add_fix(fs.fix)
                 rejected.clear()

@@ -191,14 +191,14 @@ def _seq_with_images(root: Path) -> Path:
 
 
 def test_an_image_or_scan_path_that_is_a_folder_is_refused_naming_it(tmp_path: Path) -> None:
-    from fusion.pipeline import _read_frame
+    from fusion.frames import read_frame
 
     seq = load_sequence(_seq_with_images(tmp_path / "s"))
     assert seq.read_image(0).shape == (48, 64, 3) and seq.read_lidar(0) is not None
     msg = _refusal(seq.read_image, 1)
     assert msg == f"{seq.root / 'images' / 'b.png'}: image of frame 1 is a folder; expected a file"
     assert "b.bin: LiDAR scan is a folder" in _refusal(seq.read_lidar, 1)
-    img, scan, status = _read_frame(seq, 1)  # in a run: a status for that frame, not a crash
+    img, scan, status = read_frame(seq, 1)  # in a run: a status for that frame, not a crash
     assert img is None and scan is None and status == "bad-image"
 
 
@@ -226,3 +226,65 @@ def test_a_demo_sequence_from_before_the_marker_is_adopted_but_not_a_users_folde
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "sequence.yaml").write_text("format: skyfix-sequence/1\nname: my-drive\n")
     assert not adopt_simulated(tmp_path / "other")
+
+
+# ---------------------------------------------------------------------------------------------
+# found by the fuzz harness (tests/fuzz/test_fuzz_inputs.py): each was an internal error or a message
+# that did not name the file
+# ---------------------------------------------------------------------------------------------
+def test_csv_line_ends_and_oversized_fields(tmp_path: Path) -> None:
+    """Old-Mac CR line ends are line ends (csv raised 'new-line character seen in unquoted field'); a
+    field over the csv module's 128 KiB limit is refused with its line (it was a csv.Error)."""
+    p = tmp_path / "frames.csv"
+    p.write_bytes(b"frame,t\r0,1.0\r1,2.0\r")
+    assert list(read_frames_csv(p).t) == [1.0, 2.0]
+    p.write_bytes(b"\xef\xbb\xbfframe,t\r\n0,1.0\r\n1,2.0\r\n")  # BOM and CRLF
+    assert list(read_frames_csv(p).frame) == [0, 1]
+    p.write_text("frame,t\n0,1.0\n1," + "7" * 200_000 + "\n")
+    assert _refusal(read_frames_csv, p).startswith(f"{p}:3: not valid CSV (field larger than field limit")
+
+
+def test_yaml_errors_are_one_line(tmp_path: Path) -> None:
+    """PyYAML's message for a control character spans two lines ('in "<unicode string>", position 9');
+    the refusal is one line, in sequence.yaml and in a config file alike."""
+    msg = _refusal(parse_sequence_yaml, _yaml(tmp_path, "format: \x08\n"))
+    assert msg.startswith(f"{tmp_path / 'sequence.yaml'}: not valid YAML (unacceptable character #x0008"), msg
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text("ipm:\n  gsd_m: \x08\n")
+    with pytest.raises(ConfigError) as ei:
+        read_yaml_mapping(cfg)
+    assert str(ei.value).startswith(f"{cfg}: not valid YAML (unacceptable character") and "\n" not in str(ei.value)
+
+
+def test_a_config_file_that_is_not_utf8_is_refused_naming_it(tmp_path: Path) -> None:
+    cfg = tmp_path / "run.yaml"
+    cfg.write_bytes(b"ipm:\n  gsd_m: 0.1 # \xff\n")  # was a UnicodeDecodeError: an internal error
+    with pytest.raises(ConfigError, match=r"run\.yaml: cannot read \(not UTF-8 text, byte 20\)"):
+        load_config(cfg)
+    cfg.write_bytes(b"\xef\xbb\xbfipm:\n  gsd_m: 0.1\n")  # a BOM is fine
+    assert load_config(cfg).ipm.gsd_m == 0.1
+
+
+def _png_json_seq(root: Path, aerial_json: bytes) -> Path:
+    root.mkdir()
+    (root / "sequence.yaml").write_text(PINHOLE)
+    (root / "frames.csv").write_text("frame,t\n0,1700000000.0\n")
+    (root / "gps.csv").write_text("t,lat,lon\n1700000000.0,48.15,11.45\n")
+    cv2.imwrite(str(root / "aerial.png"), np.zeros((20, 30, 3), np.uint8))
+    (root / "aerial.json").write_bytes(aerial_json)
+    return root
+
+
+@pytest.mark.parametrize("data,expected", [
+    (b'\xff\xfe{"crs": "EPSG:32632"}', "aerial.json: not UTF-8 text (byte 0)"),  # was UnicodeDecodeError
+    (b'{"crs": "EPSG:32632", "transform": [682000, 0.05, 0, 5336000, 0, -0.05], "crs": "EPSG:4326"}',
+     "aerial.json: 'crs': is given twice; expected each key once"),  # the last one won, silently
+    (b'{"crs": "EPSG:32632", "transform": [1' + b"0" * 400 + b', 0.05, 0, 5336000, 0, -0.05]}',
+     "aerial.json: 'transform': expected 6 finite numbers"),  # was OverflowError (int too large for float)
+    (b'{"crs": "EPSG:32632", "transform": [682000, 1e999, 0, 5336000, 0, -0.05]}',
+     "aerial.json: 'transform': expected 6 finite numbers"),
+])
+def test_aerial_json_encoding_duplicates_and_huge_numbers(tmp_path: Path, data: bytes, expected: str) -> None:
+    seq = load_sequence(_png_json_seq(tmp_path / "s", data))
+    msg = _refusal(seq.read_aerial)
+    assert msg.startswith(str(seq.root / "aerial.json")) and expected in msg, msg

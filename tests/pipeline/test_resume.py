@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 import fusion.pipeline as pl
+from fusion import frames
 from fusion.cache import StepCache
 from fusion.core.config import config_to_yaml
 from fusion.io.csvtable import read_csv
@@ -36,14 +37,14 @@ RUN_NOTES = ("front-end steps from", "output file(s)")
 
 class Calls:
     """Counts pass 1's rows (``_FrontEnd.motion``), the visual fixes and the re-checks computed
-    (``_localize_one``, told apart by the localizer the visual pass hands it); with ``stage``, raises
+    (``fusion.frames.localize_one``, told apart by the localizer the visual pass hands it); with ``stage``, raises
     KeyboardInterrupt (a Ctrl-C) instead of computing that stage's step number ``stop_after + 1``."""
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch, stage: str | None = None, stop_after: int = 0) -> None:
         self.n = {"motion": 0, "fix": 0, "recheck": 0}
         self.stage, self.stop_after = stage, stop_after
         self._lock = threading.Lock()
-        motion, loc = pl._FrontEnd.motion, pl._localize_one
+        motion, loc = pl._FrontEnd.motion, frames.localize_one
 
         def counted_motion(fe: pl._FrontEnd, *a: object, **k: object) -> object:
             self._tick("motion")
@@ -54,7 +55,7 @@ class Calls:
             return loc(*a, **k)  # type: ignore[arg-type]
 
         monkeypatch.setattr(pl._FrontEnd, "motion", counted_motion)
-        monkeypatch.setattr(pl, "_localize_one", counted_loc)
+        monkeypatch.setattr(frames, "localize_one", counted_loc)
 
     def _tick(self, kind: str) -> None:
         with self._lock:
