@@ -15,7 +15,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from fusion.core.errors import SkyfixError, os_error_message
 
@@ -42,6 +42,18 @@ FORCE_HELP = ("replace the output folder if it is a previous skyfix output (it c
               "folder skyfix did not write is never replaced")
 
 
+class UsageError(SkyfixError):
+    """A command line argparse refuses (an unknown option, a missing or malformed value)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, whose refusals are one line and exit 1 like every other (argparse itself prints the
+    usage block and exits 2, the code skyfix keeps for its own internal errors)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)")
+
+
 def _cmd(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help_text, description=help_text, epilog=f"example:\n  {EXAMPLES[name]}",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -56,7 +68,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="skyfix", description="Correct a ground vehicle's GNSS track with its camera "
+    ap = _Parser(prog="skyfix", description="Correct a ground vehicle's GNSS track with its camera "
                                  "and an aerial orthophoto.")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
     ap.add_argument("--version", action="store_true", help="print the version and exit")
@@ -173,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _cmd(sub, "config", "show the resolved configuration")
     p.add_argument("action", choices=["show", "list"])
     p.add_argument("preset", nargs="?", default=None)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="show the config with this value overridden, as --set does for a run (repeatable)")
     return ap
 
 
@@ -180,22 +194,36 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["matcher.name=orb", "ipm.gsd_m=0.1"]`` -> nested dict; values parsed as YAML scalars."""
     import yaml
 
+    from fusion.core.yamlload import yaml_problem
+
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
             raise SkyfixError(f"--set {item!r}: expected SECTION.KEY=VALUE")
         key, val = item.split("=", 1)
-        parts = key.strip().split(".")
+        parts = [p.strip() for p in key.strip().split(".")]
+        if not all(parts):
+            raise SkyfixError(f"--set {item!r}: {key!r} has an empty name; expected SECTION.KEY=VALUE")
+        try:
+            value = yaml.safe_load(val)
+        except yaml.YAMLError as e:
+            raise SkyfixError(f"--set {item!r}: the value is not valid YAML ({yaml_problem(e)[0]})") from None
         d = out
         for p in parts[:-1]:
             d = d.setdefault(p, {})
-        d[parts[-1]] = yaml.safe_load(val)
+            if not isinstance(d, dict):  # `--set ipm=5 --set ipm.gsd_m=0.1`: ipm is no longer a section
+                raise SkyfixError(f"--set {item!r}: an earlier --set gave {p!r} a value, not a section")
+        d[parts[-1]] = value
     return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
-    args = ap.parse_args(argv)
+    try:
+        args = ap.parse_args(argv)
+    except UsageError as e:
+        print(e, file=sys.stderr)
+        return 1
     if args.version:
         from fusion import __version__
 
@@ -248,17 +276,30 @@ def _silence_stdout() -> None:
         pass
 
 
+def _check_crs_arg(crs: str | None) -> None:
+    """``--crs`` must name a projected CRS in metres, the working CRS (refused here, by the argument's name)."""
+    if crs is None:
+        return
+    from fusion.core.geodesy import WorkingFrame
+
+    try:
+        WorkingFrame(crs)
+    except ValueError as e:
+        raise SkyfixError(f"--crs {crs!r}: {' '.join(str(e).split())}") from None
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     from fusion import fuse, pipeline
 
     c = args.command
+    _check_crs_arg(getattr(args, "crs", None))
     if c == "config":
         from fusion.core.config import available_presets, config_to_yaml, load_config
 
         if args.action == "list":
             print("\n".join(available_presets()))
         else:
-            print(config_to_yaml(load_config(args.preset)), end="")
+            print(config_to_yaml(load_config(args.preset, parse_overrides(args.overrides) or None)), end="")
         return 0
     if c == "simulate":
         res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force)

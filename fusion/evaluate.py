@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 
 from fusion import evaluate_plane as ep
-from fusion.core.errors import SkyfixError
+from fusion.core.errors import InputError, SkyfixError
 from fusion.core.pose_frame import GROUND_PLANE, FrameDecision
 from fusion.io.trajectory import Trajectory, read_trajectory
 
@@ -581,9 +581,14 @@ def evaluate_files(est_path: str | Path, ref_path: str | Path, *, align: str = "
     ref = read_trajectory(ref_path, ref_format, crs)
     est = read_trajectory(est_path, est_format, crs or ref.crs)
     decision = ep.frame_for_evaluation(ref, ref_path, ref_format, frame, dims)
-    res = evaluate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
-                   est_path=str(est_path), ref_path=str(ref_path), interpolate=interpolate, max_gap_s=max_gap_s,
-                   plane=GROUND_PLANE[decision.frame], frame=decision)
+    try:
+        res = evaluate(est, ref, align=align, max_dt_s=max_dt_s, dims=dims, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
+                       est_path=str(est_path), ref_path=str(ref_path), interpolate=interpolate, max_gap_s=max_gap_s,
+                       plane=GROUND_PLANE[decision.frame], frame=decision)
+    except InputError:
+        raise
+    except SkyfixError as e:  # about the pair (too few associated poses): name both files
+        raise SkyfixError(f"{est_path} against {ref_path}: {e}") from None
     mismatch = ep.frame_mismatch_note(est, est_path, est_format, decision)
     res.notes.extend([mismatch] if mismatch else [])
     return res

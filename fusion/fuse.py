@@ -84,10 +84,13 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     notes: list[str] = []
     if odometry is not None:
         deltas = _read_any_odometry(Path(odometry), fr, cfg, notes)
+        _check_known_frames(Path(odometry), Path(frames), fr, [("frame_i", d.frame_i) for d in deltas],
+                            [("frame_j", d.frame_j) for d in deltas])
     fx: list[AbsoluteFix] = []
     statuses: list[FrameStatus] = []
     if fixes is not None:
         statuses = read_fixes_csv(Path(fixes))
+        _check_known_frames(Path(fixes), Path(frames), fr, [("frame", s.frame) for s in statuses])
         fx = [s.fix for s in statuses if s.fix is not None]
     out = Path(out)
     prepare_out(out, cfg)
@@ -107,6 +110,22 @@ def fuse_files(*, frames: Path, gps: Path, odometry: Path | None, fixes: Path | 
     inputs = FuseInputs(root, _Meta(root.name), fr, track, working, ref)
     write_run_outputs(out, inputs, summary, cfg)
     return summary
+
+
+def _check_known_frames(path: Path, frames_path: Path, frames: Frames, *columns: list[tuple[str, int]]) -> None:
+    """Every frame id a run file names is one of frames.csv's; else an InputError naming the file and
+    its line (the back end would only say that some frame is missing)."""
+    from fusion.io.csvtable import read_csv
+
+    known = {int(f) for f in frames.frame}
+    for col in columns:
+        for k, (name, fid) in enumerate(col):
+            if fid not in known:
+                table = read_csv(path, allow_empty=True)
+                line = table.lines[k] if k < len(table.lines) and table.has(name) else None
+                raise InputError(path, f"frame {fid} is not in {frames_path.name} ({len(known)} frames, ids "
+                                 f"{min(known)} .. {max(known)}); expected the frames of {frames_path}",
+                                 line=line, field=name)
 
 
 def _read_any_odometry(path: Path, frames: Any, cfg: Config, notes: list[str]) -> list[OdometryDelta]:

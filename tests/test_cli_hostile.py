@@ -316,3 +316,79 @@ def test_nan_in_the_aerial_json_transform_is_refused_naming_it(tmp_path: Path) -
     (seq / "aerial.json").write_text('{"crs": "EPSG:32632", "transform": [NaN, 0.05, 0, 5336000.0, 0, -0.05]}')
     with pytest.raises(InputError, match=r"aerial\.json: 'transform': .*finite"):
         load_sequence(seq).read_aerial()
+
+
+# ---------------------------------------------------------------------------------------------
+# found by the fuzz harness (tests/fuzz/test_fuzz_inputs.py)
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("argv,expected", [
+    (["evaluate", "a.tum"], "skyfix evaluate: error: the following arguments are required: ref"),
+    (["evaluate", "a.tum", "b.tum", "--max-dt", "abc"], "argument --max-dt: invalid float value: 'abc'"),
+    (["config", "show", "--bogus"], "skyfix: error: unrecognized arguments: --bogus"),
+    (["fuse", "--frames"], "argument --frames: expected one argument"),
+    (["nope"], "argument COMMAND: invalid choice: 'nope'"),
+])
+def test_a_bad_command_line_is_one_line_and_exit_1(capsys: pytest.CaptureFixture[str], argv: list[str],
+                                                   expected: str) -> None:
+    """argparse printed its usage block and exited 2, the code of skyfix's internal errors."""
+    line = _one_line_error(capsys, argv)
+    assert expected in line and line.endswith("--help)"), line
+
+
+@pytest.mark.parametrize("items,expected", [
+    (["ipm.gsd_m=["], "--set 'ipm.gsd_m=[': the value is not valid YAML"),  # was a yaml ScannerError
+    (["ipm=5", "ipm.gsd_m=0.1"], "an earlier --set gave 'ipm' a value, not a section"),  # was a TypeError
+    (["ipm..gsd_m=0.1"], "has an empty name; expected SECTION.KEY=VALUE"),
+    (["ipm.gsd_m=.nan"], "ipm.gsd_m"),
+])
+def test_bad_set_overrides_are_one_line(capsys: pytest.CaptureFixture[str], items: list[str], expected: str) -> None:
+    argv = ["config", "show", "demo"] + [a for it in items for a in ("--set", it)]
+    assert expected in _one_line_error(capsys, argv)
+
+
+def test_config_show_applies_set(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "show", "demo", "--set", "ipm.gsd_m=0.07"]) == 0
+    assert "gsd_m: 0.07" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("crs", ["EPSG:4326", "nope"])
+def test_a_crs_argument_that_is_not_a_working_crs_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                              crs: str) -> None:
+    """`--crs EPSG:4326` was an internal error (ValueError: working CRS must be projected)."""
+    est = tmp_path / "est.tum"
+    est.write_text("1700000000.0 0 0 0 0 0 0 1\n1700000001.0 1 0 0 0 0 0 1\n")
+    for argv in (["evaluate", str(est), str(est), "--crs", crs],
+                 ["fuse", "--frames", str(est), "--gps", str(est), "--out", str(tmp_path / "run"), "--crs", crs]):
+        assert _one_line_error(capsys, argv).startswith(f"skyfix {argv[0]}: error: --crs '{crs}': ")
+
+
+def _fuse_files(root: Path) -> dict[str, Path]:
+    root.mkdir()
+    files = {"frames": root / "frames.csv", "gps": root / "gps.csv", "odometry": root / "odometry.csv",
+             "fixes": root / "fixes.csv"}
+    files["frames"].write_text("frame,t\n0,1700000000.0\n1,1700000000.5\n")
+    files["gps"].write_text("t,lat,lon\n1700000000.0,48.15,11.45\n1700000000.5,48.15001,11.45\n")
+    files["odometry"].write_text("frame_i,frame_j,dx,dy,dyaw,sigma_dx,sigma_dy,sigma_dyaw,source\n"
+                                 "0,1,0.5,0,0,0.01,0.01,0.01,external\n1,2,0.5,0,0,0.01,0.01,0.01,external\n")
+    files["fixes"].write_text("frame,t,status,x,y,sigma_x,sigma_y\n0,1700000000.0,ok,682000,5336000,1,1\n"
+                              "7,1700000003.5,ok,682001,5336000,1,1\n")
+    return files
+
+
+@pytest.mark.parametrize("which,line,field,fid", [("odometry", 3, "frame_j", 2), ("fixes", 3, "frame", 7)])
+def test_fuse_names_the_run_file_with_a_frame_frames_csv_lacks(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                               which: str, line: int, field: str, fid: int) -> None:
+    """The back end said "'frame_j': odometry 1->2: frame 2 is not among the frames", naming no file."""
+    f = _fuse_files(tmp_path / "in")
+    argv = ["fuse", "--frames", str(f["frames"]), "--gps", str(f["gps"]), "--out", str(tmp_path / "run"),
+            f"--{which}", str(f[which])]
+    msg = _one_line_error(capsys, argv)
+    assert msg.startswith(f"skyfix fuse: error: {f[which]}:{line}: '{field}': frame {fid} is not in frames.csv"), msg
+
+
+def test_too_few_poses_to_align_names_both_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """'se2 alignment needs at least 2 associated poses, got 1' named neither file."""
+    est = tmp_path / "one.tum"
+    est.write_text("1700000000.0 0 0 0 0 0 0 1\n")
+    line = _one_line_error(capsys, ["evaluate", str(est), str(est), "--align", "se2", "--frame", "body"])
+    assert line.startswith(f"skyfix evaluate: error: {est} against {est}: se2 alignment needs at least 2"), line

@@ -44,7 +44,13 @@ class PoseFile:
             raise InputError(self.path, "trajectory file not found")
         rows: list[list[float]] = []
         lines: list[int] = []
-        for k, text in enumerate(self.path.read_text().splitlines(), start=1):
+        try:
+            content = self.path.read_bytes().decode("utf-8-sig")
+        except OSError as e:
+            raise InputError(self.path, f"cannot read ({e.strerror})") from None
+        except UnicodeDecodeError as e:
+            raise InputError(self.path, f"not UTF-8 text (byte {e.start})") from None
+        for k, text in enumerate(content.splitlines(), start=1):
             s = text.strip()
             if not s or s.startswith("#"):
                 continue

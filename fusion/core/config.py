@@ -15,7 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fusion.core.errors import ConfigError
-from fusion.core.yamlload import load_yaml
+from fusion.core.yamlload import load_yaml, yaml_problem
 
 
 class Section(BaseModel):
@@ -446,15 +446,17 @@ def available_presets() -> list[str]:
 
 def read_yaml_mapping(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: cannot read (not UTF-8 text, byte {e.start})") from None
     try:
         data = load_yaml(text)
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{where}: not valid YAML ({getattr(e, 'problem', e)})") from None
+        problem, line = yaml_problem(e)
+        where = f":{line}" if line is not None else ""
+        raise ConfigError(f"{path}{where}: not valid YAML ({problem})") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -40,3 +40,14 @@ class UniqueKeyLoader(yaml.SafeLoader):
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load(text)`` with duplicate keys refused."""
     return yaml.load(text, Loader=UniqueKeyLoader)  # a SafeLoader subclass: no arbitrary objects
+
+
+def yaml_problem(e: yaml.YAMLError) -> tuple[str, int | None]:
+    """A YAML error as one line of text and its 1-based line (None where PyYAML gives no mark); PyYAML's
+    own str() spans several lines ('in "<unicode string>", line 3, column 1')."""
+    if isinstance(e, yaml.reader.ReaderError):
+        ch = e.character if isinstance(e.character, int) else (e.character or b"?")[0]
+        return f"unacceptable character #x{ch:04x} at position {e.position}: {e.reason}", None
+    mark = getattr(e, "problem_mark", None)
+    problem = getattr(e, "problem", None) or str(e)
+    return " ".join(str(problem).split()), None if mark is None else mark.line + 1

@@ -262,24 +262,45 @@ def _paste(t: _Raster, grid: RasterGeoref, bands: np.ndarray, valid: np.ndarray)
     valid |= take
 
 
+def _read_json_object(path: Path) -> Any:
+    """A JSON file's value; InputError naming it when unreadable, not UTF-8, not JSON or with a key twice."""
+    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        keys = [k for k, _ in pairs]
+        dup = next((k for k in keys if keys.count(k) > 1), None)
+        if dup is not None:
+            raise InputError(path, "is given twice; expected each key once", field=dup)
+        return dict(pairs)
+
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as e:
+        raise InputError(path, f"cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise InputError(path, f"not UTF-8 text (byte {e.start})") from None
+    try:
+        return json.loads(text, object_pairs_hook=unique)
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"not valid JSON ({e.msg})", line=e.lineno) from None
+    except (ValueError, RecursionError) as e:  # an integer of more than 4300 digits, nesting too deep
+        raise InputError(path, f"not valid JSON ({str(e)[:80]})") from None
+
+
 def _read_png_json(path: Path) -> Orthophoto:
     jpath = path.with_suffix(".json")
     if not jpath.exists():
         raise InputError(jpath, f"missing: {path.name} needs its georeference in {jpath.name}")
-    try:
-        meta = json.loads(jpath.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(jpath, f"not valid JSON ({e.msg})", line=e.lineno) from None
+    meta = _read_json_object(jpath)
     if not isinstance(meta, dict):
         raise InputError(jpath, "expected a JSON object with 'crs' and 'transform'")
     for key in ("crs", "transform"):
         if key not in meta:
             raise InputError(jpath, "missing key; expected 'crs' and 'transform'", field=key)
     tr = meta["transform"]
-    # json reads NaN and Infinity, and True passes as an int: neither is a pixel size
+    # json reads NaN and Infinity, and True passes as an int: neither is a pixel size; an int too large
+    # for a float (400 digits) is not one either
     if not (isinstance(tr, list) and len(tr) == 6 and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in tr)):
-        raise InputError(jpath, f"expected 6 finite numbers in GDAL order, got {tr!r}", field="transform")
+            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e300 for v in tr)):
+        raise InputError(jpath, f"expected 6 finite numbers in GDAL order, got {repr(tr)[:120]}", field="transform")
     if not isinstance(meta["crs"], str):
         raise InputError(jpath, f"expected a CRS string such as 'EPSG:32632', got {meta['crs']!r}", field="crs")
     transform = tuple(float(v) for v in tr)

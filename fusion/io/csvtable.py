@@ -107,8 +107,15 @@ def read_csv(path: Path, *, required: Sequence[str] = (), allow_empty: bool = Fa
     header: list[str] | None = None
     rows: list[list[str]] = []
     lines: list[int] = []
-    reader = csv.reader(io.StringIO(text))
-    for row in reader:
+    # universal newlines: old Mac (CR) line ends are line ends too, not a stray byte inside a field
+    reader = csv.reader(io.StringIO(text, newline=None))
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as e:  # an unterminated quote, a field over the csv module's 128 KiB limit
+            raise InputError(path, f"not valid CSV ({e})", line=reader.line_num) from None
         line = reader.line_num
         if not row or all(c.strip() == "" for c in row) or row[0].lstrip().startswith("#"):
             continue

@@ -19,6 +19,12 @@ import numpy as np
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, FixQuality, OdometryDelta
 from fusion.io.csvtable import read_csv, write_csv
+from fusion.io.validate import show
+
+#: positions beyond this are not metres of a working CRS (the Earth's circumference is 4e7 m)
+MAX_COORD_M = 1e8
+#: a sigma or a step beyond this is meaningless, and its square overflows the solver's arithmetic long before 1e308
+MAX_SIGMA_M = 1e7
 
 FIX_COLUMNS = ["frame", "t", "status", "x", "y", "sigma_x", "sigma_y", "cov_xy", "matches", "inliers",
                "residual_px", "score", "aerial_cover"]
@@ -74,9 +80,16 @@ def read_fixes_csv(path: Path) -> list[FrameStatus]:
         for c in ("x", "y", "sigma_x", "sigma_y"):
             if not math.isfinite(cols[c][k]):
                 raise InputError(path, "status 'ok' needs a finite value", line=table.lines[k], field=c)
+        for c in ("x", "y"):  # 1e308 passed and made the solver's system indeterminate (exit 2)
+            if abs(cols[c][k]) > MAX_COORD_M:
+                raise InputError(path, f"expected metres in the working CRS (|{c}| <= {MAX_COORD_M:g}), got "
+                                 f"{show(cols[c][k])}", line=table.lines[k], field=c)
         sx, sy = cols["sigma_x"][k], cols["sigma_y"][k]
         if sx <= 0 or sy <= 0:
             raise InputError(path, "sigmas must be positive", line=table.lines[k], field="sigma_x")
+        if max(sx, sy) > MAX_SIGMA_M:
+            raise InputError(path, f"expected a sigma in metres <= {MAX_SIGMA_M:g}, got {show(max(sx, sy))}",
+                             line=table.lines[k], field="sigma_x" if sx >= sy else "sigma_y")
         cv = 0.0 if not math.isfinite(cxy[k]) else float(cxy[k])
         cov = np.array([[sx * sx, cv], [cv, sy * sy]])
         if np.linalg.det(cov) <= 0:
@@ -109,6 +122,10 @@ def read_odometry_csv(path: Path) -> list[OdometryDelta]:
         s = [v["sigma_dx"][k], v["sigma_dy"][k], v["sigma_dyaw"][k]]
         if min(s) <= 0:
             raise InputError(path, "sigmas must be positive", line=table.lines[k], field="sigma_dx")
+        for c in ("dx", "dy", "sigma_dx", "sigma_dy", "sigma_dyaw"):  # their squares must stay finite
+            if abs(v[c][k]) > MAX_SIGMA_M:
+                raise InputError(path, f"expected at most {MAX_SIGMA_M:g} (metres or radians), got {show(v[c][k])}",
+                                 line=table.lines[k], field=c)
         o = [0.0 if not math.isfinite(off[c][k]) else off[c][k] for c in ("cov_dxdy", "cov_dxdyaw", "cov_dydyaw")]
         cov = np.array([[s[0] ** 2, o[0], o[1]], [o[0], s[1] ** 2, o[2]], [o[1], o[2], s[2] ** 2]])
         try:

@@ -22,7 +22,7 @@ from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.core.raster import Orthophoto
 from fusion.core.types import GpsFix
-from fusion.core.yamlload import load_yaml
+from fusion.core.yamlload import load_yaml, yaml_problem
 from fusion.io.aerial import find_aerial, read_orthophoto, write_orthophoto
 from fusion.io.csvtable import CsvTable, atomic_write_bytes, atomic_write_text, read_csv, write_csv
 from fusion.io.outdir import staged_folder
@@ -149,9 +149,8 @@ def parse_sequence_yaml(path: Path) -> SequenceMeta:
     try:
         data = load_yaml(text)
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise InputError(path, f"not valid YAML ({getattr(e, 'problem', e)})",
-                         line=None if mark is None else mark.line + 1) from None
+        problem, line = yaml_problem(e)
+        raise InputError(path, f"not valid YAML ({problem})", line=line) from None
     if not isinstance(data, dict):
         raise InputError(path, "expected a mapping with 'format' and 'camera'")
     fmt = data.get("format")
@@ -291,18 +290,23 @@ def read_frames_csv(path: Path) -> Frames:
     return Frames(fid, t, images, lidar)
 
 
-def read_gps_csv(path: Path) -> GpsTrack:
-    table = read_csv(path, required=("t", "lat", "lon"))
-    t = table.floats("t")
-    _check_times(table, t)
-    lat = table.floats("lat")
-    lon = table.floats("lon")
+def _lat_lon(table: CsvTable) -> tuple[np.ndarray, np.ndarray]:
+    """The ``lat`` and ``lon`` columns in WGS84 degrees, range-checked (pyproj fails on the rest)."""
+    lat, lon = table.floats("lat"), table.floats("lon")
     for name, v, lim in (("lat", lat, 90.0), ("lon", lon, 180.0)):
         bad = np.nonzero(np.abs(v) > lim)[0]
         if len(bad):
             k = int(bad[0])
-            raise InputError(path, f"{show(v[k])} is not a WGS84 {'latitude' if name == 'lat' else 'longitude'} in "
-                             f"degrees (|{name}| <= {lim:g})", line=table.lines[k], field=name)
+            raise InputError(table.path, f"{show(v[k])} is not a WGS84 {'latitude' if name == 'lat' else 'longitude'} "
+                             f"in degrees (|{name}| <= {lim:g})", line=table.lines[k], field=name)
+    return lat, lon
+
+
+def read_gps_csv(path: Path) -> GpsTrack:
+    table = read_csv(path, required=("t", "lat", "lon"))
+    t = table.floats("t")
+    _check_times(table, t)
+    lat, lon = _lat_lon(table)
     alt = table.floats("alt", optional_empty=True) if table.has("alt") else None
     sig = table.floats("sigma_h", optional_empty=True) if table.has("sigma_h") else None
     if sig is not None:
@@ -325,7 +329,7 @@ def read_reference_csv(path: Path, working: WorkingFrame | None = None) -> Refer
     if table.has("easting") and table.has("northing"):
         return Reference(t, table.floats("easting"), table.floats("northing"), crs)
     if table.has("lat") and table.has("lon"):
-        lat, lon = table.floats("lat"), table.floats("lon")
+        lat, lon = _lat_lon(table)
         if working is None:
             working = WorkingFrame.utm_for(float(lon[0]), float(lat[0]))
         x, y = working.to_xy(lon, lat)

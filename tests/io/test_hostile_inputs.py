@@ -288,3 +288,45 @@ def test_aerial_json_encoding_duplicates_and_huge_numbers(tmp_path: Path, data: 
     seq = load_sequence(_png_json_seq(tmp_path / "s", data))
     msg = _refusal(seq.read_aerial)
     assert msg.startswith(str(seq.root / "aerial.json")) and expected in msg, msg
+
+
+def test_a_csv_with_a_column_twice_or_bytes_that_are_not_utf8_is_refused(tmp_path: Path) -> None:
+    p = tmp_path / "gps.csv"
+    p.write_text("t,lat,lon,lat\n1.0,48.1,11.4,48.2\n")
+    assert _refusal(read_gps_csv, p) == f"{p}:1: duplicate column(s) lat in the header"
+    p.write_bytes(b"t,lat,lon\n1.0,48.1,11.4 \xe9\n")
+    assert _refusal(read_gps_csv, p) == f"{p}: not UTF-8 text (byte 24)"
+
+
+@pytest.mark.parametrize("row,field", [("1700000000.0,91.0,11.45", "lat"), ("1700000000.0,48.15,1.7e12", "lon")])
+def test_reference_csv_lat_lon_out_of_range_is_refused_with_the_line(tmp_path: Path, row: str, field: str) -> None:
+    """reference.csv's lat/lon went to pyproj unchecked: ProjError 'utm: Invalid latitude', exit 2."""
+    from fusion.io.sequence import read_reference_csv
+
+    p = tmp_path / "reference.csv"
+    p.write_text(f"t,lat,lon\n{row}\n")
+    msg = _refusal(read_reference_csv, p)
+    assert msg.startswith(f"{p}:2: '{field}': ") and "is not a WGS84" in msg, msg
+
+
+def test_a_pose_file_that_is_not_utf8_is_refused_naming_it(tmp_path: Path) -> None:
+    """`skyfix fuse --odometry` with such a file was a UnicodeDecodeError (exit 2)."""
+    from frontend.odometry.external import PoseFile
+
+    p = tmp_path / "odometry.txt"
+    p.write_bytes(b"\xff0 0 0 0 0 0 0 1\n")
+    assert _refusal(PoseFile, p) == f"{p}: not UTF-8 text (byte 0)"
+
+
+@pytest.mark.parametrize("row,field", [("0,1.0,ok,1e308,5336000.0,2.5,2.5", "x"),
+                                       ("0,1.0,ok,682000.0,5336000.0,1e200,2.5", "sigma_x")])
+def test_a_fix_far_beyond_any_working_crs_is_refused_with_the_line(tmp_path: Path, row: str, field: str) -> None:
+    """x = 1e308 in fixes.csv reached GTSAM: 'Indeterminate linear system', an internal error of skyfix fuse."""
+    from fusion.io.run import read_fixes_csv, read_odometry_csv
+
+    p = tmp_path / "fixes.csv"
+    p.write_text(f"frame,t,status,x,y,sigma_x,sigma_y\n{row}\n")
+    assert _refusal(read_fixes_csv, p).startswith(f"{p}:2: '{field}': expected")
+    o = tmp_path / "odometry.csv"
+    o.write_text("frame_i,frame_j,dx,dy,dyaw,sigma_dx,sigma_dy,sigma_dyaw\n0,1,1e300,0,0,0.1,0.1,0.1\n")
+    assert _refusal(read_odometry_csv, o).startswith(f"{o}:2: 'dx': expected at most")
