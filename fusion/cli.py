@@ -288,106 +288,147 @@ def _check_crs_arg(crs: str | None) -> None:
         raise SkyfixError(f"--crs {crs!r}: {' '.join(str(e).split())}") from None
 
 
+def _with_estimator(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    if getattr(args, "estimator", None):
+        return {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
+    return overrides
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return _with_estimator(args, parse_overrides(getattr(args, "overrides", []) or []))
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from fusion.core.config import available_presets, config_to_yaml, load_config
+
+    if args.action == "list":
+        print("\n".join(available_presets()))
+    else:
+        print(config_to_yaml(load_config(args.preset, parse_overrides(args.overrides) or None)), end="")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from fusion.check import check_sequence
+
+    rep = check_sequence(args.seq)
+    print(rep.text())
+    return 0 if rep.ok else 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    """localize, smooth, filter: the pipeline on a sequence folder; prints its summary."""
+    from fusion import pipeline
+
+    kw: dict[str, Any] = {"preset": args.config, "overrides": _overrides(args)}
+    if args.command == "localize":
+        summary = pipeline.localize_sequence(args.seq, args.out, debug_images=args.debug_images, **kw)
+    elif args.command == "smooth":
+        summary = pipeline.smooth_sequence(args.seq, args.out, **kw)
+    else:
+        summary = pipeline.filter_sequence(args.seq, args.out, **kw)
+    print(summary.summary())
+    return 0
+
+
+def _cmd_fuse(args: argparse.Namespace) -> int:
+    from fusion import fuse
+
+    print(fuse.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
+                          crs=args.crs, out=args.out, online=args.online, preset=args.config,
+                          overrides=_overrides(args), reference=args.reference, frame=args.frame).summary())
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from fusion.export import export_run, parse_epoch
+
+    notes: list[str] = []
+    path = export_run(args.run, args.fmt, args.out, crs=args.crs, epoch_s=parse_epoch(args.epoch), notes=notes)
+    print(f"wrote {path}")
+    for n in notes:
+        print(f"  note: {n}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from fusion.evaluate import evaluate_files
+
+    ev = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
+                        est_format=args.est_format, ref_format=args.ref_format, crs=args.crs,
+                        dims=args.dims, rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit,
+                        interpolate=args.interpolate, max_gap_s=args.max_gap, frame=args.frame)
+    if args.json:
+        import json
+
+        print(json.dumps(ev.to_json(), indent=2))
+    else:
+        print(ev.to_text())
+    return 0
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from fusion.importer import import_video
+
+    cam: dict[str, Any] = {"height_m": args.height}
+    if args.hfov is not None and args.intrinsics is not None:
+        raise SkyfixError("give either --hfov or --intrinsics, not both")
+    if args.hfov is not None:
+        cam["hfov_deg"] = args.hfov
+    elif args.intrinsics is not None:
+        cam.update(zip(("fx", "fy", "cx", "cy"), args.intrinsics, strict=True))
+    else:
+        raise SkyfixError("the camera needs --hfov DEG or --intrinsics FX FY CX CY")
+    start: float | str | None = args.start_time
+    if start is not None:
+        try:
+            start = float(start)
+        except ValueError:
+            pass
+    p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
+                     time_offset_s=args.time_offset, start_time=start, max_width=args.max_width,
+                     force=args.force)
+    print(f"wrote sequence {p}")
+    return 0
+
+
+def _cmd_import_kitti(args: argparse.Namespace) -> int:
+    from fusion.io.kitti import convert_kitti_raw
+
+    p = convert_kitti_raw(args.drive, args.out, aerial=args.aerial, seed=args.seed, lidar=not args.no_lidar,
+                          max_frames=args.max_frames, force=args.force)
+    print(f"wrote sequence {p}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from fusion import pipeline
+
+    print(pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from fusion import pipeline
+
+    return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset, n_frames=args.frames)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from fusion.bench import run_bench
+
+    return run_bench(quick=args.quick, json_path=args.json, only=args.only or None)
+
+
+COMMANDS = {"config": _cmd_config, "simulate": _cmd_simulate, "check": _cmd_check, "demo": _cmd_demo,
+            "localize": _cmd_run, "smooth": _cmd_run, "filter": _cmd_run, "fuse": _cmd_fuse,
+            "export": _cmd_export, "evaluate": _cmd_evaluate, "import": _cmd_import,
+            "import-kitti": _cmd_import_kitti, "bench": _cmd_bench}
+
+
 def _dispatch(args: argparse.Namespace) -> int:
-    from fusion import fuse, pipeline
-
-    c = args.command
     _check_crs_arg(getattr(args, "crs", None))
-    if c == "config":
-        from fusion.core.config import available_presets, config_to_yaml, load_config
-
-        if args.action == "list":
-            print("\n".join(available_presets()))
-        else:
-            print(config_to_yaml(load_config(args.preset, parse_overrides(args.overrides) or None)), end="")
-        return 0
-    if c == "simulate":
-        res = pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force)
-        print(res)
-        return 0
-    if c == "check":
-        from fusion.check import check_sequence
-
-        rep = check_sequence(args.seq)
-        print(rep.text())
-        return 0 if rep.ok else 1
-    if c == "demo":
-        return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset, n_frames=args.frames)
-    overrides = parse_overrides(getattr(args, "overrides", []) or [])
-    if c == "localize":
-        print(pipeline.localize_sequence(args.seq, args.out, preset=args.config, overrides=overrides,
-                                         debug_images=args.debug_images).summary())
-        return 0
-    if c == "smooth":
-        print(pipeline.smooth_sequence(args.seq, args.out, preset=args.config, overrides=overrides).summary())
-        return 0
-    if c == "filter":
-        if args.estimator:
-            overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
-        print(pipeline.filter_sequence(args.seq, args.out, preset=args.config, overrides=overrides).summary())
-        return 0
-    if c == "fuse":
-        if args.estimator:
-            overrides = {**overrides, "online": {**overrides.get("online", {}), "estimator": args.estimator}}
-        print(fuse.fuse_files(frames=args.frames, gps=args.gps, odometry=args.odometry, fixes=args.fixes,
-                                  crs=args.crs, out=args.out, online=args.online, preset=args.config,
-                                  overrides=overrides, reference=args.reference, frame=args.frame).summary())
-        return 0
-    if c == "export":
-        from fusion.export import export_run, parse_epoch
-
-        notes: list[str] = []
-        path = export_run(args.run, args.fmt, args.out, crs=args.crs, epoch_s=parse_epoch(args.epoch), notes=notes)
-        print(f"wrote {path}")
-        for n in notes:
-            print(f"  note: {n}")
-        return 0
-    if c == "evaluate":
-        from fusion.evaluate import evaluate_files
-
-        ev = evaluate_files(args.est, args.ref, align=args.align, max_dt_s=args.max_dt,
-                             est_format=args.est_format, ref_format=args.ref_format, crs=args.crs,
-                             dims=args.dims, rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit,
-                             interpolate=args.interpolate, max_gap_s=args.max_gap, frame=args.frame)
-        if args.json:
-            import json
-
-            print(json.dumps(ev.to_json(), indent=2))
-        else:
-            print(ev.to_text())
-        return 0
-    if c == "import":
-        from fusion.importer import import_video
-
-        cam: dict[str, Any] = {"height_m": args.height}
-        if args.hfov is not None and args.intrinsics is not None:
-            raise SkyfixError("give either --hfov or --intrinsics, not both")
-        if args.hfov is not None:
-            cam["hfov_deg"] = args.hfov
-        elif args.intrinsics is not None:
-            cam.update(zip(("fx", "fy", "cx", "cy"), args.intrinsics, strict=True))
-        else:
-            raise SkyfixError("the camera needs --hfov DEG or --intrinsics FX FY CX CY")
-        start: float | str | None = args.start_time
-        if start is not None:
-            try:
-                start = float(start)
-            except ValueError:
-                pass
-        p = import_video(args.video, args.track, args.aerial, args.out, rate_hz=args.rate, camera=cam,
-                         time_offset_s=args.time_offset, start_time=start, max_width=args.max_width,
-                         force=args.force)
-        print(f"wrote sequence {p}")
-        return 0
-    if c == "import-kitti":
-        from fusion.io.kitti import convert_kitti_raw
-
-        p = convert_kitti_raw(args.drive, args.out, aerial=args.aerial, seed=args.seed, lidar=not args.no_lidar,
-                              max_frames=args.max_frames, force=args.force)
-        print(f"wrote sequence {p}")
-        return 0
-    if c == "bench":
-        from fusion.bench import run_bench
-
-        return run_bench(quick=args.quick, json_path=args.json, only=args.only or None)
-    raise SkyfixError(f"unknown command {c!r}")
+    handler = COMMANDS.get(args.command)
+    if handler is None:
+        raise SkyfixError(f"unknown command {args.command!r}")
+    return handler(args)
