@@ -34,6 +34,7 @@ from fusion.io.manifest import check_not_foreign, make_folder, start_run
 from fusion.io.run import FrameStatus, write_fixes_csv, write_odometry_csv
 from fusion.io.sequence import Sequence, load_sequence
 from fusion.passes import localize_pass, pass_motion, resume_note, status_from_json, status_to_json
+from fusion.plausible import check_track_on_orthophoto
 from fusion.progress import progress_bar
 from fusion.repeats import REPEATED, frozen_camera_findings, standstill_delta
 
@@ -265,7 +266,9 @@ def localize_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = 
     """Front end only: fixes.csv and odometry.csv (and config.yaml) in ``out``."""
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
-    return _run_offline(seq, cfg, Path(out), smooth_final=False, debug_images=debug_images, progress=progress)
+    seen = check_track_on_orthophoto(seq)
+    return _run_offline(seq, cfg, Path(out), smooth_final=False, debug_images=debug_images, progress=progress,
+                        notes=seen)
 
 
 def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
@@ -274,11 +277,13 @@ def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     """Offline: the whole pipeline with batch smoothing; writes the run folder."""
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
-    return _run_offline(seq, cfg, Path(out), smooth_final=True, debug_images=debug_images, progress=progress)
+    seen = check_track_on_orthophoto(seq)
+    return _run_offline(seq, cfg, Path(out), smooth_final=True, debug_images=debug_images, progress=progress,
+                        notes=seen)
 
 
 def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, debug_images: bool,
-                 progress: bool) -> RunSummary:
+                 progress: bool, notes: list[str] | None = None) -> RunSummary:
     run = start_run(out, cfg, seq, command=("smooth" if smooth_final else "localize")
                     + (" --debug-images" if debug_images else ""))
     WARNED.pop(str(seq.root), None)  # an interrupted run in this process may have left its warnings
@@ -290,7 +295,8 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         write_fixes_csv(out / "fixes.csv", statuses)
         write_odometry_csv(out / "odometry.csv", deltas)
         summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
-                             timings_s=timings, notes=run.notes + list(WARNED.pop(str(seq.root), []))[:5])
+                             timings_s=timings, notes=run.notes + (notes or [])
+                             + list(WARNED.pop(str(seq.root), []))[:5])
         if smooth_final:
             _final_smoothing(seq, fe, cfg, out, gps, summary, attitudes, frozen, cache)
     finally:
@@ -473,8 +479,10 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
 
     cfg = resolve_config(preset, overrides)
     seq = load_sequence(seq_path)
+    seen = check_track_on_orthophoto(seq)
     out = Path(out)
     run = start_run(out, cfg, seq, command="filter")
+    run.notes.extend(seen)
     gps = seq.gps.fixes(cfg.gps)
     fe = _FrontEnd(seq, online_frontend_config(cfg))
     est = make_online_estimator(cfg)

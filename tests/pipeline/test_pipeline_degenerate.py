@@ -49,11 +49,36 @@ def test_gps_far_outside_the_orthophoto(tiny_seq: Path, tmp_path: Path) -> None:
         c[ilat] = repr(float(c[ilat]) + 0.05)  # ~5.5 km north
         rows.append(",".join(c))
     (seq / "gps.csv").write_text("\n".join([text[0], *rows]) + "\n")
-    s = smooth_sequence(seq, tmp_path / "run", preset="demo", progress=False)
-    assert s.n_fixes == 0
-    assert all(f.status in ("no-aerial", "roll-gate") or f.status.startswith("no-") for f in s.statuses)
-    assert any("outside the orthophoto" in n for n in s.diagnostics())
-    assert len(s.estimates) == s.n_frames
+    # refused before any work, with the distance and what to check; nothing written
+    with pytest.raises(InputError, match=r"gps.csv: the GPS track never touches the orthophoto aerial.tif "
+                                         r"\(its nearest frame is [45]\.\d km from it\): check"):
+        smooth_sequence(seq, tmp_path / "run", preset="demo", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_gps_with_latitude_and_longitude_swapped(tiny_seq: Path, tmp_path: Path) -> None:
+    seq = _copy(tiny_seq, tmp_path / "seq")
+    text = (seq / "gps.csv").read_text().splitlines()
+    head = text[0].split(",")
+    ilat, ilon = head.index("lat"), head.index("lon")
+    head[ilat], head[ilon] = "lon", "lat"  # the columns' names swapped, as a careless export does
+    (seq / "gps.csv").write_text("\n".join([",".join(head), *text[1:]]) + "\n")
+    seq_crs = (seq / "sequence.yaml").read_text()
+    assert "crs:" in seq_crs  # the orthophoto is not reprojected to another continent's UTM zone first
+    with pytest.raises(InputError, match="latitude and longitude look swapped"):
+        smooth_sequence(seq, tmp_path / "run", preset="demo", progress=False)
+
+
+def test_a_track_partly_on_the_orthophoto_is_a_note(tiny_seq: Path, tmp_path: Path) -> None:
+    from fusion.io.sequence import load_sequence
+    from fusion.plausible import check_track_on_orthophoto
+
+    seq = _copy(tiny_seq, tmp_path / "seq")
+    s = load_sequence(seq)
+    half = len(s.frames.t) // 2
+    s.gps.lat_deg = np.where(s.gps.t > s.frames.t[half], s.gps.lat_deg + 0.05, s.gps.lat_deg)
+    notes = check_track_on_orthophoto(s)
+    assert len(notes) == 1 and "% of the frames' GPS positions lie on the orthophoto" in notes[0]
 
 
 def test_one_frame_sequence(tiny_seq: Path, tmp_path: Path) -> None:
