@@ -198,9 +198,12 @@ def _hand_written_seq(root: Path) -> Path:
     (root / "images").mkdir()
     for k in range(2):
         cv2.imwrite(str(root / "images" / f"{k:06d}.png"), np.zeros((48, 64, 3), np.uint8))
-    cv2.imwrite(str(root / "aerial.png"), np.zeros((20, 30, 3), np.uint8))
+    cv2.imwrite(str(root / "aerial.png"), np.full((20, 30, 3), 90, np.uint8))
+    from fusion.core.geodesy import WorkingFrame
+
+    x, y = (float(v) for v in WorkingFrame("EPSG:32632").to_xy(11.45, 48.15))  # under the GPS track
     (root / "aerial.json").write_text(json.dumps({"crs": "EPSG:32632",
-                                                  "transform": [682000.0, 0.05, 0, 5336000.0, 0, -0.05]}))
+                                                  "transform": [x - 0.75, 0.05, 0, y + 0.5, 0, -0.05]}))
     return root
 
 
