@@ -16,6 +16,7 @@ import numpy as np
 
 from fusion.core.errors import SkyfixError
 from fusion.io.sequence import Sequence, load_sequence
+from fusion.plausible import check_track_on_orthophoto
 
 #: images decoded to check their size (first, last and evenly between): decoding all would take minutes
 N_DECODED = 5
@@ -89,6 +90,8 @@ def _check_aerial(seq: Sequence, rep: CheckReport) -> None:
         rep.problems.append(f"{seq.root}: no orthophoto (expected aerial.tif, or aerial.png + aerial.json)")
         return
     try:
+        # the run's own refusal of a track that never touches the orthophoto (before it is read whole)
+        rep.warnings += check_track_on_orthophoto(seq)
         ortho = seq.read_aerial()
     except SkyfixError as e:
         rep.problems.append(str(e))

@@ -79,3 +79,14 @@ def test_orthophoto_coverage_of_the_track(copy: Path) -> None:
     # frames well east are uncovered, well west covered; those within 10 m may go either way
     assert 100 * west.mean() - 1 <= share <= 100 * (1 - east.mean()) + 1
     assert 20 < share < 80 and rep.warnings
+
+
+def test_a_track_off_the_orthophoto_is_the_runs_own_refusal(copy: Path) -> None:
+    lines = (copy / "gps.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    ilat = head.index("lat")
+    rows = [",".join(repr(float(v) + 0.05) if k == ilat else v for k, v in enumerate(r.split(",")))
+            for r in lines[1:]]
+    (copy / "gps.csv").write_text("\n".join([lines[0], *rows]) + "\n")
+    rep = check_sequence(copy)
+    assert not rep.ok and "never touches the orthophoto" in rep.problems[0]
