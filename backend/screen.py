@@ -10,7 +10,8 @@ the GPS bias states and drags the whole track; one GPS fix a kilometre off moves
    further than ``GPS_JUMP_M`` (and ``GPS_JUMP_SIGMAS`` of the track's own scatter) is rejected.
 2. **Steps between consecutive fixes.** The GPS displacement less the odometry's (rotated onto the GPS by
    a rigid fit of the window around it), against its robust spread: a jump away and a jump back that cancel
-   within ``MAX_BURST_S`` are a GPS burst (its fixes rejected); other flagged steps are suspects for 4.
+   within ``MAX_BURST_S`` are a GPS burst (its fixes rejected, and the neighbours on its ramps that are
+   still off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
 3. **The GPS noise** (:class:`GpsNoise`): a Gauss-Markov bias (its level from the receiver's reported
    accuracy, at least the configured prior) under white noise; the white part and the time constant are
    read from the unflagged steps one fix and about ``WALK_LAG_S`` apart (medians, the odometry's own
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -81,6 +83,9 @@ MAX_BREAKS = 2
 MAX_BURST_S = 12.0
 #: a receiver's reported accuracy (a 68 % radius) over the per-axis sigma of its bias
 REPORTED_TO_BIAS = 1.5
+#: a fix next to a rejected burst joins it when leaving it out too lowers the window's chi-square by more
+#: than the 2-dof gate at this level (multipath ramps in and out: the steep part is found, the ramp is not)
+GROW_ALPHA = 0.01
 
 
 @dataclass
@@ -96,6 +101,8 @@ class Finding:
     detail: str
     n: int = 0
     against: str = "GPS"
+    #: the rejected GPS fixes (indices into the time-sorted list), for a GPS finding
+    fixes: list[int] = field(default_factory=list)
 
     def text(self) -> str:
         """The verdict's line: "odometry inconsistent with GPS on frames 40-62 (dropped)"."""
@@ -250,6 +257,8 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
     noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
+    for f in [f for f in out.findings if f.fixes]:  # the bursts of the steps, now that the noise is known
+        _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), ids, noise, f, out)
     # 3. windows of two lengths (a drift such as a scale error shows over the long ones)
     _window_stage(t, ids, chain, tg, zg, noise, alpha, suspects, out)
     out.findings.sort(key=lambda f: f.first_frame)
@@ -322,12 +331,47 @@ def _gps_bursts(track: Track, ids: np.ndarray, st: Steps, flag: np.ndarray, v1: 
                 out.gps_rejected.update(rej)
                 done |= {k, k2}
                 f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
-                out.findings.append(Finding("gps", f0, f1, "rejected",
-                                            f"{len(rej)} fix(es) {size:.1f} m off the odometry's track, which "
-                                            "the fixes before and after agree with", len(rej),
-                                            against="the odometry"))
+                f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) {size:.1f} m off the odometry's "
+                            "track, which the fixes before and after agree with", len(rej), against="the odometry")
+                f.fixes = rej
+                out.findings.append(f)
                 break
     return {int(st.m[k]) for k in ks if k not in done}
+
+
+def _grow_burst(track: Track, ids: np.ndarray, noise: GpsNoise, f: Finding, out: Screen) -> None:
+    """Widen the rejected burst ``f`` (its fixes in ``f.fixes``) by the neighbouring fixes that are off too:
+    one at a time, the side whose fix lowers the chi-square of the window around the burst most, while that
+    drop passes the 2-dof gate at ``GROW_ALPHA`` and the burst stays within ``MAX_BURST_S``."""
+    rej = sorted(f.fixes)
+    if not rej:
+        return
+    seg = track.seg[track.k[rej[0]]]
+    gate = _gate(2, GROW_ALPHA)
+    while True:
+        lo, hi = track.tg[rej[0]] - WINDOW_S, track.tg[rej[-1]] + WINDOW_S
+        gi = np.flatnonzero(track.inside & (track.tg >= lo) & (track.tg <= hi) & (track.seg[track.k] == seg))
+        before, after = gi[gi < rej[0]], gi[gi > rej[-1]]
+        # a side may be used up (the burst then reaches the stretch's end) while the other holds the fit
+        cand = [c for c, other in ((before[-1] if len(before) else None, after),
+                                   (after[0] if len(after) else None, before))
+                if c is not None and len(other) >= BURST_SIDE_FIXES
+                and max(track.tg[rej[-1]], track.tg[c]) - min(track.tg[rej[0]], track.tg[c]) <= MAX_BURST_S]
+        if not cand:
+            break
+        base = _hypotheses(track, gi, noise, [[np.arange(len(gi))]])[0][0]
+        trials = _hypotheses(track, gi, noise, [[np.flatnonzero(gi != c)] for c in cand])
+        drop, c = max(zip([base - x[0] for x in trials], cand, strict=True), key=lambda z: z[0])
+        if drop <= gate:
+            break
+        rej = sorted(rej + [int(c)])
+        track.inside[c] = False
+        out.gps_rejected.add(int(c))
+    f.fixes = rej
+    f.n = len(rej)
+    f.first_frame = _frame_near(ids, track.t, track.tg[rej[0]])
+    f.last_frame = _frame_near(ids, track.t, track.tg[rej[-1]])
+    f.detail = re.sub(r"^\d+ fix\(es\)", f"{len(rej)} fix(es)", f.detail)
 
 
 def _frame_near(ids: np.ndarray, t: np.ndarray, tq: float) -> int:
@@ -378,9 +422,11 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
                 rej = gi[u:u + length + 1]
                 out.gps_rejected.update(int(k) for k in rej)
                 f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
-                out.findings.append(Finding("gps", f0, f1, "rejected",
-                                            f"{len(rej)} fix(es) off the odometry's track, which the fixes "
-                                            "before and after agree with", len(rej), against="the odometry"))
+                f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) off the odometry's track, which the "
+                            "fixes before and after agree with", len(rej), against="the odometry")
+                f.fixes = [int(k) for k in rej]
+                out.findings.append(f)
+                _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), ids, noise, f, out)
                 return
     # 2. wrong pairs between one or two pairs of consecutive fixes (greedy)
     cuts: list[int] = []

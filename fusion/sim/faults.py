@@ -79,16 +79,18 @@ def gps_jump(gps: list[GpsFix], index: int, distance_m: float = 500.0, angle_rad
 
 
 def gps_burst(gps: list[GpsFix], t0: float, duration_s: float = 10.0, offset_m: float = 15.0,
-              angle_rad: float = 2.0) -> tuple[list[GpsFix], list[int]]:
+              angle_rad: float = 2.0, ramp_s: float = 0.0) -> tuple[list[GpsFix], list[int]]:
     """Every fix with ``t0 <= t < t0 + duration_s`` shifted by ``offset_m`` in the direction ``angle_rad``
-    (multipath that moves the receiver's solution as a whole). Returns the fixes and the changed indices
-    (time order)."""
+    (multipath that moves the receiver's solution as a whole); with ``ramp_s`` the shift grows linearly
+    over the burst's first ``ramp_s`` seconds and falls over its last, as a receiver's filter lets it in
+    and out. Returns the fixes and the changed indices (time order)."""
     out = sorted(gps, key=lambda g: g.t)
     hit = []
-    dx, dy = offset_m * math.cos(angle_rad), offset_m * math.sin(angle_rad)
     for k, g in enumerate(out):
         if t0 <= g.t < t0 + duration_s:
-            out[k] = replace(g, x=g.x + dx, y=g.y + dy)
+            edge = min(g.t - t0, t0 + duration_s - g.t)
+            m = offset_m * (min(1.0, edge / ramp_s) if ramp_s > 0 else 1.0)
+            out[k] = replace(g, x=g.x + m * math.cos(angle_rad), y=g.y + m * math.sin(angle_rad))
             hit.append(k)
     return out, hit
 

@@ -71,6 +71,23 @@ def test_gps_burst_is_rejected() -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+def test_a_burst_that_ramps_in_and_out_is_rejected_to_its_edges(seed: int) -> None:
+    """Multipath let in and out by the receiver's filter: 12 s, 14 m at its height, 3 s ramps. The steep
+    middle is found first; the fixes on the ramps that are still metres off must go with it (kept, they
+    dragged the rigid odometry chain after them: car-open seed 2 of the simulator, 3 m for 40 s)."""
+    seq = _seq(seed)
+    gps = sorted(seq.gps, key=lambda g: g.t)
+    t0 = float(seq.frame_t[60])
+    bad, hit = faults.gps_burst(gps, t0, 12.0, 14.0, ramp_s=3.0)
+    off = [k for k in hit if min(bad[k].t - t0, t0 + 12.0 - bad[k].t) >= 3.0 * 4.0 / 14.0]  # >= 4 m off
+    s = _screen(seq, gps=bad)
+    assert set(off) <= s.gps_rejected
+    assert len(s.gps_rejected - set(hit)) <= 2  # and hardly any good fix with them
+    clean = np.median(errors_m(seq, _solve(seq)[0]))
+    assert np.median(errors_m(seq, _solve(seq, gps=bad)[0])) <= 1.1 * clean
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_frozen_odometry_is_dropped_and_named(seed: int) -> None:
     seq = _seq(seed)
     f0 = int(seq.frame_ids[50])
