@@ -118,7 +118,7 @@ class FallbackOdometry:
             # last (which may be many pairs old) or from zero motion
             for s in self.secondaries:
                 if hasattr(s, "note_motion"):  # every PairwiseSource
-                    s.note_motion(best.delta, frame.t - prev.t)
+                    s.note_motion(best.delta, frame.t - prev.t, frame.t)
         return best
 
 

@@ -183,7 +183,7 @@ class BevOdometry(PairwiseSource):
             self._last = (res.delta.dx, res.delta.dy, res.delta.dyaw, fj[1] - fi[1])
         return res
 
-    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+    def note_motion(self, delta: OdometryDelta, dt: float, t_end: float | None = None) -> None:
         """The chain's last good step seeds and bounds the dense fallback (:meth:`_predict`). Without
         it, a fallback after a run of another source's pairs started ECC from its own stale last step,
         or from zero motion, and on painted dashes it converged on the alias nearest that (sim set-like

@@ -77,11 +77,11 @@ class PairwiseSource:
     def features(self, frame: OdometryFrame) -> Any:
         raise NotImplementedError
 
-    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+    def note_motion(self, delta: OdometryDelta, dt: float, t_end: float | None = None) -> None:
         """The good step of the last pair, from whichever source of a fallback chain measured it
         (:class:`~frontend.odometry.FallbackOdometry`): a source that predicts its next pair (a
         constant-velocity guess) takes it, instead of its own last step, which may be many pairs old.
-        Default: nothing to predict."""
+        ``t_end``: the time (s) of the step's last frame. Default: nothing to predict."""
 
     def register(self, fi: Any, fj: Any) -> OdometryResult:
         raise NotImplementedError
@@ -127,12 +127,16 @@ def floor_cov(cfg: OdometryConfig, step_m: float) -> np.ndarray:
 
 def make_delta(cfg: OdometryConfig, i: int, j: int, dx: float, dy: float, dyaw: float,
                fit_cov: np.ndarray | None, source: str) -> OdometryDelta:
-    """An OdometryDelta with covariance = fit covariance (3x3, or None) + the floor."""
+    """An OdometryDelta with covariance = fit covariance (3x3, or None) + the floor, scaled by the
+    source's ``sigma_scale`` factors."""
     cov = floor_cov(cfg, float(np.hypot(dx, dy)))
     if fit_cov is not None and np.all(np.isfinite(fit_cov)):
         c = 0.5 * (np.asarray(fit_cov, dtype=np.float64) + np.asarray(fit_cov, dtype=np.float64).T)
         w, v = np.linalg.eigh(c)
         cov = cov + (v * np.clip(w, 0.0, None)) @ v.T
+    f = cfg.sigma_scale.get(source)
+    if f is not None:  # the source's calibration (OdometryConfig.sigma_scale)
+        cov = np.diag(f) @ cov @ np.diag(f)
     return OdometryDelta(int(i), int(j), float(dx), float(dy), float(wrap_angle(float(dyaw))), cov, source)
 
 

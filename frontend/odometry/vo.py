@@ -13,7 +13,8 @@ The scale is the median of the samples consistent with the median (within 3 robu
 5 %); off-ground points (walls, cars) fall out as inconsistent. With fewer than ``vo_min_ground``
 consistent samples, or a robust spread above 25 %, the pair has no measured scale: with
 ``vo_cv_scale`` the unit translation is scaled to the last measured speed (source ``vo-cv``, a
-step-length sigma of ``vo_cv_sigma_frac``; a direction of travel more than ``vo_cv_arc_deg`` from
+step-length sigma of ``vo_cv_sigma_frac`` and ``vo_cv_accel_mps2`` per second the speed is old, none past
+``vo_cv_max_age_s``; a direction of travel more than ``vo_cv_arc_deg`` from
 the arc of the measured rotation is replaced by the arc's, as such pairs can get it very wrong), else
 the status is ``no-scale``.
 
@@ -61,12 +62,14 @@ class MonoVo(PairwiseSource):
     def reset(self) -> None:
         self._prev: _Feat | None = None
         self._speed: float | None = None  # m/s of the last pair with a measured scale
+        self._speed_t: float | None = None  # when that pair ended (s)
 
-    def note_motion(self, delta: OdometryDelta, dt: float) -> None:
+    def note_motion(self, delta: OdometryDelta, dt: float, t_end: float | None = None) -> None:
         """The chain's last good step sets the speed of the constant-speed guess (``vo-cv``), which
         otherwise came from VO's own last scaled pair, however old."""
         if dt > 0 and np.isfinite(delta.dx) and np.isfinite(delta.dy):
             self._speed = float(np.hypot(delta.dx, delta.dy)) / dt
+            self._speed_t = t_end
 
     def features(self, frame: OdometryFrame) -> _Feat | None:
         if frame.image is None:
@@ -137,10 +140,15 @@ class MonoVo(PairwiseSource):
             speed = self._speed
             if not (cfg.vo_cv_scale and speed is not None and dt > 0):
                 return fail(i, j, "no-scale", n_in)
-            # the unit translation scaled to the last measured speed (a loose step length)
-            s, rel_se = speed * dt, cfg.vo_cv_sigma_frac
+            # the unit translation scaled to the last measured speed (a loose step length), which is as
+            # old as the run of unscaled pairs: a vehicle changes its speed by about vo_cv_accel_mps2 a second
+            age = 0.5 * (t_i + t_j) - (self._speed_t if self._speed_t is not None else t_i)
+            if age > cfg.vo_cv_max_age_s:
+                return fail(i, j, "no-scale", n_in)
+            s = speed * dt
+            rel_se = float(np.hypot(cfg.vo_cv_sigma_frac, cfg.vo_cv_accel_mps2 * max(age, 0.0) / max(speed, 1.0)))
         elif dt > 0:
-            self._speed = s / dt
+            self._speed, self._speed_t = s / dt, t_j
         c_i = -R.T @ t * s  # camera j's centre in camera i's frame, metres
         t_body = Rbc_i @ c_i
         R_bb = Rbc_i @ R.T @ Rbc_j.T

@@ -7,6 +7,7 @@ own section (``SiftMatcher(cfg.matcher)``...).
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -229,8 +230,9 @@ class OdometryConfig(Section):
 
     Covariance floor of every source, added to the fit's own covariance: sigma of dx, dy is
     ``max(min_sigma_m, sigma_frac * step_m)``; sigma of dyaw is ``sigma_yaw_deg``, plus
-    ``sigma_yaw_deg_per_m * step_m``. Defaults from the per-pair RMS errors measured on the simulator
-    (benchmarks/bench_odometry.py): vo 0.06 m / 0.05 deg and bev 0.1 m / 0.12 deg on 2.6 m steps
+    ``sigma_yaw_deg_per_m * step_m``; each source's covariance is then scaled by its ``sigma_scale``
+    factors (measured per source on the simulator's regimes). Floor defaults from the per-pair RMS
+    errors measured on the simulator (benchmarks/bench_odometry.py): vo 0.06 m / 0.05 deg and bev 0.1 m / 0.12 deg on 2.6 m steps
     (set-like), camera about 0.035 m / 0.12 deg on 0.26 m steps (dense), kiss-icp 0.01 m / 0.01 deg
     on 0.5 m steps (lidar: the floor is conservative there).
     """
@@ -245,6 +247,12 @@ class OdometryConfig(Section):
     # --- shared by all sources ---
     min_sigma_m: float = Field(0.03, gt=0)
     sigma_yaw_deg_per_m: float = Field(0.02, ge=0)
+    # per source: factors on the sigma of (dx along the motion, dy across it, dyaw), so that the pairs'
+    # errors normalised by their sigmas have an rms near 1 on every simulator regime (docs/tuning.md,
+    # "Odometry sigmas per source"); a source not named keeps its own covariance
+    sigma_scale: dict[str, tuple[float, float, float]] = Field(default_factory=lambda: {
+        "ground": (0.7, 0.7, 1.0), "vo": (2.4, 1.0, 1.0), "vo-cv": (1.0, 1.0, 3.0), "bev-dense": (2.0, 1.0, 1.2),
+        "bev": (3.0, 7.0, 6.0)})
     max_speed_mps: float = Field(70.0, gt=0)
     # --- camera odometry (bev, vo) ---
     features: Literal["sift", "orb"] = "sift"
@@ -269,6 +277,11 @@ class OdometryConfig(Section):
     # constant-speed step length: errors measured on set-like seeds 11-13 (26 pairs): median 6 % of
     # the step; with 0.3 the pairs' normalised errors had rms 0.33 along and 0.61 across the motion
     vo_cv_sigma_frac: float = Field(0.15, gt=0)
+    # the speed's own uncertainty grows by this much a second since it was measured (a car that brakes
+    # behind a run of unscaled pairs; 10 m/s to a stop in 4 s on car-canyon seed 3 took the online track
+    # 15 m off), and a speed older than vo_cv_max_age_s gives no step at all
+    vo_cv_accel_mps2: float = Field(1.0, ge=0)
+    vo_cv_max_age_s: float = Field(8.0, gt=0)
     # constant-speed steps whose direction is further than this from the arc of the measured rotation
     # take the arc's (None: never). Always taking the arc cut the lateral error tail (set-like seeds
     # 11-13, 18 pairs: p90 0.60 -> 0.25 m) but raised the drift where the camera's heading is not the
@@ -304,6 +317,9 @@ class OdometryConfig(Section):
                              f"({self.min_range_m})")
         if self.source == "external" and self.external_path is None:
             raise ValueError("odometry.source 'external' needs odometry.external_path")
+        for src, f in self.sigma_scale.items():
+            if not all(math.isfinite(v) and v > 0 for v in f):
+                raise ValueError(f"odometry.sigma_scale.{src} must be three positive factors (dx, dy, dyaw), got {list(f)}")
         return self
 
 

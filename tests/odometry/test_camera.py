@@ -206,6 +206,9 @@ def test_vo_without_ground_scale_keeps_the_speed_and_follows_the_arc(ground, arc
             res.append(r)
     assert res[0].ok and res[0].delta.source == "vo"
     speed = np.hypot(res[0].delta.dx, res[0].delta.dy) / 0.25
+    # the older the speed, the looser the step: a vehicle changes speed by vo_cv_accel_mps2 a second
+    along = [float(np.sqrt(r.delta.cov[0, 0])) for r in res[1:]]
+    assert all(b > a for a, b in zip(along, along[1:], strict=False))
     for k, r in enumerate(res[1:], start=2):
         assert r.ok and r.delta.source == "vo-cv"
         step = np.hypot(r.delta.dx, r.delta.dy)
@@ -218,6 +221,23 @@ def test_vo_without_ground_scale_keeps_the_speed_and_follows_the_arc(ground, arc
         assert abs(np.rad2deg(np.arctan2(r.delta.dy, r.delta.dx) - np.arctan2(ty, tx))) < 1.0
         # the step-length sigma is vo_cv_sigma_frac of the step (plus the floor), both axes
         assert np.all(np.sqrt(np.diag(r.delta.cov)[:2]) >= cfg.vo_cv_sigma_frac * step * 0.999)
+
+
+def test_vo_refuses_a_constant_speed_older_than_its_limit(ground):
+    """A speed measured longer ago than ``vo_cv_max_age_s`` is no step length: the pair is ``no-scale``."""
+    poses = arc_trajectory(5, 2.0, 1.5, wiggle=0.0, rng=np.random.default_rng(6))
+    cfg = OdometryConfig(vo_cv_max_age_s=0.5)
+    vo, cam = MonoVo(cfg, default_camera()), default_camera()
+    status = []
+    for k, p in enumerate(poses):
+        if k == 2:
+            vo.cfg = cfg.model_copy(update={"vo_min_ground": 10**6})
+        r = vo.push(OdometryFrame(k, 0.25 * k, index=k, image=render(ground, cam, *p, np.deg2rad(8.0), 0.0),
+                                  pitch_rad=np.deg2rad(8.0), roll_rad=0.0))
+        if r is not None:
+            status.append(r.status if not r.ok else r.delta.source)
+    # the speed of pair 0-1 (t = 0.25 s): pair 1-2 is 0.125 s past it, 2-3 0.375 s, 3-4 0.625 s
+    assert status == ["vo", "vo-cv", "vo-cv", "no-scale"]
 
 
 def test_a_fallback_source_detects_each_frame_once(ground):
@@ -358,3 +378,20 @@ def test_vo_constant_speed_guess_takes_the_chain_speed(ground):
     gap = _run_chain(chain, ground, cam, poses, range(5))[(3, 4)]
     assert gap.ok and gap.delta.source == "vo-cv"
     assert abs(np.hypot(gap.delta.dx, gap.delta.dy) - 2.0) < 0.05 and abs(gap.delta.dy) < 0.1
+
+
+def test_each_source_has_its_sigmas_scaled_by_its_calibration():
+    """``odometry.sigma_scale``: a named source's covariance is D C D with D its (dx, dy, dyaw) factors, the
+    correlations kept; a source not named keeps the fit's covariance plus the floor."""
+    from frontend.odometry.common import make_delta
+
+    fit = np.array([[0.04, 0.01, 0.002], [0.01, 0.09, 0.001], [0.002, 0.001, 0.0004]])
+    plain = OdometryConfig(sigma_scale={})
+    cfg = OdometryConfig(sigma_scale={"vo": (2.0, 0.5, 3.0)})
+    base = make_delta(plain, 0, 1, 4.0, 0.1, 0.02, fit, "vo").cov
+    scaled = make_delta(cfg, 0, 1, 4.0, 0.1, 0.02, fit, "vo").cov
+    D = np.diag([2.0, 0.5, 3.0])
+    np.testing.assert_allclose(scaled, D @ base @ D, rtol=1e-12)
+    np.testing.assert_array_equal(make_delta(cfg, 0, 1, 4.0, 0.1, 0.02, fit, "ground").cov, base)
+    with pytest.raises(ValueError, match="sigma_scale.vo"):
+        OdometryConfig(sigma_scale={"vo": (1.0, 0.0, 1.0)})
