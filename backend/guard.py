@@ -9,6 +9,13 @@ the GPS model's sigma (bias and white noise, per axis) plus the extrapolation's.
   position sigma below the GPS's) and its estimate is within the gate of the GPS, the output is the GPS
   estimate: the first frames are never a placeholder at the origin with a sigma of 100 m. The switch to the
   estimator is therefore never a jump beyond the gate (``GATE_CHI2``, 2 dof, 99.7 %: 3 sigma).
+- **A lock is confirmed first.** Once visual fixes arrive, the estimator's output is used only after one
+  fix has been confirmed by another at least ``CONFIRM_S`` and ``CONFIRM_M`` later that agrees with it
+  through the odometry (the guard dead-reckons the odometry itself). Fixes closer in time share their
+  error (an aliased view stays aliased for a few frames), so the first fixes of a run can agree with each
+  other and all be metres off; until the confirmation the GPS estimate is output. Fixes that confirm
+  each other but that the estimator refused (it holds an earlier, wrong lock) make it solve its history
+  again with them (``relocalize``, where it has one).
 - **Lock-in.** An estimate the GPS contradicts beyond the gate for ``PERSIST_S`` (a wrong heading carried
   by odometry, an aliased fix taken; a GPS burst is shorter) is replaced by the GPS estimate, and the
   estimator solves its history again (``resolve()``, where it has one: the batch smoother's robust stages
@@ -19,6 +26,7 @@ the GPS model's sigma (bias and white noise, per axis) plus the extrapolation's.
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Any
 
@@ -39,6 +47,16 @@ PERSIST_S = 12.0
 VELOCITY_SIGMA_MPS = 1.5
 #: GPS fixes further apart than this (s) give no velocity
 MAX_VELOCITY_GAP_S = 3.0
+#: a fix confirms an earlier one at least this long (s) and this far (m) before it: the visual fixes'
+#: errors are correlated over about 2.5 s (docs/tuning.md, "The fixes' correlation")
+CONFIRM_S = 5.0
+CONFIRM_M = 10.0
+#: fixes older than this (s) are not used to confirm a new one
+CONFIRM_WINDOW_S = 60.0
+#: chi-square, 2 dof and 1 dof, 95 %: two fixes agree through the odometry between them (displacement,
+#: distance)
+CONFIRM_CHI2 = 5.99
+CONFIRM_LEN_CHI2 = 3.84
 
 
 class GpsGuard:
@@ -53,6 +71,15 @@ class GpsGuard:
         self._outside_since: float | None = None
         self.n_gps_frames = 0
         self.n_resolves = 0
+        # the guard's own dead reckoning: frame -> (stretch, x, y, yaw, summed position and yaw variance)
+        self._dr: dict[int, tuple[int, float, float, float, float, float]] = {}
+        self._last_frame: int | None = None
+        self._stretch = 0
+        self._heading: dict[int, tuple[float, float]] = {}  # frame -> the estimator's yaw and its variance
+        self._fixes: list[AbsoluteFix] = []  # received, not yet confirmed
+        self._tested: set[int] = set()  # ids of those already tested against the ones before them
+        self.confirmed = False
+        self._any_fix = False
 
     # -- the estimator's interface -----------------------------------------------------------------------
 
@@ -65,10 +92,21 @@ class GpsGuard:
         self.inner.add_gps(fix)
 
     def add_fix(self, fix: AbsoluteFix) -> None:
+        if not self.confirmed:
+            self._fixes.append(fix)
+            self._any_fix = True
         self.inner.add_fix(fix)
 
     def add_frame(self, frame: int, t: float, odometry: OdometryDelta | None) -> Estimate:
-        return self._checked(self.inner.add_frame(frame, t, odometry))
+        if self.confirmed:
+            return self._checked(self.inner.add_frame(frame, t, odometry))
+        self._dead_reckon(int(frame), odometry)
+        e = self.inner.add_frame(frame, t, odometry)
+        self._heading[int(frame)] = (e.yaw, float(np.asarray(e.cov)[2, 2]))
+        pair = self._confirm(t)
+        if pair is not None:
+            e = self._take(pair, int(frame), e)
+        return self._checked(e)
 
     def estimate(self, frame: int) -> Estimate:
         return self._checked(self.inner.estimate(frame), count=False)
@@ -78,6 +116,129 @@ class GpsGuard:
 
     def __getattr__(self, name: str) -> Any:  # n_fixes_rejected and the like
         return getattr(self.inner, name)
+
+    # -- confirming the visual fixes ------------------------------------------------------------------
+
+    def _dead_reckon(self, frame: int, d: OdometryDelta | None) -> None:
+        prev = self._dr.get(self._last_frame) if self._last_frame is not None else None
+        if prev is None or d is None or d.frame_i != self._last_frame:
+            self._stretch += 1
+            self._dr[frame] = (self._stretch, 0.0, 0.0, 0.0, 0.0, 0.0)
+        else:
+            s, x, y, yaw, vp, vy = prev
+            c, sn = math.cos(yaw), math.sin(yaw)
+            cov = np.asarray(d.cov)
+            self._dr[frame] = (s, x + c * d.dx - sn * d.dy, y + sn * d.dx + c * d.dy, yaw + d.dyaw,
+                               vp + 0.5 * float(cov[0, 0] + cov[1, 1]), vy + float(cov[2, 2]))
+        self._last_frame = frame
+
+    def _agree(self, a: AbsoluteFix, b: AbsoluteFix) -> bool:
+        """Fix ``b`` confirms ``a``: far enough apart in time and space, and, on one stretch of odometry,
+        their distance and difference are the dead reckoning's (turned onto the world by the estimator's
+        heading at ``a``) within CONFIRM_LEN_CHI2 and CONFIRM_CHI2; across stretches, their difference is
+        the GPS's (:meth:`_agree_by_gps`)."""
+        da, db = self._dr[int(a.frame)], self._dr[int(b.frame)]
+        if abs(b.t - a.t) < CONFIRM_S:
+            return False
+        if da[0] != db[0]:
+            return self._agree_by_gps(a, b)
+        yaw_a, var_a = self._heading.get(int(a.frame), (da[3], math.pi**2))
+        th = yaw_a - da[3]
+        local = np.array([db[1] - da[1], db[2] - da[2]])
+        dist = float(np.hypot(*local))
+        if dist < CONFIRM_M:
+            return False
+        c, sn = math.cos(th), math.sin(th)
+        pred = np.array([c * local[0] - sn * local[1], sn * local[0] + c * local[1]])
+        fixes = np.asarray(a.cov) + np.asarray(b.cov)
+        # the distance between them, which no heading error changes (an alias along the road shows here
+        # even where the heading is still uncertain): the odometry's variance and the fixes' along it
+        seen = b.xy - a.xy
+        u = seen / max(float(np.hypot(*seen)), 1e-9)
+        var_len = abs(db[4] - da[4]) + float(u @ fixes @ u)
+        if (float(np.hypot(*seen)) - dist) ** 2 > CONFIRM_LEN_CHI2 * var_len:
+            return False
+        # the displacement: the odometry's own variance, and its heading's at a (and, on average, a third
+        # of the heading variance it accumulates between them) times the squared lever
+        var = abs(db[4] - da[4]) + (var_a + abs(db[5] - da[5]) / 3.0) * dist**2
+        r = seen - pred
+        return float(r @ np.linalg.solve(fixes + var * np.eye(2), r)) <= CONFIRM_CHI2
+
+    def _agree_by_gps(self, a: AbsoluteFix, b: AbsoluteFix) -> bool:
+        """Without odometry between them: the fixes' difference against the GPS's displacement between
+        their times, whose error is the white noise of both ends and the bias's change over the interval
+        (the GPS model's Gauss-Markov bias)."""
+        ga, gb = self._gps_xy(a.t), self._gps_xy(b.t)
+        if ga is None or gb is None:
+            return False
+        (ga, va), (gb, vb) = ga, gb
+        seen = b.xy - a.xy
+        if float(np.hypot(*seen)) < CONFIRM_M:
+            return False
+        g = self._gps[-1]
+        white = gps_white_sigma(self.cfg, g)
+        bias = self.cfg.gps_bias_sigma_m**2 * 2.0 * (1.0 - math.exp(-abs(b.t - a.t) / self.cfg.gps_bias_tau_s)) \
+            if self.cfg.gps_bias else 0.0
+        r = seen - (gb - ga)
+        S = np.asarray(a.cov) + np.asarray(b.cov) + (2.0 * white**2 + bias + va + vb) * np.eye(2)
+        return float(r @ np.linalg.solve(S, r)) <= CONFIRM_CHI2
+
+    def _gps_xy(self, t: float) -> tuple[np.ndarray, float] | None:
+        """The received GPS at time ``t`` and the variance (m^2 per axis) that its interpolation adds:
+        between the fixes around it, or past the last one by the velocity of the last two; else None."""
+        ts = [g.t for g in self._gps]
+        k = bisect.bisect_left(ts, t)
+        if 0 < k < len(ts) and ts[k] - ts[k - 1] <= MAX_VELOCITY_GAP_S:
+            w = (t - ts[k - 1]) / max(ts[k] - ts[k - 1], 1e-9)
+            return (1.0 - w) * self._gps[k - 1].xy + w * self._gps[k].xy, 0.0
+        if k == len(ts) and k >= 2 and 0 < ts[-1] - ts[-2] <= MAX_VELOCITY_GAP_S and t - ts[-1] <= MAX_VELOCITY_GAP_S:
+            g, h = self._gps[-1], self._gps[-2]
+            dt = t - g.t
+            return g.xy + (g.xy - h.xy) / (g.t - h.t) * dt, (VELOCITY_SIGMA_MPS * dt) ** 2
+        return None
+
+    def _take(self, pair: tuple[AbsoluteFix, AbsoluteFix], frame: int, e: Estimate) -> Estimate:
+        """Two fixes confirmed each other: the estimator must agree with them (where it can tell its
+        estimate of their frames; ``e`` is this frame's). One that rejected them (it holds an earlier,
+        wrong lock) solves its history again with them (``relocalize``); one that still disagrees is not
+        trusted, and the pair is forgotten."""
+        def agrees(f: AbsoluteFix, current: Estimate) -> bool:
+            est = current if int(f.frame) == frame else (
+                self.inner.estimate(int(f.frame)) if hasattr(self.inner, "estimate") else None)
+            if est is None:
+                return True
+            r = f.xy - est.xy
+            return float(r @ np.linalg.solve(np.asarray(est.cov)[:2, :2] + np.asarray(f.cov), r)) <= GATE_CHI2
+
+        a, b = pair
+        if agrees(a, e) and agrees(b, e):
+            self.confirmed = True
+        elif hasattr(self.inner, "relocalize"):
+            self.n_resolves += 1
+            self.inner.relocalize([a, b])
+            e = self.inner.estimate(frame)
+            self.confirmed = agrees(a, e) and agrees(b, e)
+        if self.confirmed:
+            self._fixes, self._tested, self._dr, self._heading = [], set(), {}, {}
+        else:
+            self._fixes = [f for f in self._fixes if f is not a and f is not b]
+        return e
+
+    def _confirm(self, t: float) -> tuple[AbsoluteFix, AbsoluteFix] | None:
+        """Test the fixes whose frames have been added against the ones tested before (those of the last
+        CONFIRM_WINDOW_S: across longer stretches the dead reckoning's variance says little); the first
+        pair that agrees, or None."""
+        self._fixes = [f for f in self._fixes if f.t >= t - CONFIRM_WINDOW_S]
+        self._tested &= {id(f) for f in self._fixes}
+        ready = [f for f in self._fixes if int(f.frame) in self._dr]
+        for f in ready:
+            if id(f) in self._tested:
+                continue
+            for a in ready:
+                if id(a) in self._tested and self._agree(a, f):
+                    return a, f
+            self._tested.add(id(f))
+        return None
 
     # -- the check ---------------------------------------------------------------------------------------
 
@@ -135,7 +296,9 @@ class GpsGuard:
                     return e2
         elif not self._trusted and inside and knows:
             self._trusted = True
-        if self._trusted:
+        # trusted, its fixes confirmed, and knowing the position at least as well as the GPS (a long stretch
+        # without fixes on poor odometry can make it know less: the GPS is then the better answer)
+        if self._trusted and (self.confirmed or not self._any_fix) and knows:
             return e
         if count:
             self.n_gps_frames += 1

@@ -44,6 +44,10 @@ def test_online_degenerate_cases(estimator, case):
         assert np.median(err[~on_fix]) < 1.25 * np.median(s.gps_error_m())
     elif case == "no-fixes":
         assert np.median(err) < np.median(s.gps_error_m())
+    elif case == "stationary":
+        # fixes of one view cannot confirm each other (backend.guard: CONFIRM_M): a vehicle that has not
+        # moved keeps the GPS estimate, never worse than it
+        assert np.median(err) <= 1.05 * np.median(s.gps_error_m())
     else:
         assert np.median(err) <= 0.6
     for e in est:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backend import filter_online
-from backend.guard import GATE_CHI2, PERSIST_S, GpsGuard
+from backend.guard import CONFIRM_S, GATE_CHI2, PERSIST_S, GpsGuard
 from backend.synthetic import make_sequence
 from fusion.core.config import BackendConfig
 from tests.backend.backend_synth import errors_m
@@ -99,3 +99,26 @@ def test_guard_passes_a_good_estimate_through() -> None:
     e = guard.add_frame(int(seq.frame_ids[0]), float(seq.gps[2].t), None)
     assert (e.x, e.y) == (seq.gps[2].x, seq.gps[2].y)  # the placeholder replaced by the GPS
     assert guard.n_gps_frames == 1
+
+
+@pytest.mark.parametrize("estimator", ["isam2", "ekf"])
+def test_a_first_lock_on_aliased_fixes_is_not_trusted_until_confirmed(estimator: str) -> None:
+    """The first three fixes of a run, 1.2 s apart and 9 m off in one direction (an aliased view stays
+    aliased): they agree with each other and with the GPS's 3-m bias model, so the estimator locks on
+    them. No later fix confirms them through the odometry (backend.guard: CONFIRM_S), so the output stays
+    the GPS estimate until two right fixes further apart confirm each other (simulator car-open seed 3:
+    40 frames 6-9 m off, where the GPS was 2-3 m off)."""
+    seq = make_sequence(np.random.default_rng(7), n_frames=120, fix_fraction=0.0, gps_burst_prob=0.0,
+                        gps_white_sigma_m=0.5)  # a receiver's filtered output (the causal GPS estimate's own error)
+    wrong = [replace(_fix(seq, k), x=float(seq.truth_xy[k, 0] + 9.0 * math.cos(0.7)),
+                     y=float(seq.truth_xy[k, 1] + 9.0 * math.sin(0.7))) for k in (10, 11, 12)]
+    right = [_fix(seq, k) for k in range(60, 120, 4)]
+    est, _ = filter_online(seq.frame_ids, seq.frame_t, seq.gps, wrong + right, seq.odometry, BackendConfig(),
+                           estimator=estimator)
+    e = errors_m(seq, est)
+    g = _gps_error_at_frames(seq)
+    started = seq.frame_t >= min(x.t for x in seq.gps)
+    assert np.all(e[started] <= np.maximum(2.0 * g[started], 3.0))
+    # the right fixes confirm each other and are then used
+    late = seq.frame_t >= seq.frame_t[60] + 2 * CONFIRM_S
+    assert np.median(e[late]) < 0.5
