@@ -168,10 +168,10 @@ class GpsGuard:
         """Without odometry between them: the fixes' difference against the GPS's displacement between
         their times, whose error is the white noise of both ends and the bias's change over the interval
         (the GPS model's Gauss-Markov bias)."""
-        ga, gb = self._gps_xy(a.t), self._gps_xy(b.t)
-        if ga is None or gb is None:
+        at_a, at_b = self._gps_xy(a.t), self._gps_xy(b.t)
+        if at_a is None or at_b is None:
             return False
-        (ga, va), (gb, vb) = ga, gb
+        (ga, va), (gb, vb) = at_a, at_b
         seen = b.xy - a.xy
         if float(np.hypot(*seen)) < CONFIRM_M:
             return False

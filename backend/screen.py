@@ -257,8 +257,8 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
     noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
-    for f in [f for f in out.findings if f.fixes]:  # the bursts of the steps, now that the noise is known
-        _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), ids, noise, f, out)
+    for burst in [b for b in out.findings if b.fixes]:  # the bursts of the steps, now that the noise is known
+        _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), ids, noise, burst, out)
     # 3. windows of two lengths (a drift such as a scale error shows over the long ones)
     _window_stage(t, ids, chain, tg, zg, noise, alpha, suspects, out)
     out.findings.sort(key=lambda f: f.first_frame)
