@@ -411,23 +411,25 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
     n = len(gi)
     if n < MIN_WINDOW_FIXES:
         return
-    tg = track.tg[gi]
     # 1. a burst of GPS fixes u..v, the shortest that explains the misfit (first pass only: a window still
     # inconsistent once its burst is gone is the odometry's)
-    for length in range(n - 2 * BURST_SIDE_FIXES if bursts else 0):
-        us = [u for u in range(BURST_SIDE_FIXES, n - BURST_SIDE_FIXES - length) if tg[u + length] - tg[u] <= MAX_BURST_S]
-        res = _hypotheses(track, gi, noise, [[np.r_[0:u, u + length + 1:n]] for u in us])
-        for u, (st, dof, sc) in zip(us, res, strict=True):
-            if _consistent(st, dof, sc, alpha):
-                rej = gi[u:u + length + 1]
-                out.gps_rejected.update(int(k) for k in rej)
-                f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
-                f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) off the odometry's track, which the "
-                            "fixes before and after agree with", len(rej), against="the odometry")
-                f.fixes = [int(k) for k in rej]
-                out.findings.append(f)
-                _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), ids, noise, f, out)
-                return
+    burst = _burst_hypothesis(track, gi, noise, alpha) if bursts else None
+    # ... unless a run of wrong pairs leaving fewer fixes untested explains it: a burst away and back needs
+    # all its fixes free, a one-way error of the odometry (a wrong scale carried on by the constant-speed
+    # guess: car-canyon seed 5, 25 m short over five pairs, passed for a 12-s burst; car-open seed 5, 19 m
+    # over four, for a 10-s one) only those it spans
+    if burst is not None and _run_hypothesis(track, gi, noise, alpha, burst[1] - burst[0] - 1) is not None:
+        burst = None
+    if burst is not None:
+        rej = gi[burst[0]:burst[1] + 1]
+        out.gps_rejected.update(int(k) for k in rej)
+        f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
+        f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) off the odometry's track, which the "
+                    "fixes before and after agree with", len(rej), against="the odometry")
+        f.fixes = [int(k) for k in rej]
+        out.findings.append(f)
+        _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), ids, noise, f, out)
+        return
     # 2. wrong pairs between one or two pairs of consecutive fixes (greedy)
     cuts: list[int] = []
     for _ in range(MAX_BREAKS):
@@ -442,21 +444,45 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
                 _drop(track, ids, _pairs_between(track, gi, m, m + 1), out, "breaks the agreement with GPS")
             return
     # 3. the shortest run of wrong pairs (at most MAX_RUN_S), fixes u..v left free
-    for length in range(n - 2):
+    run = _run_hypothesis(track, gi, noise, alpha, n - 2)
+    if run is not None:
+        u, v = run
+        sus = suspects or set()
+        while u > 1 and int(gi[u - 2]) in sus:  # the step from fix u-2 to u-1 was flagged too
+            u -= 1
+        while v < n - 2 and int(gi[v + 1]) in sus:
+            v += 1
+        _drop(track, ids, _pairs_between(track, gi, u - 1, v + 1), out, "disagree with GPS beyond their covariance")
+        return
+    _inflate(track, ids, gi, [j for j in range(a + 1, b + 1) if track.chain[j] is not None], noise, alpha, out)
+
+
+def _run_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float, max_length: int
+                    ) -> tuple[int, int] | None:
+    """The shortest run of wrong pairs (at most ``MAX_RUN_S``) whose dropping, with the fixes u..v between
+    them left free (at most ``max_length + 1`` of them), makes the window consistent: (u, v) or None."""
+    n, tg = len(gi), track.tg[gi]
+    for length in range(min(max_length + 1, n - 2)):
         us = [u for u in range(1, n - 1 - length) if tg[u + length + 1] - tg[u - 1] <= MAX_RUN_S]
         res = _hypotheses(track, gi, noise, [_pieces(n, [], free=(u, u + length)) for u in us])
         for u, (st, dof, sc) in zip(us, res, strict=True):
             if _consistent(st, dof, sc, alpha):
-                v = u + length
-                sus = suspects or set()
-                while u > 1 and int(gi[u - 2]) in sus:  # the step from fix u-2 to u-1 was flagged too
-                    u -= 1
-                while v < n - 2 and int(gi[v + 1]) in sus:
-                    v += 1
-                _drop(track, ids, _pairs_between(track, gi, u - 1, v + 1), out,
-                      "disagree with GPS beyond their covariance")
-                return
-    _inflate(track, ids, gi, [j for j in range(a + 1, b + 1) if track.chain[j] is not None], noise, alpha, out)
+                return u, u + length
+    return None
+
+
+def _burst_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float
+                      ) -> tuple[int, int, float] | None:
+    """The shortest burst of fixes u..v (positions in ``gi``, at most ``MAX_BURST_S``, ``BURST_SIDE_FIXES``
+    agreeing fixes on both sides) whose removal makes the window consistent: (u, v, chi-square - dof)."""
+    n, tg = len(gi), track.tg[gi]
+    for length in range(n - 2 * BURST_SIDE_FIXES):
+        us = [u for u in range(BURST_SIDE_FIXES, n - BURST_SIDE_FIXES - length) if tg[u + length] - tg[u] <= MAX_BURST_S]
+        res = _hypotheses(track, gi, noise, [[np.r_[0:u, u + length + 1:n]] for u in us])
+        for u, (st, dof, sc) in zip(us, res, strict=True):
+            if _consistent(st, dof, sc, alpha):
+                return u, u + length, st - dof
+    return None
 
 
 def _inflate(track: Track, ids: np.ndarray, gi: np.ndarray, pairs: list[int], noise: GpsNoise, alpha: float,

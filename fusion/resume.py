@@ -44,7 +44,7 @@ _STATE: dict[str, dict[str, Callable[[Any], Any]]] = {
     "NoOdometry": {},
     "ExternalOdometry": {},
     "GroundOdometry": {},
-    "MonoVo": {"_speed": _plain},
+    "MonoVo": {"_speed": _plain, "_speed_t": _plain},
     "BevOdometry": {"_last": _tuple},
 }
 

@@ -4,6 +4,8 @@ fused track costs."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,27 @@ def test_a_burst_that_ramps_in_and_out_is_rejected_to_its_edges(seed: int) -> No
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+def test_a_wrong_speed_carried_over_pairs_is_blamed_on_the_odometry(seed: int) -> None:
+    """Five consecutive pairs half their length with their small sigmas (a wrong VO scale that the
+    constant-speed guess carries on): a one-way shift of 10 m. Leaving 10 s of GPS out also makes the
+    window consistent, but a run of wrong pairs explains it with fewer fixes untested; blamed on the GPS,
+    the track followed the short odometry 25 m off (simulator car-canyon seed 5)."""
+    seq = _seq(seed)
+    f0 = int(seq.frame_ids[60])
+    odo, hit = faults.odometry_scale(seq.odometry, f0, 10, scale=0.5)  # 5 pairs (ids step by 2)
+    s = _screen(seq, odo=odo)
+    ids = {int(seq.frame_ids[j]) for j in s.odometry_dropped | set(s.odometry_scaled)}
+    assert ids & set(hit)
+    t0, t1 = float(seq.frame_t[55]), float(seq.frame_t[70])
+    gps = sorted(seq.gps, key=lambda g: g.t)
+    assert not [k for k in s.gps_rejected if t0 <= gps[k].t <= t1]
+    est, report, _ = _solve(seq, odo=odo)
+    e = errors_m(seq, est)
+    assert np.percentile(e, 95) <= 1.1 * np.percentile(seq.gps_error_m(), 95)
+    assert any(f.source == "odometry" and f.first_frame <= f0 + 8 and f.last_frame >= f0 for f in report.findings)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_frozen_odometry_is_dropped_and_named(seed: int) -> None:
     seq = _seq(seed)
     f0 = int(seq.frame_ids[50])
@@ -149,3 +172,33 @@ def test_report_verdict_without_faults_and_without_fixes() -> None:
     js = report.to_json()
     assert js["verdict"] == report.verdict and set(js["sources"]) == {"gps", "odometry", "fixes"}
     assert "## Integrity" in report.markdown()
+
+
+@pytest.mark.parametrize("name", ["car-canyon-5", "car-open-5"])
+def test_a_wrong_speed_on_the_simulator_is_not_taken_for_a_gps_burst(name: str) -> None:
+    """GPS and odometry of simulator sequences (``skyfix simulate --preset car-canyon|car-open --seed 5``,
+    the odometry as ``skyfix smooth`` wrote it, positions shifted to the first GPS fix; tests/data/screen):
+    a VO pair with a wrong scale that the constant-speed guess carried over the next pairs, 19-25 m short
+    in all. Leaving 10-12 s of GPS out made the windows consistent too; taken for a GPS burst, the fused
+    track followed the short odometry 16-25 m off (p95 16-27 m against the GPS's 5-9 m)."""
+    from fusion.core.types import GpsFix
+    from fusion.io.csvtable import read_csv
+    from fusion.io.run import read_odometry_csv
+
+    root = Path(__file__).resolve().parents[1] / "data" / "screen" / name
+    g = read_csv(root / "gps.csv")
+    gps = [GpsFix(float(t), float(x), float(y), float(s))
+           for t, x, y, s in zip(g.floats("t"), g.floats("x"), g.floats("y"), g.floats("sigma_m"), strict=True)]
+    tr = read_csv(root / "truth.csv")
+    ids, t = tr.ints("frame"), tr.floats("t")
+    truth = np.column_stack([tr.floats("x"), tr.floats("y")])
+    odo = read_odometry_csv(root / "odometry.csv")
+    s = BatchSmoother(BackendConfig())
+    s.build(ids, t, gps, [], odo)
+    est = s.optimize()
+    e = np.hypot(*(np.array([[q.x, q.y] for q in est]) - truth).T)
+    gx, gy = (np.interp(t, g.floats("t"), g.floats(c)) for c in ("x", "y"))
+    e_gps = np.hypot(gx - truth[:, 0], gy - truth[:, 1])
+    assert np.median(e) <= np.median(e_gps)
+    assert np.percentile(e, 95) <= 1.1 * np.percentile(e_gps, 95)
+    assert any(f.source == "odometry" for f in s.screen.findings)
