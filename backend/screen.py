@@ -125,6 +125,9 @@ class Screen:
     #: chain pair -> factor its covariance is scaled by (the pairs of a stretch no single cause explains)
     odometry_scaled: dict[int, float] = field(default_factory=dict)
     gps_noise: GpsNoise | None = None
+    #: the steps between consecutive fixes of stage 1: first fix -> (GPS step less the odometry's (m), its
+    #: variance per axis (m^2))
+    steps: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)
     n_windows: int = 0
     n_windows_flagged: int = 0
     findings: list[Finding] = field(default_factory=list)
@@ -247,6 +250,7 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     if not math.isfinite(v1):
         return out
     flag = np.sum(st.d**2, axis=1) / np.maximum(v1 + st.var, 1e-6) > _gate(2, alpha)
+    out.steps = {int(m): (d, v1 + float(var)) for m, d, var in zip(st.m, st.d, st.var, strict=True)}
     suspects = _gps_bursts(track, ids, st, flag, v1, alpha, out)
     # 2. the GPS noise, from the steps not flagged
     dt_gps = float(np.median(np.diff(tg))) if len(tg) > 1 else 1.0
@@ -414,11 +418,8 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
     # 1. a burst of GPS fixes u..v, the shortest that explains the misfit (first pass only: a window still
     # inconsistent once its burst is gone is the odometry's)
     burst = _burst_hypothesis(track, gi, noise, alpha) if bursts else None
-    # ... unless a run of wrong pairs leaving fewer fixes untested explains it: a burst away and back needs
-    # all its fixes free, a one-way error of the odometry (a wrong scale carried on by the constant-speed
-    # guess: car-canyon seed 5, 25 m short over five pairs, passed for a 12-s burst; car-open seed 5, 19 m
-    # over four, for a 10-s one) only those it spans
-    if burst is not None and _run_hypothesis(track, gi, noise, alpha, burst[1] - burst[0] - 1) is not None:
+    if burst is not None and _one_way(out.steps, gi[max(burst[0] - 1 - BURST_SIDE_FIXES, 0)],
+                                      gi[min(burst[1] + BURST_SIDE_FIXES, n - 1)], alpha):
         burst = None
     if burst is not None:
         rej = gi[burst[0]:burst[1] + 1]
@@ -455,6 +456,23 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
         _drop(track, ids, _pairs_between(track, gi, u - 1, v + 1), out, "disagree with GPS beyond their covariance")
         return
     _inflate(track, ids, gi, [j for j in range(a + 1, b + 1) if track.chain[j] is not None], noise, alpha, out)
+
+
+def _one_way(steps: dict[int, tuple[np.ndarray, float]], m0: int, m1: int, alpha: float) -> bool:
+    """Whether the GPS, less the odometry, moves one way from fix ``m0`` to fix ``m1`` (a suspected burst
+    and a few fixes either side): the steps' sum at the end is beyond the chi-square gate of their summed
+    variance and more than half the largest it reached on the way. A burst jumps or ramps away and back; a
+    wrong stretch of odometry (a wrong scale carried on by the constant-speed guess: car-canyon seed 5, 25
+    m short over five pairs, passed for a 12-s burst, car-open seed 5, 19 m over four, for a 10-s one)
+    shifts the rest one way, and leaving the GPS out there made the windows consistent too: the track then
+    followed the short odometry 16-25 m off."""
+    rows = [steps[m] for m in sorted(steps) if m0 <= m <= m1]
+    if not rows:
+        return False
+    c = np.cumsum([d for d, _ in rows], axis=0)
+    total = c[-1]
+    var = sum(v for _, v in rows)
+    return bool(float(total @ total) > _gate(2, alpha) * var and np.hypot(*total) > 0.5 * np.hypot(*c.T).max())
 
 
 def _run_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float, max_length: int
