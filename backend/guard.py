@@ -34,6 +34,7 @@ import numpy as np
 
 from backend.graph import gps_white_sigma
 from fusion.core.config import BackendConfig
+from fusion.core.errors import SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 
 #: chi-square, 2 dof, 99.73 % (3 sigma): the gate between an estimate and the GPS
@@ -67,6 +68,7 @@ class GpsGuard:
         self.inner = inner
         self.cfg = cfg
         self._gps: list[GpsFix] = []
+        self._gps_t: list[float] = []  # their times
         self._trusted = False
         self._outside_since: float | None = None
         self.n_gps_frames = 0
@@ -87,8 +89,10 @@ class GpsGuard:
         if self._gps and fix.t < self._gps[-1].t:  # out of order: keep the list sorted
             self._gps.append(fix)
             self._gps.sort(key=lambda g: g.t)
+            self._gps_t = [g.t for g in self._gps]
         else:
             self._gps.append(fix)
+            self._gps_t.append(fix.t)
         self.inner.add_gps(fix)
 
     def add_fix(self, fix: AbsoluteFix) -> None:
@@ -104,6 +108,9 @@ class GpsGuard:
         e = self.inner.add_frame(frame, t, odometry)
         self._heading[int(frame)] = (e.yaw, float(np.asarray(e.cov)[2, 2]))
         pair = self._confirm(t)
+        keep = {int(f.frame) for f in self._fixes} | {int(frame)}  # what later tests can still need
+        self._dr = {k: v for k, v in self._dr.items() if k in keep}
+        self._heading = {k: v for k, v in self._heading.items() if k in keep}
         if pair is not None:
             e = self._take(pair, int(frame), e)
         return self._checked(e)
@@ -186,7 +193,7 @@ class GpsGuard:
     def _gps_xy(self, t: float) -> tuple[np.ndarray, float] | None:
         """The received GPS at time ``t`` and the variance (m^2 per axis) that its interpolation adds:
         between the fixes around it, or past the last one by the velocity of the last two; else None."""
-        ts = [g.t for g in self._gps]
+        ts = self._gps_t
         k = bisect.bisect_left(ts, t)
         if 0 < k < len(ts) and ts[k] - ts[k - 1] <= MAX_VELOCITY_GAP_S:
             w = (t - ts[k - 1]) / max(ts[k] - ts[k - 1], 1e-9)
@@ -203,8 +210,12 @@ class GpsGuard:
         wrong lock) solves its history again with them (``relocalize``); one that still disagrees is not
         trusted, and the pair is forgotten."""
         def agrees(f: AbsoluteFix, current: Estimate) -> bool:
-            est = current if int(f.frame) == frame else (
-                self.inner.estimate(int(f.frame)) if hasattr(self.inner, "estimate") else None)
+            est: Estimate | None = current
+            if int(f.frame) != frame:
+                try:
+                    est = self.inner.estimate(int(f.frame)) if hasattr(self.inner, "estimate") else None
+                except SkyfixError:  # a frame the fixed-lag window has left
+                    est = None
             if est is None:
                 return True
             r = f.xy - est.xy
