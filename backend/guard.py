@@ -44,6 +44,12 @@ GATE_CHI2 = 11.83
 #: contradicts a good estimate for a few seconds (with 3 frames, a synthetic run with bursts re-solved
 #: four times in 500 frames, 0.5-0.9 s each)
 PERSIST_S = 12.0
+#: a 68 % radius over the per-axis sigma of a 2-D Gaussian (sqrt(-2 ln 0.32))
+REPORTED_TO_AXIS = 1.51
+#: ... but only this long (s) when the GPS has not jumped meanwhile (a wrong stretch of odometry, not a burst)
+PERSIST_SMOOTH_S = 2.0
+#: a GPS fix this far (m) from where the velocity of the two before it puts it is a jump (multipath)
+GPS_JUMP_M = 3.0
 #: the GPS velocity's uncertainty (m/s per axis) that grows the extrapolation's sigma
 VELOCITY_SIGMA_MPS = 1.5
 #: GPS fixes further apart than this (s) give no velocity
@@ -69,6 +75,7 @@ class GpsGuard:
         self.cfg = cfg
         self._gps: list[GpsFix] = []
         self._gps_t: list[float] = []  # their times
+        self._last_jump_t: float | None = None  # the last fix the GPS's own track did not predict
         self._trusted = False
         self._outside_since: float | None = None
         self.n_gps_frames = 0
@@ -93,7 +100,19 @@ class GpsGuard:
         else:
             self._gps.append(fix)
             self._gps_t.append(fix.t)
+            self._note_jump(fix)
         self.inner.add_gps(fix)
+
+    def _note_jump(self, fix: GpsFix) -> None:
+        """Whether the new fix is further than ``GPS_JUMP_M`` from where the two before it predict it."""
+        if len(self._gps) < 3:
+            return
+        h, k = self._gps[-2], self._gps[-3]
+        if not (0 < fix.t - h.t <= MAX_VELOCITY_GAP_S and 0 < h.t - k.t <= MAX_VELOCITY_GAP_S):
+            return
+        pred = h.xy + (h.xy - k.xy) / (h.t - k.t) * (fix.t - h.t)
+        if float(np.hypot(*(fix.xy - pred))) > GPS_JUMP_M:
+            self._last_jump_t = fix.t
 
     def add_fix(self, fix: AbsoluteFix) -> None:
         if not self.confirmed:
@@ -274,9 +293,11 @@ class GpsGuard:
         return Estimate(frame, t, float(xy[0]), float(xy[1]), yaw, np.diag([s2, s2, yaw_var]))
 
     def _gps_var(self, g: GpsFix) -> float:
-        """Per-axis variance (m^2) of a GPS fix in the back end's model: bias and white noise."""
-        white = gps_white_sigma(self.cfg, g)
-        return self.cfg.gps_bias_sigma_m**2 + white**2 if self.cfg.gps_bias else white**2
+        """Per-axis variance (m^2) of a GPS fix: its reported accuracy (a 68 % radius, ``sigma_m``) as a
+        per-axis sigma, at least the back end's bias level. The back end's model (bias plus what the
+        reported figure leaves as white noise) counted the radius as a per-axis sigma: 8-9 m per axis in
+        street canyons where the errors' rms was 4-6 m, and a gate that let the estimate drift 25 m off."""
+        return max(g.sigma_m / REPORTED_TO_AXIS, self.cfg.gps_bias_sigma_m) ** 2
 
     def _checked(self, e: Estimate, count: bool = True) -> Estimate:
         yaw_var = float(np.asarray(e.cov)[2, 2])
@@ -292,8 +313,11 @@ class GpsGuard:
             self._outside_since = None
         elif self._outside_since is None:
             self._outside_since = e.t
-        # a GPS burst contradicts a good estimate for a few seconds; a lock-in lasts
-        lasting = self._outside_since is not None and e.t - self._outside_since >= PERSIST_S
+        # a GPS burst contradicts a good estimate for a few seconds; a lock-in lasts. A GPS that has not
+        # jumped since (each fix where its predecessors' velocity put it) is no burst: the estimate left it
+        smooth = self._last_jump_t is None or self._outside_since is None or self._last_jump_t < self._outside_since
+        lasting = self._outside_since is not None and e.t - self._outside_since >= (
+            PERSIST_SMOOTH_S if smooth else PERSIST_S)
         if self._trusted and lasting:
             self._trusted = False
             if count and hasattr(self.inner, "resolve"):

@@ -122,3 +122,42 @@ def test_a_first_lock_on_aliased_fixes_is_not_trusted_until_confirmed(estimator:
     # the right fixes confirm each other and are then used
     late = seq.frame_t >= seq.frame_t[60] + 2 * CONFIRM_S
     assert np.median(e[late]) < 0.5
+
+
+@pytest.mark.parametrize("burst", [False, True])
+def test_an_estimate_that_leaves_a_smooth_gps_is_dropped_sooner_than_for_a_burst(burst: bool) -> None:
+    """A trusted estimate runs off at 3 m/s (a wrong scale carried on by the odometry) from a GPS driving
+    straight at 10 m/s. Where the GPS itself does not jump, that is no multipath burst: the guard hands
+    out the GPS once the estimate has been outside the gate for PERSIST_SMOOTH_S; where the GPS jumps 15 m
+    at the same time (a burst), it waits PERSIST_S (simulator car-canyon seed 5: 25 m off for 10 s)."""
+    from backend.guard import PERSIST_SMOOTH_S
+    from fusion.core.types import Estimate, GpsFix
+
+    class RunsOff:
+        def add_gps(self, g) -> None: ...
+
+        def add_fix(self, f) -> None: ...
+
+        def add_frame(self, frame, t, odo):
+            off = max(0.0, t - 10.0) * 3.0  # leaves the truth at t = 10 s
+            return Estimate(frame, t, 10.0 * t - off, 0.0, 0.0, np.diag([0.25, 0.25, 1e-4]))
+
+    guard = GpsGuard(RunsOff(), BackendConfig())
+    left = None
+    for k in range(0, 400):
+        t = 0.1 * k
+        if k % 10 == 0:
+            jump = 15.0 if burst and 12.0 <= t < 20.0 else 0.0
+            guard.add_gps(GpsFix(t, 10.0 * t, jump, 3.0))
+        e = guard.add_frame(k, t, None)
+        if left is None and abs(e.x - 10.0 * t) < 1e-6 and e.y in (0.0, 15.0) and t > 10.0:
+            left = t  # the GPS estimate handed out: on the GPS's track
+    assert left is not None
+    # the estimate leaves the gate (GPS sigma 3 m, the estimate's 0.5 m, up to 1 s of the GPS's
+    # extrapolation at 1.5 m/s) at 3 m/s
+    outside_from = 10.0 + math.sqrt(GATE_CHI2 * (9.0 + 0.25 + 1.5**2)) / 3.0
+    if burst:
+        assert left >= 10.0 + PERSIST_S
+    else:
+        assert left <= outside_from + PERSIST_SMOOTH_S + 1.5
+        assert left < outside_from + PERSIST_S - 5.0
