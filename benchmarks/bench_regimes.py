@@ -1,0 +1,102 @@
+"""Every simulator regime at once: is the fused track at least as good as the GPS, are its sigmas honest,
+and does the online estimate stay near the GPS where it cannot do better?
+
+For each preset (set-like, car-open, car-canyon, car-10hz) and seed: the sequence is simulated into
+``--seqs`` (kept), ``skyfix smooth`` and ``skyfix filter`` run into ``--runs`` (kept; existing outputs are
+read, not recomputed), and, pooled over the seeds per preset:
+
+- GPS: the GPS interpolated at the frames, median / p95 error (m);
+- GPS + odometry: the back end re-solved on the run's odometry without the visual fixes;
+- smoothed: ``trajectory.csv`` of the smooth run; within 1.5 sigma (2-D, a Gaussian gives 67.5 %) and the
+  frames beyond 5 sigma;
+- online: ``trajectory.csv`` of the filter run, and its frames beyond max(2 x the GPS's error, 3 m).
+
+    python benchmarks/bench_regimes.py [--seeds 1 2 3] [--presets ...] [--seqs DIR] [--runs DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._common import CACHE  # noqa: E402
+
+PRESETS = ("set-like", "car-open", "car-canyon", "car-10hz")
+
+
+def _stats(e: np.ndarray) -> str:
+    return f"{np.median(e):.2f} / {np.percentile(e, 95):.2f} m"
+
+
+def _run(seq: Path, runs: Path, name: str) -> tuple[Path, Path]:
+    from fusion.pipeline import filter_sequence, smooth_sequence
+
+    sm, fi = runs / name / "smooth", runs / name / "filter"
+    if not (sm / "trajectory.csv").exists():
+        smooth_sequence(seq, sm, progress=False)
+    if not (fi / "trajectory.csv").exists():
+        filter_sequence(seq, fi, progress=False)
+    return sm, fi
+
+
+def evaluate(seq: Path, sm: Path, fi: Path) -> dict[str, np.ndarray]:
+    """Per frame: the GPS's, GPS + odometry's, smoothed and online errors (m), the smoothed errors in
+    sigmas, and whether the online error is beyond max(2 x GPS, 3 m)."""
+    from backend import smooth
+    from fusion.core.config import load_config
+    from fusion.io.csvtable import read_csv
+    from fusion.io.run import read_odometry_csv
+    from fusion.io.sequence import load_sequence
+    from fusion.sim import load_truth
+
+    cfg = load_config("default")
+    tr, s = load_truth(seq), load_sequence(seq)
+    gx, gy = np.interp(tr.t, s.gps.t, s.gps.x), np.interp(tr.t, s.gps.t, s.gps.y)
+    out = {"gps": np.hypot(gx - tr.x, gy - tr.y)}
+    est = smooth(s.frames.frame, s.frames.t, s.gps.fixes(cfg.gps), [], read_odometry_csv(sm / "odometry.csv"),
+                 cfg.backend)
+    out["gps+odo"] = np.hypot(np.array([q.x for q in est]) - tr.x, np.array([q.y for q in est]) - tr.y)
+    for key, run in (("smoothed", sm), ("online", fi)):
+        t = read_csv(run / "trajectory.csv")
+        dx, dy = t.floats("x") - tr.x, t.floats("y") - tr.y
+        out[key] = np.hypot(dx, dy)
+        if key == "smoothed":
+            out["sigmas"] = np.hypot(dx / t.floats("sigma_x"), dy / t.floats("sigma_y"))
+    out["beyond"] = out["online"] > np.maximum(2.0 * out["gps"], 3.0)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--presets", nargs="+", default=list(PRESETS))
+    ap.add_argument("--seqs", type=Path, default=CACHE / "regimes" / "seq")
+    ap.add_argument("--runs", type=Path, default=CACHE / "regimes" / "runs")
+    a = ap.parse_args(argv)
+    from fusion.sim import simulate
+
+    print(f"{'preset':11s} {'GPS':>16s} {'GPS + odometry':>16s} {'smoothed':>16s} {'1.5 sigma':>9s} {'>5 sigma':>8s}"
+          f" {'online':>16s} {'online beyond':>13s}")
+    for preset in a.presets:
+        pooled: dict[str, list[np.ndarray]] = {}
+        for seed in a.seeds:
+            name = f"{preset}-{seed}"
+            seq = a.seqs / name
+            if not (seq / "truth.csv").exists():
+                simulate(seq, preset, seed)
+            for k, v in evaluate(seq, *_run(seq, a.runs, name)).items():
+                pooled.setdefault(k, []).append(v)
+        c = {k: np.concatenate(v) for k, v in pooled.items()}
+        print(f"{preset:11s} {_stats(c['gps']):>16s} {_stats(c['gps+odo']):>16s} {_stats(c['smoothed']):>16s} "
+              f"{100 * np.mean(c['sigmas'] <= 1.5):8.0f}% {int(np.sum(c['sigmas'] > 5)):8d} "
+              f"{_stats(c['online']):>16s} {int(c['beyond'].sum()):6d} of {len(c['beyond'])}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
