@@ -21,7 +21,8 @@ the GPS bias states and drags the whole track; one GPS fix a kilometre off moves
    score test of a scale error (a stretched or shrunk dead reckoning, which a long window shows best).
    Windows beyond the gate (``alpha``), or holding a suspect step, are joined into stretches, and each is
    attributed on a window ``WINDOW_S`` wider, the first hypothesis that makes it consistent winning: a
-   GPS burst (fixes rejected), wrong pairs between one or two pairs of consecutive fixes, the shortest run
+   GPS burst (fixes rejected; not where the GPS less the odometry moves one way across it, which is a
+   wrong stretch of odometry), wrong pairs between one or two pairs of consecutive fixes, the shortest run
    of wrong pairs up to ``MAX_RUN_S`` (dropped, widened over flagged neighbouring steps), else the
    stretch's pairs down-weighted by the smallest factor that makes it consistent (dropped beyond
    ``MAX_INFLATION``). This repeats on what is left, up to ``STAGE3_PASSES`` times.
@@ -445,7 +446,7 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
                 _drop(track, ids, _pairs_between(track, gi, m, m + 1), out, "breaks the agreement with GPS")
             return
     # 3. the shortest run of wrong pairs (at most MAX_RUN_S), fixes u..v left free
-    run = _run_hypothesis(track, gi, noise, alpha, n - 2)
+    run = _run_hypothesis(track, gi, noise, alpha)
     if run is not None:
         u, v = run
         sus = suspects or set()
@@ -475,12 +476,11 @@ def _one_way(steps: dict[int, tuple[np.ndarray, float]], m0: int, m1: int, alpha
     return bool(float(total @ total) > _gate(2, alpha) * var and np.hypot(*total) > 0.5 * np.hypot(*c.T).max())
 
 
-def _run_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float, max_length: int
-                    ) -> tuple[int, int] | None:
+def _run_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float) -> tuple[int, int] | None:
     """The shortest run of wrong pairs (at most ``MAX_RUN_S``) whose dropping, with the fixes u..v between
-    them left free (at most ``max_length + 1`` of them), makes the window consistent: (u, v) or None."""
+    them left free, makes the window consistent: (u, v) or None."""
     n, tg = len(gi), track.tg[gi]
-    for length in range(min(max_length + 1, n - 2)):
+    for length in range(n - 2):
         us = [u for u in range(1, n - 1 - length) if tg[u + length + 1] - tg[u - 1] <= MAX_RUN_S]
         res = _hypotheses(track, gi, noise, [_pieces(n, [], free=(u, u + length)) for u in us])
         for u, (st, dof, sc) in zip(us, res, strict=True):
@@ -489,17 +489,16 @@ def _run_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float,
     return None
 
 
-def _burst_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float
-                      ) -> tuple[int, int, float] | None:
+def _burst_hypothesis(track: Track, gi: np.ndarray, noise: GpsNoise, alpha: float) -> tuple[int, int] | None:
     """The shortest burst of fixes u..v (positions in ``gi``, at most ``MAX_BURST_S``, ``BURST_SIDE_FIXES``
-    agreeing fixes on both sides) whose removal makes the window consistent: (u, v, chi-square - dof)."""
+    agreeing fixes on both sides) whose removal makes the window consistent: (u, v) or None."""
     n, tg = len(gi), track.tg[gi]
     for length in range(n - 2 * BURST_SIDE_FIXES):
         us = [u for u in range(BURST_SIDE_FIXES, n - BURST_SIDE_FIXES - length) if tg[u + length] - tg[u] <= MAX_BURST_S]
         res = _hypotheses(track, gi, noise, [[np.r_[0:u, u + length + 1:n]] for u in us])
         for u, (st, dof, sc) in zip(us, res, strict=True):
             if _consistent(st, dof, sc, alpha):
-                return u, u + length, st - dof
+                return u, u + length
     return None
 
 
