@@ -3,7 +3,7 @@
 :class:`GpsGuard` wraps an online estimator (iSAM2's :class:`~backend.online.OnlineSmoother` or the
 :class:`~backend.ekf.EkfFilter`) with the same interface and checks each frame's estimate against the
 GPS alone: the last received fix moved to the frame's time by the velocity of the last two (causal), with
-the GPS model's sigma (bias and white noise, per axis) plus the extrapolation's.
+the receiver's reported accuracy as a per-axis sigma (at least the bias level) plus the extrapolation's.
 
 - **Start-up.** Until the estimator knows the position at least as well as the GPS does (its largest
   position sigma below the GPS's) and its estimate is within the gate of the GPS, the output is the GPS
@@ -17,7 +17,8 @@ the GPS model's sigma (bias and white noise, per axis) plus the extrapolation's.
   each other but that the estimator refused (it holds an earlier, wrong lock) make it solve its history
   again with them (``relocalize``, where it has one).
 - **Lock-in.** An estimate the GPS contradicts beyond the gate for ``PERSIST_S`` (a wrong heading carried
-  by odometry, an aliased fix taken; a GPS burst is shorter) is replaced by the GPS estimate, and the
+  by odometry, an aliased fix taken; a GPS burst is shorter), or for ``PERSIST_SMOOTH_S`` where the GPS
+  has not jumped meanwhile (then it is no burst), is replaced by the GPS estimate, and the
   estimator solves its history again (``resolve()``, where it has one: the batch smoother's robust stages
   and the integrity screen over everything received); it is used again once it agrees with the GPS.
 
@@ -44,10 +45,10 @@ GATE_CHI2 = 11.83
 #: contradicts a good estimate for a few seconds (with 3 frames, a synthetic run with bursts re-solved
 #: four times in 500 frames, 0.5-0.9 s each)
 PERSIST_S = 12.0
-#: a 68 % radius over the per-axis sigma of a 2-D Gaussian (sqrt(-2 ln 0.32))
-REPORTED_TO_AXIS = 1.51
 #: ... but only this long (s) when the GPS has not jumped meanwhile (a wrong stretch of odometry, not a burst)
 PERSIST_SMOOTH_S = 2.0
+#: a 68 % radius over the per-axis sigma of a 2-D Gaussian (sqrt(-2 ln 0.32))
+REPORTED_TO_AXIS = 1.51
 #: a GPS fix this far (m) from where the velocity of the two before it puts it is a jump (multipath)
 GPS_JUMP_M = 3.0
 #: the GPS velocity's uncertainty (m/s per axis) that grows the extrapolation's sigma
