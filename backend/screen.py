@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import functools
 import math
-import re
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -102,8 +101,6 @@ class Finding:
     detail: str
     n: int = 0
     against: str = "GPS"
-    #: the rejected GPS fixes (indices into the time-sorted list), for a GPS finding
-    fixes: list[int] = field(default_factory=list)
 
     def text(self) -> str:
         """The verdict's line: "odometry inconsistent with GPS on frames 40-62 (dropped)"."""
@@ -252,7 +249,7 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
         return out
     flag = np.sum(st.d**2, axis=1) / np.maximum(v1 + st.var, 1e-6) > _gate(2, alpha)
     out.steps = {int(m): (d, v1 + float(var)) for m, d, var in zip(st.m, st.d, st.var, strict=True)}
-    suspects = _gps_bursts(track, ids, st, flag, v1, alpha, out)
+    suspects, bursts = _gps_bursts(track, st, flag, v1, alpha, out)
     # 2. the GPS noise, from the steps not flagged
     dt_gps = float(np.median(np.diff(tg))) if len(tg) > 1 else 1.0
     lag = max(2, int(round(WALK_LAG_S / max(dt_gps, 1e-3))))
@@ -262,8 +259,9 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
     noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
-    for burst in [b for b in out.findings if b.fixes]:  # the bursts of the steps, now that the noise is known
-        _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), ids, noise, burst, out)
+    for rej, size in bursts:  # the bursts of the steps, widened over their ramps now that the noise is known
+        rej = _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), noise, rej, out)
+        out.findings.append(_burst_finding(ids, t, tg, rej, f"{size:.1f} m "))
     # 3. windows of two lengths (a drift such as a scale error shows over the long ones)
     _window_stage(t, ids, chain, tg, zg, noise, alpha, suspects, out)
     out.findings.sort(key=lambda f: f.first_frame)
@@ -314,14 +312,15 @@ def _usable(n: int, out: Screen) -> np.ndarray:
     return u
 
 
-def _gps_bursts(track: Track, ids: np.ndarray, st: Steps, flag: np.ndarray, v1: float, alpha: float,
-                out: Screen) -> set[int]:
+def _gps_bursts(track: Track, st: Steps, flag: np.ndarray, v1: float, alpha: float, out: Screen
+                ) -> tuple[set[int], list[tuple[list[int], float]]]:
     """Flagged steps between consecutive fixes: a jump away and a jump back within ``MAX_BURST_S`` that
     cancel (to ``BURST_CANCEL`` of their size and within the gate) are a GPS burst, whose fixes are
-    rejected. Returns the first fixes of the other flagged steps (for the windows' attribution)."""
+    rejected. Returns the first fixes of the other flagged steps (for the windows' attribution) and the
+    bursts (their fixes, their size in m)."""
     ks = [int(k) for k in np.flatnonzero(flag)]
     done: set[int] = set()
-    t = track.t
+    bursts: list[tuple[list[int], float]] = []
     for n, k in enumerate(ks):
         if k in done:
             continue
@@ -335,22 +334,17 @@ def _gps_bursts(track: Track, ids: np.ndarray, st: Steps, flag: np.ndarray, v1: 
                 rej = list(range(int(st.m[k]) + 1, int(st.m[k2]) + 1))
                 out.gps_rejected.update(rej)
                 done |= {k, k2}
-                f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
-                f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) {size:.1f} m off the odometry's "
-                            "track, which the fixes before and after agree with", len(rej), against="the odometry")
-                f.fixes = rej
-                out.findings.append(f)
+                bursts.append((rej, size))
                 break
-    return {int(st.m[k]) for k in ks if k not in done}
+    return {int(st.m[k]) for k in ks if k not in done}, bursts
 
 
-def _grow_burst(track: Track, ids: np.ndarray, noise: GpsNoise, f: Finding, out: Screen) -> None:
-    """Widen the rejected burst ``f`` (its fixes in ``f.fixes``) by the neighbouring fixes that are off too:
-    one at a time, the side whose fix lowers the chi-square of the window around the burst most, while that
-    drop passes the 2-dof gate at ``GROW_ALPHA`` and the burst stays within ``MAX_BURST_S``."""
-    rej = sorted(f.fixes)
-    if not rej:
-        return
+def _grow_burst(track: Track, noise: GpsNoise, fixes: list[int], out: Screen) -> list[int]:
+    """The rejected burst ``fixes`` (already in ``out.gps_rejected``, left out of ``track``) widened by the
+    neighbouring fixes that are off too: one at a time, the side whose fix lowers the chi-square of the
+    window around the burst most, while that drop passes the 2-dof gate at ``GROW_ALPHA`` and the burst
+    stays within ``MAX_BURST_S``."""
+    rej = sorted(fixes)
     seg = track.seg[track.k[rej[0]]]
     gate = _gate(2, GROW_ALPHA)
     while True:
@@ -372,11 +366,14 @@ def _grow_burst(track: Track, ids: np.ndarray, noise: GpsNoise, f: Finding, out:
         rej = sorted(rej + [int(c)])
         track.inside[c] = False
         out.gps_rejected.add(int(c))
-    f.fixes = rej
-    f.n = len(rej)
-    f.first_frame = _frame_near(ids, track.t, track.tg[rej[0]])
-    f.last_frame = _frame_near(ids, track.t, track.tg[rej[-1]])
-    f.detail = re.sub(r"^\d+ fix\(es\)", f"{len(rej)} fix(es)", f.detail)
+    return rej
+
+
+def _burst_finding(ids: np.ndarray, t: np.ndarray, tg: np.ndarray, rej: list[int], size: str = "") -> Finding:
+    """The finding of a rejected GPS burst (fixes ``rej``; ``size``: "9.1 m " where the steps measured it)."""
+    return Finding("gps", _frame_near(ids, t, tg[rej[0]]), _frame_near(ids, t, tg[rej[-1]]), "rejected",
+                   f"{len(rej)} fix(es) {size}off the odometry's track, which the fixes before and after agree "
+                   "with", len(rej), against="the odometry")
 
 
 def _frame_near(ids: np.ndarray, t: np.ndarray, tq: float) -> int:
@@ -423,14 +420,10 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
                                       gi[min(burst[1] + BURST_SIDE_FIXES, n - 1)], alpha):
         burst = None
     if burst is not None:
-        rej = gi[burst[0]:burst[1] + 1]
-        out.gps_rejected.update(int(k) for k in rej)
-        f0, f1 = _frame_near(ids, t, track.tg[rej[0]]), _frame_near(ids, t, track.tg[rej[-1]])
-        f = Finding("gps", f0, f1, "rejected", f"{len(rej)} fix(es) off the odometry's track, which the "
-                    "fixes before and after agree with", len(rej), against="the odometry")
-        f.fixes = [int(k) for k in rej]
-        out.findings.append(f)
-        _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), ids, noise, f, out)
+        rej = [int(k) for k in gi[burst[0]:burst[1] + 1]]
+        out.gps_rejected.update(rej)
+        rej = _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), noise, rej, out)
+        out.findings.append(_burst_finding(ids, t, track.tg, rej))
         return
     # 2. wrong pairs between one or two pairs of consecutive fixes (greedy)
     cuts: list[int] = []
