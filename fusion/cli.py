@@ -67,6 +67,78 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override one config value, e.g. --set matcher.name=orb (repeatable)")
 
 
+def _add_evaluate(sub: Any) -> None:
+    """``skyfix evaluate``: its file, frame and alignment options."""
+    p = _cmd(sub, "evaluate", "ATE / RPE of any trajectory against a reference")
+    p.add_argument("est", type=Path)
+    p.add_argument("ref", type=Path)
+    p.add_argument("--align", choices=["none", "se2", "se3", "sim3"], default="none")
+    p.add_argument("--max-dt", type=float, default=0.05, help="max time difference for association (s)")
+    p.add_argument("--est-format", default="auto")
+    p.add_argument("--ref-format", default="auto")
+    p.add_argument("--crs", default=None, help="working CRS for lat/lon files (default: from the sequence/UTM)")
+    p.add_argument("--dims", type=int, choices=[2, 3], default=2,
+                   help="2-D errors on the ground plane (default) or 3-D errors")
+    p.add_argument("--frame", choices=["body", "camera", "auto"], default="auto",
+                   help="the reference's poses: body (ground x-y: ENU, map, TUM/EuRoC ground truth) or camera "
+                        "(x right, y down, z forward; ground x-z: KITTI, ORB-SLAM); default auto, told from its "
+                        "motion, KITTI files camera")
+    p.add_argument("--interpolate", action="store_true",
+                   help="interpolate the reference at the estimate's times instead of nearest-time pairing")
+    p.add_argument("--max-gap", type=float, default=1.0, help="with --interpolate: largest reference gap (s)")
+    p.add_argument("--rpe-delta", type=float, default=1.0, help="RPE step (default 1)")
+    p.add_argument("--rpe-unit", choices=["frames", "m"], default="frames", help="RPE step unit")
+    p.add_argument("--json", action="store_true", help="print every figure as JSON")
+
+
+def _add_fuse(sub: Any) -> None:
+    """``skyfix fuse``: the back end alone on measurement files."""
+    p = _cmd(sub, "fuse", "the back end alone, on measurements you already have")
+    p.add_argument("--frames", type=Path, required=True, help="frames.csv (frame,t)")
+    p.add_argument("--gps", type=Path, required=True, help="gps.csv (t,lat,lon[,sigma_h])")
+    p.add_argument("--odometry", type=Path, default=None, help="odometry.csv, or a TUM / KITTI pose file")
+    p.add_argument("--fixes", type=Path, default=None, help="fixes.csv")
+    p.add_argument("--crs", default=None, help="working CRS (default: UTM zone of the first GPS fix)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--online", action="store_true", help="causal estimate instead of batch smoothing")
+    p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
+    p.add_argument("--frame", choices=["auto", "body", "camera"], default=None,
+                   help="the frame of a TUM/KITTI pose file given as --odometry: body (x forward, z up), camera "
+                        "(x right, y down, z forward) or auto (from its motion; the default)")
+    p.add_argument("--reference", type=Path, default=None,
+                   help="ground truth to evaluate against: reference.csv or any trajectory file "
+                        "(metrics.json, report.md and plots as skyfix smooth writes them)")
+    _add_config_args(p)
+
+
+def _add_imports(sub: Any) -> None:
+    """``skyfix import`` (a video) and ``skyfix import-kitti`` (a KITTI raw drive)."""
+    p = _cmd(sub, "import", "an action-camera video, a GPX/NMEA track and an orthophoto -> a sequence")
+    p.add_argument("video", type=Path)
+    p.add_argument("--track", type=Path, required=True, help="GPX or NMEA file")
+    p.add_argument("--aerial", type=Path, required=True, help="GeoTIFF, or PNG/JPEG with a .json georeference")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--rate", type=float, default=2.0, help="frames per second to sample (default 2)")
+    p.add_argument("--hfov", type=float, default=None, help="horizontal field of view, degrees")
+    p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
+                   help="pinhole intrinsics in pixels of the video frames (instead of --hfov)")
+    p.add_argument("--max-width", type=int, default=None, help="downscale wider frames to this width (px)")
+    p.add_argument("--start-time", default=None,
+                   help="video start on the track's clock (s, or ISO 8601); default: the track's first time")
+    p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
+    p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+    p = _cmd(sub, "import-kitti", "a KITTI raw drive (OXTS as reference, a simulated consumer GPS) -> a sequence")
+    p.add_argument("drive", type=Path, help="the drive folder (..._sync) with oxts/, image_02/, velodyne_points/")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--aerial", type=Path, default=None, help="an orthophoto of the drive's area (copied)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated consumer-GPS errors")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="skyfix", description="Correct a ground vehicle's GNSS track with its camera "
                                  "and an aerial orthophoto.")
@@ -101,43 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
         _add_config_args(p)
 
-    p = _cmd(sub, "evaluate", "ATE / RPE of any trajectory against a reference")
-    p.add_argument("est", type=Path)
-    p.add_argument("ref", type=Path)
-    p.add_argument("--align", choices=["none", "se2", "se3", "sim3"], default="none")
-    p.add_argument("--max-dt", type=float, default=0.05, help="max time difference for association (s)")
-    p.add_argument("--est-format", default="auto")
-    p.add_argument("--ref-format", default="auto")
-    p.add_argument("--crs", default=None, help="working CRS for lat/lon files (default: from the sequence/UTM)")
-    p.add_argument("--dims", type=int, choices=[2, 3], default=2,
-                   help="2-D errors on the ground plane (default) or 3-D errors")
-    p.add_argument("--frame", choices=["body", "camera", "auto"], default="auto",
-                   help="the reference's poses: body (ground x-y: ENU, map, TUM/EuRoC ground truth) or camera "
-                        "(x right, y down, z forward; ground x-z: KITTI, ORB-SLAM); default auto, told from its "
-                        "motion, KITTI files camera")
-    p.add_argument("--interpolate", action="store_true",
-                   help="interpolate the reference at the estimate's times instead of nearest-time pairing")
-    p.add_argument("--max-gap", type=float, default=1.0, help="with --interpolate: largest reference gap (s)")
-    p.add_argument("--rpe-delta", type=float, default=1.0, help="RPE step (default 1)")
-    p.add_argument("--rpe-unit", choices=["frames", "m"], default="frames", help="RPE step unit")
-    p.add_argument("--json", action="store_true", help="print every figure as JSON")
-
-    p = _cmd(sub, "fuse", "the back end alone, on measurements you already have")
-    p.add_argument("--frames", type=Path, required=True, help="frames.csv (frame,t)")
-    p.add_argument("--gps", type=Path, required=True, help="gps.csv (t,lat,lon[,sigma_h])")
-    p.add_argument("--odometry", type=Path, default=None, help="odometry.csv, or a TUM / KITTI pose file")
-    p.add_argument("--fixes", type=Path, default=None, help="fixes.csv")
-    p.add_argument("--crs", default=None, help="working CRS (default: UTM zone of the first GPS fix)")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--online", action="store_true", help="causal estimate instead of batch smoothing")
-    p.add_argument("--estimator", choices=["isam2", "ekf"], default=None)
-    p.add_argument("--frame", choices=["auto", "body", "camera"], default=None,
-                   help="the frame of a TUM/KITTI pose file given as --odometry: body (x forward, z up), camera "
-                        "(x right, y down, z forward) or auto (from its motion; the default)")
-    p.add_argument("--reference", type=Path, default=None,
-                   help="ground truth to evaluate against: reference.csv or any trajectory file "
-                        "(metrics.json, report.md and plots as skyfix smooth writes them)")
-    _add_config_args(p)
+    _add_evaluate(sub)
+    _add_fuse(sub)
 
     p = _cmd(sub, "export", "a run's trajectory as GPX, KML, GeoJSON, TUM, KITTI or CSV")
     p.add_argument("run", type=Path, help="a run folder (written by smooth, filter or fuse)")
@@ -148,30 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epoch", default=None, metavar="TIME",
                    help="Unix seconds or ISO 8601 time of t = 0, for GPX/KML time stamps of a relative clock")
 
-    p = _cmd(sub, "import", "an action-camera video, a GPX/NMEA track and an orthophoto -> a sequence")
-    p.add_argument("video", type=Path)
-    p.add_argument("--track", type=Path, required=True, help="GPX or NMEA file")
-    p.add_argument("--aerial", type=Path, required=True, help="GeoTIFF, or PNG/JPEG with a .json georeference")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--rate", type=float, default=2.0, help="frames per second to sample (default 2)")
-    p.add_argument("--hfov", type=float, default=None, help="horizontal field of view, degrees")
-    p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
-                   help="pinhole intrinsics in pixels of the video frames (instead of --hfov)")
-    p.add_argument("--max-width", type=int, default=None, help="downscale wider frames to this width (px)")
-    p.add_argument("--start-time", default=None,
-                   help="video start on the track's clock (s, or ISO 8601); default: the track's first time")
-    p.add_argument("--height", type=float, default=2.0, help="camera height above the ground, m")
-    p.add_argument("--time-offset", type=float, default=0.0, help="video start minus track start, s")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
-
-    p = _cmd(sub, "import-kitti", "a KITTI raw drive (OXTS as reference, a simulated consumer GPS) -> a sequence")
-    p.add_argument("drive", type=Path, help="the drive folder (..._sync) with oxts/, image_02/, velodyne_points/")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--aerial", type=Path, default=None, help="an orthophoto of the drive's area (copied)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated consumer-GPS errors")
-    p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--no-lidar", action="store_true", help="do not copy the velodyne scans")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    _add_imports(sub)
 
     p = _cmd(sub, "check", "validate a sequence folder against the format page, without running anything")
     p.add_argument("seq", type=Path)
