@@ -23,20 +23,23 @@ from fusion.io.run import FrameStatus
 from fusion.io.sequence import Sequence
 
 
-def read_frame(seq: Sequence, i: int) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-    """Image and LiDAR scan of row ``i``; an unreadable file becomes a status, not a crash."""
+def read_frame(seq: Sequence, i: int, warn: bool = True) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """Image and LiDAR scan of row ``i``; an unreadable file becomes a status, not a crash (and a note,
+    unless ``warn`` is false: a resumed run that warned already)."""
     img = scan = None
     status = "ok"
     try:
         img = seq.read_image(i)
     except InputError as e:
         status = "bad-image"
-        warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
+        if warn:
+            warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
     if seq.frames.lidar is not None:
         try:
             scan = seq.read_lidar(i)
         except InputError as e:
-            warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
+            if warn:
+                warn_once(seq, f"frame {int(seq.frames.frame[i])}: {e}")
     return img, scan, status
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from fusion.frames import read_frame
 from fusion.repeats import REPEATED
 
 
@@ -120,23 +121,6 @@ def _flow_prior(fe: Any, recs: list[dict[str, Any]], atts: list[Any], q: int) ->
     return None
 
 
-def _quiet_read(seq: Any, i: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Row ``i``'s image and scan, None where unreadable (the run warned about those already)."""
-    from fusion.core.errors import InputError
-
-    img = scan = None
-    try:
-        img = seq.read_image(i)
-    except InputError:
-        pass
-    if seq.frames.lidar is not None:
-        try:
-            scan = seq.read_lidar(i)
-        except InputError:
-            pass
-    return img, scan
-
-
 def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> None:
     """Bring a freshly built front end to its state after rows ``0 .. len(recs) - 1``, whose cache
     records ``recs`` and attitudes ``atts`` are given (see the module docstring)."""
@@ -150,19 +134,19 @@ def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> N
     fe._prev_att = next((atts[k] for k in range(n - 1, -1, -1) if _finite(atts[k])), None)
     fe._last_pushed = int(fids[pushed[-1]]) if pushed else None
     if with_image:
-        img, _ = _quiet_read(seq, with_image[-1])
+        img, _ = read_frame(seq, with_image[-1], warn=False)[:2]
         if img is not None:
             fe.repeat.repeats(img)
     kp = None
     q = measured[-1] if measured else None
     if q is not None and fe._flow is not None:
-        img, _ = _quiet_read(seq, q)
+        img, _ = read_frame(seq, q, warn=False)[:2]
         kp = fe._flow.detect(img, _flow_prior(fe, recs, atts, q))
         fe._flow._prev_feats = kp
     # the odometry's previous frame: the last measured row, then the last pushed one if it had no image
     again = ([q] if q is not None else []) + ([pushed[-1]] if pushed and pushed[-1] != q else [])
     for k in again:
-        img, scan = _quiet_read(seq, k)
+        img, scan = read_frame(seq, k, warn=False)[:2]
         att = atts[k]
         known = _finite(att)
         fe.odometry.push(OdometryFrame(

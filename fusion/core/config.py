@@ -16,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fusion.core.errors import ConfigError
+from fusion.core.messages import pydantic_message
 from fusion.core.yamlload import load_yaml, yaml_problem
 
 
@@ -430,15 +431,6 @@ class Config(Section):
     evaluate: EvaluateConfig = EvaluateConfig()
 
 
-def _fmt_validation(err: ValidationError, source: str) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        parts.append(f"{loc}: {msg}")
-    return f"{source}: " + "; ".join(parts)
-
-
 def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in over.items():
@@ -506,7 +498,7 @@ def load_config(preset: str | Path | None = None, overrides: dict[str, Any] | No
     try:
         return Config.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(_fmt_validation(e, source)) from None
+        raise ConfigError(f"{source}: {pydantic_message(e)}") from None
 
 
 def _load_chain(path: Path, seen: set[Path]) -> dict[str, Any]:

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from fusion.core.errors import InputError
+from fusion.core.messages import show
 from fusion.core.types import AbsoluteFix, FixQuality, OdometryDelta
 from fusion.io.csvtable import read_csv, write_csv
-from fusion.io.validate import show
 
 #: positions beyond this are not metres of a working CRS (the Earth's circumference is 4e7 m)
 MAX_COORD_M = 1e8

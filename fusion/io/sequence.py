@@ -20,6 +20,7 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.config import GpsConfig
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
+from fusion.core.messages import pydantic_message, show
 from fusion.core.raster import Orthophoto
 from fusion.core.types import GpsFix
 from fusion.core.yamlload import load_yaml, yaml_problem
@@ -34,8 +35,6 @@ from fusion.io.validate import (
     check_mount,
     check_range,
     check_rigid_transform,
-    pydantic_message,
-    show,
     time_unit,
 )
 

@@ -10,12 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import numpy as np
-from pydantic import AllowInfNan, Strict, StrictInt, ValidationError
+from pydantic import AllowInfNan, Strict, StrictInt
 
 from fusion.core.errors import InputError
+from fusion.core.messages import show
 
 #: a finite number: an int or a float, never a bool or a string (YAML ``true`` is not 1)
 Number = Annotated[float, Strict(), AllowInfNan(False)]
@@ -35,53 +36,6 @@ LEVER_ARM_MAX_M = 20.0
 
 #: epoch seconds beyond these are taken for finer units (Unix time: 1.7e9 s = 1.7e12 ms = 1.7e15 us)
 _TIME_UNITS = ((1e17, "nanoseconds"), (1e14, "microseconds"), (1e11, "milliseconds"))
-
-_PYDANTIC_WORDS = {
-    "float_type": "expected a number",
-    "int_type": "expected an integer",
-    "finite_number": "expected a finite number",
-    "string_type": "expected a text string",
-    "list_type": "expected a list",
-    "dict_type": "expected a mapping",
-    "model_type": "expected a mapping",
-    "missing": "missing key",
-    "extra_forbidden": "unknown key",
-}
-
-
-def show(v: Any) -> str:
-    """A value as the user wrote it: YAML words for booleans/null, plain digits for numbers."""
-    if v is None:
-        return "null"
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        if math.isnan(f):
-            return ".nan"
-        return (".inf" if f > 0 else "-.inf") if math.isinf(f) else repr(f)
-    if isinstance(v, str):
-        return repr(v)
-    return repr(v)[:60]
-
-
-def pydantic_message(e: ValidationError) -> str:
-    """``'camera.fx': expected a number, got true; ...`` for a pydantic error of a YAML mapping."""
-    msgs = []
-    for err in e.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        word = _PYDANTIC_WORDS.get(err["type"])
-        if word is None:  # a model validator's own sentence
-            msg = str(err["ctx"]["error"]) if "error" in err.get("ctx", {}) else err["msg"]
-        elif err["type"] in ("missing", "extra_forbidden"):
-            msg = word
-        else:
-            msg = f"{word}, got {show(err['input'])}"
-        msgs.append(f"'{loc}': {msg}")
-    return "; ".join(msgs)
-
 
 def check_range(path: Path | None, key: str, v: float, lo: float, hi: float, unit: str, *,
                 open_lo: bool = False) -> None:

@@ -22,11 +22,11 @@ def test_default_preset_states_the_defaults() -> None:
 
 
 @pytest.mark.parametrize("over,what", [
-    ({"matcher": {"nmae": "sift"}}, "matcher.nmae: unknown key"),
+    ({"matcher": {"nmae": "sift"}}, "'matcher.nmae': unknown key"),
     ({"ipm": {"gsd_m": "fine"}}, "ipm.gsd_m"),
     ({"ipm": {"near_m": 30.0, "far_m": 20.0}}, "far_m"),
     ({"backend": {"gps_kernel": "tukey"}}, "backend.gps_kernel"),
-    ({"bogus": 1}, "bogus: unknown key"),
+    ({"bogus": 1}, "'bogus': unknown key"),
 ])
 def test_bad_config_names_the_key(over: dict, what: str) -> None:
     with pytest.raises(ConfigError, match=what.replace(".", r"\.")):
