@@ -14,6 +14,8 @@ import resource
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fusion.bench import machine
 
 #: where the benchmarks keep their simulated sequences (bench_accuracy's --cache default)
@@ -29,6 +31,13 @@ def simulated(root: Path, preset: str, seed: int, n_frames: int | None = None) -
 
         simulate(root, preset, seed, **({"n_frames": n_frames} if n_frames else {}))
     return root
+
+
+def true_step(tr: Any, a: int, b: int) -> tuple[float, float, float]:
+    """The true motion from row ``a`` to row ``b`` of a simulator's truth, in ``a``'s axes: (dx, dy, dyaw)."""
+    c, s = np.cos(tr.yaw[a]), np.sin(tr.yaw[a])
+    dx, dy = tr.x[b] - tr.x[a], tr.y[b] - tr.y[a]
+    return c * dx + s * dy, -s * dx + c * dy, float((tr.yaw[b] - tr.yaw[a] + np.pi) % (2 * np.pi) - np.pi)
 
 
 def quick_sequence(seed: int = 11, cache: Path = CACHE) -> Path:

@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import quick_sequence  # noqa: E402
+from benchmarks._common import quick_sequence, true_step  # noqa: E402
 from frontend.odometry import make_odometry  # noqa: E402
 from frontend.odometry.common import OdometryFrame  # noqa: E402
 from fusion.core.config import IpmConfig, OdometryConfig  # noqa: E402
@@ -43,12 +43,6 @@ def _se2_align_rmse(est: np.ndarray, ref: np.ndarray) -> float:
     R = Vt.T @ D @ U.T
     e = (est - me) @ R.T + mr - ref
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
-
-
-def _true_rel(tr, a: int, b: int) -> tuple[float, float, float]:
-    c, s = np.cos(tr.yaw[a]), np.sin(tr.yaw[a])
-    dx, dy = tr.x[b] - tr.x[a], tr.y[b] - tr.y[a]
-    return c * dx + s * dy, -s * dx + c * dy, float((tr.yaw[b] - tr.yaw[a] + np.pi) % (2 * np.pi) - np.pi)
 
 
 def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = None,
@@ -86,10 +80,10 @@ def evaluate_source(seq_root: Path, source: str, cfg: OdometryConfig | None = No
         if r.ok:
             ok += 1
             dx, dy, dyaw = r.delta.dx, r.delta.dy, r.delta.dyaw
-            tx, ty, tyaw = _true_rel(tr, row[r.frame_i], k)
+            tx, ty, tyaw = true_step(tr, row[r.frame_i], k)
             pair_err.append((dx - tx, dy - ty, (dyaw - tyaw + np.pi) % (2 * np.pi) - np.pi))
         else:
-            dx, dy, dyaw = _true_rel(tr, row[r.frame_i], k)
+            dx, dy, dyaw = true_step(tr, row[r.frame_i], k)
         c, s = np.cos(yaw), np.sin(yaw)
         x, y, yaw = x + c * dx - s * dy, y + s * dx + c * dy, yaw + dyaw
         est.append((x, y))

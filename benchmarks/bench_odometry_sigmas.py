@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._common import true_step  # noqa: E402
 from fusion.core.types import wrap_angle  # noqa: E402
 from fusion.io.run import read_odometry_csv  # noqa: E402
 from fusion.sim import load_truth  # noqa: E402
@@ -37,10 +38,7 @@ def pair_errors(run: Path, seq: Path) -> dict[str, list[tuple[np.ndarray, np.nda
     for d in read_odometry_csv(run / "odometry.csv"):
         if d.frame_i not in idx or d.frame_j not in idx:
             continue
-        i, j = idx[d.frame_i], idx[d.frame_j]
-        c, s = math.cos(tr.yaw[i]), math.sin(tr.yaw[i])
-        ex, ey = tr.x[j] - tr.x[i], tr.y[j] - tr.y[i]
-        true = (c * ex + s * ey, -s * ex + c * ey, wrap_angle(float(tr.yaw[j] - tr.yaw[i])))
+        true = true_step(tr, idx[d.frame_i], idx[d.frame_j])
         e = np.array([d.dx - true[0], d.dy - true[1], wrap_angle(d.dyaw - true[2])])
         out.setdefault(d.source, []).append((e, np.sqrt(np.diag(np.asarray(d.cov)))))
     return out

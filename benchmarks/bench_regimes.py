@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import CACHE  # noqa: E402
+from benchmarks._common import CACHE, simulated  # noqa: E402
 
 PRESETS = ("set-like", "car-open", "car-canyon", "car-10hz")
 
@@ -49,6 +49,7 @@ def evaluate(seq: Path, sm: Path, fi: Path) -> dict[str, np.ndarray]:
     sigmas, and whether the online error is beyond max(2 x GPS, 3 m)."""
     from backend import smooth
     from fusion.core.config import load_config
+    from fusion.evaluate import sigma_errors
     from fusion.io.csvtable import read_csv
     from fusion.io.run import read_odometry_csv
     from fusion.io.sequence import load_sequence
@@ -65,8 +66,10 @@ def evaluate(seq: Path, sm: Path, fi: Path) -> dict[str, np.ndarray]:
         t = read_csv(run / "trajectory.csv")
         dx, dy = t.floats("x") - tr.x, t.floats("y") - tr.y
         out[key] = np.hypot(dx, dy)
-        if key == "smoothed":
-            out["sigmas"] = np.hypot(dx / t.floats("sigma_x"), dy / t.floats("sigma_y"))
+        if key == "smoothed":  # in sigmas of each frame's own 2-D covariance
+            sx, sy, cxy = t.floats("sigma_x"), t.floats("sigma_y"), t.floats("cov_xy")
+            cov = np.stack([np.stack([sx**2, cxy], -1), np.stack([cxy, sy**2], -1)], -2)
+            out["sigmas"] = sigma_errors(np.column_stack([dx, dy]), cov)
     out["beyond"] = out["online"] > np.maximum(2.0 * out["gps"], 3.0)
     return out
 
@@ -78,17 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seqs", type=Path, default=CACHE / "regimes" / "seq")
     ap.add_argument("--runs", type=Path, default=CACHE / "regimes" / "runs")
     a = ap.parse_args(argv)
-    from fusion.sim import simulate
-
     print(f"{'preset':11s} {'GPS':>16s} {'GPS + odometry':>16s} {'smoothed':>16s} {'1.5 sigma':>9s} {'>5 sigma':>8s}"
           f" {'online':>16s} {'online beyond':>13s}")
     for preset in a.presets:
         pooled: dict[str, list[np.ndarray]] = {}
         for seed in a.seeds:
             name = f"{preset}-{seed}"
-            seq = a.seqs / name
-            if not (seq / "truth.csv").exists():
-                simulate(seq, preset, seed)
+            seq = simulated(a.seqs / name, preset, seed)
             for k, v in evaluate(seq, *_run(seq, a.runs, name)).items():
                 pooled.setdefault(k, []).append(v)
         c = {k: np.concatenate(v) for k, v in pooled.items()}

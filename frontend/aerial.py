@@ -240,12 +240,6 @@ class AerialWindower:
         x0, y0, x1, y1 = georef.bounds
         return x0 < bx1 and x1 > bx0 and y0 < by1 and y1 > by0
 
-    def contains(self, xy_m: np.ndarray) -> bool:
-        """Whether the map point lies on valid orthophoto pixels."""
-        uv = self.base.georef.px_from_map(np.asarray(xy_m, dtype=np.float64)[None])[0]
-        u, v = int(round(uv[0])), int(round(uv[1]))
-        return 0 <= u < self.base.georef.width and 0 <= v < self.base.georef.height and bool(self.base.valid[v, u])
-
     def windows(self, prior_xy: np.ndarray, prior_cov: np.ndarray, heading_rad: float, heading_sigma_rad: float,
                 bev_size_px: tuple[int, int], origin_px: tuple[float, float]) -> list[AerialWindow]:
         """The windows to search for a BEV of ``bev_size_px`` = (width, height) with its camera point at

@@ -73,9 +73,6 @@ class StepCache:
                 self.ms.setdefault(key, float(rec.get("ms", 0.0)))
         self._fh = path.open("a")
 
-    def has(self, kind: str, frame: int) -> bool:
-        return (kind, int(frame)) in self.data
-
     def get(self, kind: str, frame: int) -> Any:
         """The cached value (None if absent); a hit counts as a reused step."""
         key = (kind, int(frame))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.core.errors import SkyfixError
-from fusion.io.sequence import Sequence, load_sequence
+from fusion.io.sequence import NO_ORTHOPHOTO, Sequence, load_sequence
 from fusion.plausible import check_track_on_orthophoto
 
 #: images decoded to check their size (first, last and evenly between): decoding all would take minutes
@@ -87,7 +87,7 @@ def _gps_at_frames(seq: Sequence) -> np.ndarray:
 
 def _check_aerial(seq: Sequence, rep: CheckReport) -> None:
     if seq.aerial_path is None:
-        rep.problems.append(f"{seq.root}: no orthophoto (expected aerial.tif, or aerial.png + aerial.json)")
+        rep.problems.append(f"{seq.root}: {NO_ORTHOPHOTO}")
         return
     try:
         # the run's own refusal of a track that never touches the orthophoto (before it is read whole)

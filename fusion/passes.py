@@ -59,7 +59,7 @@ def delta_from_json(v: dict[str, Any] | None) -> OdometryDelta | None:
 
 def status_to_json(s: FrameStatus) -> dict[str, Any]:
     d: dict[str, Any] = {"status": s.status, "t": s.t}
-    if getattr(s, "aerial_cover", None) is not None:
+    if s.aerial_cover is not None:
         d["cover"] = float(s.aerial_cover)  # type: ignore[arg-type]
     if s.fix is not None:
         q = s.fix.quality

@@ -26,7 +26,7 @@ import numpy as np
 from fusion import frames
 from fusion.cache import StepCache, cache_key
 from fusion.core.config import Config, config_to_yaml, load_config
-from fusion.core.errors import InputError, SkyfixError
+from fusion.core.errors import SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 from fusion.frames import WARNED, read_frame, warn_once
 from fusion.io.csvtable import atomic_write_text
@@ -57,7 +57,6 @@ class RunSummary:
     notes: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
     resumed_steps: int = 0
-    resumed_saved_s: float = 0.0  # the compute time the resumed steps had cost when first computed
     #: the back end's integrity report (backend.integrity.IntegrityReport), where the run fused anything
     integrity: Any = None
 
@@ -164,8 +163,6 @@ class _FrontEnd:
             self._flow = None
         from frontend.localize import FrameLocalizer
 
-        if seq.aerial_path is None:
-            raise InputError(seq.root, "no orthophoto: expected aerial.tif, or aerial.png + aerial.json")
         self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
         from frontend.repeat import RepeatDetector
@@ -301,7 +298,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
             _final_smoothing(seq, fe, cfg, out, gps, summary, attitudes, frozen, cache)
     finally:
         cache.close()
-    summary.resumed_steps, summary.resumed_saved_s = cache.hits, cache.saved_s
+    summary.resumed_steps = cache.hits
     if cache.hits:
         summary.notes.append(resume_note(cache))
     if smooth_final:

@@ -44,6 +44,9 @@ FORMAT = "skyfix-sequence/1"
 # ---------------------------------------------------------------------------------------------
 # sequence.yaml
 # ---------------------------------------------------------------------------------------------
+#: what a sequence without an orthophoto is told
+NO_ORTHOPHOTO = "no orthophoto: expected aerial.tif, aerial.vrt, a folder aerial/ of GeoTIFF tiles, or aerial.png + aerial.json"
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -390,8 +393,7 @@ class Sequence:
     def read_aerial(self) -> Orthophoto:
         """The orthophoto in the working CRS (reprojected once if the file uses another CRS)."""
         if self.aerial_path is None:
-            raise InputError(self.root, "no orthophoto: expected aerial.tif, aerial.vrt, a folder aerial/ of "
-                             "GeoTIFF tiles, or aerial.png + aerial.json")
+            raise InputError(self.root, NO_ORTHOPHOTO)
         ortho = read_orthophoto(self.aerial_path)
         if not self.working.same_as(ortho.georef.crs):
             from fusion.io.reproject import reproject_orthophoto
