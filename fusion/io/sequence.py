@@ -28,6 +28,7 @@ from fusion.io.aerial import find_aerial, read_orthophoto, write_orthophoto
 from fusion.io.csvtable import CsvTable, atomic_write_bytes, atomic_write_text, read_csv, write_csv
 from fusion.io.outdir import staged_folder
 from fusion.io.validate import (
+    MAX_IMAGE_PX,
     Integer,
     Number,
     check_finite,
@@ -78,11 +79,11 @@ class _CameraYaml(_Strict):
 
 def _check_camera(path: Path, c: _CameraYaml, lever_arm_m: list[float]) -> None:
     """The ranges of sequence.yaml's camera values (types and finiteness are the model's)."""
-    check_range(path, "camera.width", c.width, 0, 100_000, "pixels", open_lo=True)
-    check_range(path, "camera.height", c.height, 0, 100_000, "pixels", open_lo=True)
     if c.hfov_deg is not None:
+        for key, n in (("width", c.width), ("height", c.height)):
+            check_range(path, "camera." + key, n, 0, MAX_IMAGE_PX, "pixels", open_lo=True)
         check_range(path, "camera.hfov_deg", c.hfov_deg, 0.5, 179.0, "degrees of horizontal field of view")
-    else:
+    else:  # the image size is checked with the intrinsics
         check_intrinsics(path, c.width, c.height, float(c.fx), float(c.fy), float(c.cx),  # type: ignore[arg-type]
                          float(c.cy))  # type: ignore[arg-type]
     check_finite(path, "camera.distortion", c.distortion or [])
