@@ -262,10 +262,8 @@ def localize_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = 
                       progress: bool = True) -> RunSummary:
     """Front end only: fixes.csv and odometry.csv (and config.yaml) in ``out``."""
     cfg = resolve_config(preset, overrides)
-    seq = load_sequence(seq_path)
-    seen = check_track_on_orthophoto(seq)
-    return _run_offline(seq, cfg, Path(out), smooth_final=False, debug_images=debug_images, progress=progress,
-                        notes=seen)
+    return _run_offline(load_sequence(seq_path), cfg, Path(out), smooth_final=False, debug_images=debug_images,
+                        progress=progress)
 
 
 def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = None,
@@ -273,14 +271,13 @@ def smooth_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                     debug_images: bool = False) -> RunSummary:
     """Offline: the whole pipeline with batch smoothing; writes the run folder."""
     cfg = resolve_config(preset, overrides)
-    seq = load_sequence(seq_path)
-    seen = check_track_on_orthophoto(seq)
-    return _run_offline(seq, cfg, Path(out), smooth_final=True, debug_images=debug_images, progress=progress,
-                        notes=seen)
+    return _run_offline(load_sequence(seq_path), cfg, Path(out), smooth_final=True, debug_images=debug_images,
+                        progress=progress)
 
 
 def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, debug_images: bool,
-                 progress: bool, notes: list[str] | None = None) -> RunSummary:
+                 progress: bool) -> RunSummary:
+    notes = check_track_on_orthophoto(seq)  # plausibility before any work or output
     run = start_run(out, cfg, seq, command=("smooth" if smooth_final else "localize")
                     + (" --debug-images" if debug_images else ""))
     WARNED.pop(str(seq.root), None)  # an interrupted run in this process may have left its warnings
@@ -292,7 +289,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         write_fixes_csv(out / "fixes.csv", statuses)
         write_odometry_csv(out / "odometry.csv", deltas)
         summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
-                             timings_s=timings, notes=run.notes + (notes or [])
+                             timings_s=timings, notes=run.notes + notes
                              + list(WARNED.pop(str(seq.root), []))[:5])
         if smooth_final:
             _final_smoothing(seq, fe, cfg, out, gps, summary, attitudes, frozen, cache)
