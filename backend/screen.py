@@ -10,7 +10,7 @@ the GPS bias states and drags the whole track; one GPS fix a kilometre off moves
    further than ``GPS_JUMP_M`` (and ``GPS_JUMP_SIGMAS`` of the track's own scatter) is rejected.
 2. **Steps between consecutive fixes.** The GPS displacement less the odometry's (rotated onto the GPS by
    a rigid fit of the window around it), against its robust spread: a jump away and a jump back that cancel
-   within ``MAX_BURST_S`` are a GPS burst (its fixes rejected, and the neighbours on its ramps that are
+   within ``MAX_BURST_S``, of at least ``MIN_BURST_M``, are a GPS burst (its fixes rejected, and the neighbours on its ramps that are
    still off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
 3. **The GPS noise** (:class:`GpsNoise`): a Gauss-Markov bias (its level from the receiver's reported
    accuracy, at least the configured prior) under white noise; the white part and the time constant are
@@ -79,6 +79,11 @@ STAGE3_PASSES = 3
 BURST_CANCEL = 0.35
 #: most single pairs tried as the cause of one inconsistent stretch
 MAX_BREAKS = 2
+#: smallest edge (m) of a burst that stage 1 rejects: a step of a metre or two is within what the bias's
+#: own wander and a fallback pair's error do in a few seconds, and blaming the GPS for it lets the odometry
+#: carry the frames (car-open seed 6: good GPS at a stop rejected as two 1.2-1.4 m bursts, GPS + odometry
+#: p95 7.35 m against the GPS's 6.66)
+MIN_BURST_M = 2.5
 #: longest GPS burst (s) the attribution considers
 MAX_BURST_S = 12.0
 #: a receiver's reported accuracy (a 68 % radius) over the per-axis sigma of its bias
@@ -315,7 +320,8 @@ def _usable(n: int, out: Screen) -> np.ndarray:
 def _gps_bursts(track: Track, st: Steps, flag: np.ndarray, v1: float, alpha: float, out: Screen
                 ) -> tuple[set[int], list[tuple[list[int], float]]]:
     """Flagged steps between consecutive fixes: a jump away and a jump back within ``MAX_BURST_S`` that
-    cancel (to ``BURST_CANCEL`` of their size and within the gate) are a GPS burst, whose fixes are
+    cancel (to ``BURST_CANCEL`` of their size and within the gate), the larger at least ``MIN_BURST_M``, are
+    a GPS burst, whose fixes are
     rejected. Returns the first fixes of the other flagged steps (for the windows' attribution) and the
     bursts (their fixes, their size in m)."""
     ks = [int(k) for k in np.flatnonzero(flag)]
@@ -329,7 +335,7 @@ def _gps_bursts(track: Track, st: Steps, flag: np.ndarray, v1: float, alpha: flo
                 continue
             r = st.d[k] + st.d[k2]
             size = max(float(np.hypot(*st.d[k])), float(np.hypot(*st.d[k2])))
-            if (float(np.hypot(*r)) <= BURST_CANCEL * size
+            if (size >= MIN_BURST_M and float(np.hypot(*r)) <= BURST_CANCEL * size
                     and float(r @ r) / (2 * v1 + st.var[k] + st.var[k2]) <= _gate(2, alpha)):
                 rej = list(range(int(st.m[k]) + 1, int(st.m[k2]) + 1))
                 out.gps_rejected.update(rej)

@@ -174,13 +174,10 @@ def test_report_verdict_without_faults_and_without_fixes() -> None:
     assert "## Integrity" in report.markdown()
 
 
-@pytest.mark.parametrize("name", ["car-canyon-5", "car-open-5"])
-def test_a_wrong_speed_on_the_simulator_is_not_taken_for_a_gps_burst(name: str) -> None:
-    """GPS and odometry of simulator sequences (``skyfix simulate --preset car-canyon|car-open --seed 5``,
-    the odometry as ``skyfix smooth`` wrote it, positions shifted to the first GPS fix; tests/data/screen):
-    a VO pair with a wrong scale that the constant-speed guess carried over the next pairs, 19-25 m short
-    in all. Leaving 10-12 s of GPS out made the windows consistent too; taken for a GPS burst, the fused
-    track followed the short odometry 16-25 m off (p95 16-27 m against the GPS's 5-9 m)."""
+def _fixture_solve(name: str) -> tuple[np.ndarray, np.ndarray, BatchSmoother]:
+    """The GPS + odometry solve of a simulator fixture (tests/data/screen/NAME: ``skyfix simulate --preset
+    PRESET --seed N``, the odometry as ``skyfix smooth`` wrote it, positions shifted to the first GPS fix):
+    the fused and the GPS's errors per frame (m) and the smoother."""
     from fusion.core.types import GpsFix
     from fusion.io.csvtable import read_csv
     from fusion.io.run import read_odometry_csv
@@ -199,6 +196,33 @@ def test_a_wrong_speed_on_the_simulator_is_not_taken_for_a_gps_burst(name: str) 
     e = np.hypot(*(np.array([[q.x, q.y] for q in est]) - truth).T)
     gx, gy = (np.interp(t, g.floats("t"), g.floats(c)) for c in ("x", "y"))
     e_gps = np.hypot(gx - truth[:, 0], gy - truth[:, 1])
+    return e, e_gps, s
+
+
+@pytest.mark.parametrize("name", ["car-canyon-5", "car-open-5"])
+def test_a_wrong_speed_on_the_simulator_is_not_taken_for_a_gps_burst(name: str) -> None:
+    """A VO pair with a wrong scale that the constant-speed guess carried over the next pairs, 19-25 m short
+    in all. Leaving 10-12 s of GPS out made the windows consistent too; taken for a GPS burst, the fused
+    track followed the short odometry 16-25 m off (p95 16-27 m against the GPS's 5-9 m)."""
+    e, e_gps, s = _fixture_solve(name)
     assert np.median(e) <= np.median(e_gps)
     assert np.percentile(e, 95) <= 1.1 * np.percentile(e_gps, 95)
-    assert any(f.source == "odometry" for f in s.screen.findings)
+    assert s.screen is not None and any(f.source == "odometry" for f in s.screen.findings)
+
+
+def test_a_metre_of_gps_wander_is_not_a_burst() -> None:
+    """car-open seed 6: at a stop the GPS is 1 m off, the constant-speed VO before and after it 1 m a pair
+    too long; the steps of 1.2-1.4 m passed the gate of a GPS that the run measured at 0.25 m white noise
+    and were rejected as two bursts, and the odometry carried the track 7 m off where the GPS was 1.3 m
+    (GPS + odometry p95 7.35 m, the GPS's 6.66 m)."""
+    from fusion.io.csvtable import read_csv
+
+    e, e_gps, s = _fixture_solve("car-open-6")
+    assert np.median(e) <= np.median(e_gps)
+    assert np.percentile(e, 95) <= 1.1 * np.percentile(e_gps, 95)
+    root = Path(__file__).resolve().parents[1] / "data" / "screen" / "car-open-6"
+    g, tr = read_csv(root / "gps.csv"), read_csv(root / "truth.csv")
+    tg = g.floats("t")
+    off = np.hypot(*(g.floats(c) - np.interp(tg, tr.floats("t"), tr.floats(c)) for c in ("x", "y")))
+    assert s.screen is not None and s.screen.gps_rejected
+    assert all(off[k] > 2.5 for k in s.screen.gps_rejected)  # only the burst that follows the stop
