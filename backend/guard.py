@@ -21,8 +21,16 @@ the receiver's reported accuracy as a per-axis sigma (at least the bias level) p
   has not jumped meanwhile (then it is no burst), is replaced by the GPS estimate, and the
   estimator solves its history again (``resolve()``, where it has one: the batch smoother's robust stages
   and the integrity screen over everything received); it is used again once it agrees with the GPS.
+- **Displacement.** Once per GPS fix, the estimate's displacement over the last ``MOVE_S`` is tested
+  against the GPS's, whose bias cancels in the difference (where the GPS has not jumped meanwhile). A wrong
+  stretch of odometry under a lock on visual fixes (a VO pair metres short with a small sigma, its speed
+  carried on) shows here within a frame or two, where the absolute gate waits for a GPS that is metres off
+  anyway. The estimate gives way to the GPS at once, the estimator solves its history again without the
+  odometry of that span, and it is used again only after a later span agrees and, for ``MOVE_RECOVER_S``,
+  once a visual fix has anchored it again.
 
-``n_gps_frames`` counts the frames output from the GPS, ``n_resolves`` the re-solves.
+``n_gps_frames`` counts the frames output from the GPS, ``n_resolves`` the re-solves, ``n_moved_off`` the
+displacement failures.
 """
 
 from __future__ import annotations
@@ -47,6 +55,16 @@ GATE_CHI2 = 11.83
 PERSIST_S = 12.0
 #: ... but only this long (s) when the GPS has not jumped meanwhile (a wrong stretch of odometry, not a burst)
 PERSIST_SMOOTH_S = 2.0
+#: the span (s) over which the estimate's displacement is tested against the GPS's: the bias cancels in a
+#: difference, so a wrong stretch of odometry shows in a few seconds, before the absolute gate sees it
+MOVE_S = 3.0
+#: per-axis sigma (m) of the GPS's displacement over MOVE_S where it has not jumped (the simulator's four
+#: regimes: rms 1.0-1.55 m, largest 6.9 m)
+MOVE_SIGMA_M = 1.5
+#: chi-square, 2 dof, 1 - 1e-5: the displacement gate (a false alarm costs a re-solve)
+MOVE_CHI2 = 23.0
+#: how long (s) after a displacement failure the estimate needs a visual fix's certainty to be used again
+MOVE_RECOVER_S = 30.0
 #: a 68 % radius over the per-axis sigma of a 2-D Gaussian (sqrt(-2 ln 0.32))
 REPORTED_TO_AXIS = 1.51
 #: a GPS fix this far (m) from where the velocity of the two before it puts it is a jump (multipath)
@@ -90,6 +108,11 @@ class GpsGuard:
         self._tested: set[int] = set()  # ids of those already tested against the ones before them
         self.confirmed = False
         self._any_fix = False
+        self._recent: list[tuple[float, np.ndarray, np.ndarray]] = []  # the last frames' (t, xy, 2x2 cov)
+        self._moved_at: float | None = None  # the GPS time last tested by :meth:`_moved_off`
+        self._move_fail_t: float | None = None  # the end of its last failed span, until a later one passes
+        self._moved_off_t: float | None = None  # when the last failure was found
+        self.n_moved_off = 0
 
     # -- the estimator's interface -----------------------------------------------------------------------
 
@@ -293,6 +316,55 @@ class GpsGuard:
         xy = g.xy + v * dt
         return Estimate(frame, t, float(xy[0]), float(xy[1]), yaw, np.diag([s2, s2, yaw_var]))
 
+    def _moved_off(self, e: Estimate) -> bool | None:
+        """Whether the estimate's displacement over the last ``MOVE_S`` to the last GPS fix's time differs
+        from the GPS's beyond ``MOVE_CHI2`` (the estimate interpolated between the frames around each time,
+        the GPS between its fixes); None where not tested: once per GPS fix, and not where the GPS jumped.
+        After a failure the estimate is clean again once a test over a later span passes."""
+        self._recent.append((e.t, e.xy.copy(), np.asarray(e.cov)[:2, :2].copy()))
+        while len(self._recent) > 2 and self._recent[1][0] < e.t - MOVE_S - MAX_VELOCITY_GAP_S:
+            self._recent.pop(0)
+        if not self._gps:
+            return None
+        t1 = self._gps[-1].t
+        t0 = t1 - MOVE_S
+        if t1 == self._moved_at or self._recent[0][0] > t0 or t1 > e.t:
+            return None
+        self._moved_at = t1
+        if self._last_jump_t is not None and self._last_jump_t > t0 - 1.0:
+            return None
+        ends = [self._at(t0), self._at(t1)]
+        g0, g1 = self._gps_xy(t0), self._gps_xy(t1)
+        if ends[0] is None or ends[1] is None or g0 is None or g1 is None:
+            return None
+        (x0, p0), (x1, p1) = ends[0], ends[1]
+        r = (x1 - x0) - (g1[0] - g0[0])
+        S = p0 + p1 + (2.0 * MOVE_SIGMA_M**2 + g0[1] + g1[1]) * np.eye(2)
+        if float(r @ np.linalg.solve(S, r)) <= MOVE_CHI2:
+            if self._move_fail_t is not None and t0 > self._move_fail_t:
+                self._move_fail_t = None
+            return False
+        self._move_fail_t = t1
+        self._moved_off_t = e.t
+        self.n_moved_off += 1
+        return True
+
+    def _anchored(self, e: Estimate, P: np.ndarray, G: np.ndarray) -> bool:
+        """Within ``MOVE_RECOVER_S`` of a displacement failure the estimate is used again only once it knows
+        the position to half the GPS's sigma (a visual fix has anchored it again): the odometry that failed
+        has left it offset, moving in step with the GPS, and as unsure as the GPS."""
+        if self._moved_off_t is None or e.t - self._moved_off_t >= MOVE_RECOVER_S:
+            return True
+        return float(np.linalg.eigvalsh(P).max()) <= 0.25 * float(G[0, 0])
+
+    def _at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The recent estimates at time ``t``: linear between the frames around it (their larger covariance)."""
+        for (ta, xa, pa), (tb, xb, pb) in zip(self._recent, self._recent[1:]):
+            if ta <= t <= tb:
+                w = (t - ta) / max(tb - ta, 1e-9)
+                return (1.0 - w) * xa + w * xb, pa if np.trace(pa) > np.trace(pb) else pb
+        return None
+
     def _gps_var(self, g: GpsFix) -> float:
         """Per-axis variance (m^2) of a GPS fix: its reported accuracy (a 68 % radius, ``sigma_m``) as a
         per-axis sigma, at least the back end's bias level. The back end's model (bias plus what the
@@ -319,18 +391,22 @@ class GpsGuard:
         smooth = self._last_jump_t is None or self._outside_since is None or self._last_jump_t < self._outside_since
         lasting = self._outside_since is not None and e.t - self._outside_since >= (
             PERSIST_SMOOTH_S if smooth else PERSIST_S)
-        if self._trusted and lasting:
+        moved = self._moved_off(e) is True if count else False
+        if self._trusted and (lasting or moved):
             self._trusted = False
             if count and hasattr(self.inner, "resolve"):
                 self.n_resolves += 1
-                self.inner.resolve()
+                # a displacement the GPS's contradicts: the odometry over it is wrong, and the estimate is
+                # not used again before its displacement agrees with the GPS's over a later span
+                self.inner.resolve(drop_between=(self._moved_at - MOVE_S - 1.0, e.t) if moved else None)
+                self._recent = []
                 e2 = self.inner.estimate(e.frame)
                 r = e2.xy - g.xy
-                if float(r @ np.linalg.solve(np.asarray(e2.cov)[:2, :2] + G, r)) <= GATE_CHI2:
+                if not moved and float(r @ np.linalg.solve(np.asarray(e2.cov)[:2, :2] + G, r)) <= GATE_CHI2:
                     self._trusted = True
                     self._outside_since = None
                     return e2
-        elif not self._trusted and inside and knows:
+        elif not self._trusted and inside and knows and self._move_fail_t is None and self._anchored(e, P, G):
             self._trusted = True
         # trusted, its fixes confirmed, and knowing the position at least as well as the GPS (a long stretch
         # without fixes on poor odometry can make it know less: the GPS is then the better answer)

@@ -206,11 +206,17 @@ class OnlineSmoother(CausalInputs):
         kept = {id(f) for f in self._all_fixes}
         return sum(1 for f in new if id(f) in kept)
 
-    def resolve(self) -> None:
+    def resolve(self, drop_between: tuple[float, float] | None = None) -> None:
         """Solve the whole history received so far again with the batch smoother (its integrity screen
         and robust stages) and restart iSAM2 from it: for a caller that finds the estimate contradicted by
-        the GPS (backend.guard)."""
+        the GPS (backend.guard). ``drop_between`` (t0, t1), s: the odometry pairs that overlap it are left
+        out from now on (the caller found the estimate's displacement over it wrong)."""
         if self.builder is not None and self.builder.n_frames:
+            if drop_between is not None:
+                t = self.builder.frame_t
+                for i in range(1, len(self._odometry)):
+                    if self._odometry[i] is not None and t[i] > drop_between[0] and t[i - 1] < drop_between[1]:
+                        self._odometry[i] = None
             self._admit_pending()
             self._rebootstrap()
 

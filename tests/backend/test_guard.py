@@ -161,3 +161,37 @@ def test_an_estimate_that_leaves_a_smooth_gps_is_dropped_sooner_than_for_a_burst
     else:
         assert left <= outside_from + PERSIST_SMOOTH_S + 1.5
         assert left < outside_from + PERSIST_S - 5.0
+
+
+def test_a_wrong_speed_between_fixes_gives_way_to_the_gps_at_once() -> None:
+    """car-canyon seed 5 online (tests/data/screen/car-canyon-5, with the visual fixes of ``skyfix filter``):
+    a VO pair 5 m short with a sigma of 0.4 m, its speed carried on by the constant-speed guess. The
+    estimator, locked on the fixes, refused the next fix and ran up to 29 m off where the GPS was 5-7 m
+    off, for 4 s, until the absolute gate's persistence gave way. Its displacement over 3 s is not the
+    GPS's (whose bias cancels in a difference): no frame beyond max(2 x the GPS's error, 3 m)."""
+    from pathlib import Path
+
+    from backend import guard
+    from fusion.core.types import GpsFix
+    from fusion.io.csvtable import read_csv
+    from fusion.io.run import read_fixes_csv, read_odometry_csv
+
+    root = Path(__file__).resolve().parents[1] / "data" / "screen" / "car-canyon-5"
+    g, tr = read_csv(root / "gps.csv"), read_csv(root / "truth.csv")
+    gps = [GpsFix(float(t), float(x), float(y), float(s))
+           for t, x, y, s in zip(g.floats("t"), g.floats("x"), g.floats("y"), g.floats("sigma_m"), strict=True)]
+    ids, t = tr.ints("frame"), tr.floats("t")
+    fixes = [r.fix for r in read_fixes_csv(root / "fixes.csv") if r.fix is not None]
+    odo = read_odometry_csv(root / "odometry.csv")
+    gx, gy = (np.interp(t, g.floats("t"), g.floats(c)) for c in ("x", "y"))
+    e_gps = np.hypot(gx - tr.floats("x"), gy - tr.floats("y"))
+
+    def beyond() -> int:
+        est, _ = filter_online(ids, t, gps, fixes, odo, BackendConfig())
+        e = np.hypot(np.array([q.x for q in est]) - tr.floats("x"), np.array([q.y for q in est]) - tr.floats("y"))
+        return int(np.sum(e > np.maximum(2.0 * e_gps, 3.0)))
+
+    assert beyond() == 0
+    with pytest.MonkeyPatch.context() as mp:  # without the displacement test: the frames that ran off
+        mp.setattr(guard, "MOVE_CHI2", math.inf)
+        assert beyond() >= 5
