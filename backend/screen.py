@@ -259,10 +259,13 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     dt_gps = float(np.median(np.diff(tg))) if len(tg) > 1 else 1.0
     lag = max(2, int(round(WALK_LAG_S / max(dt_gps, 1e-3))))
     stl = differences(track, wins, lag)
-    flagged_m = set(st.m[flag].tolist())
+    import os
+    ta=float(os.environ.get('TAUA','0'))
+    loose = flag if ta == 0 else np.sum(st.d**2, axis=1) / np.maximum(v1 + st.var, 1e-6) > _gate(2, ta)
+    flagged_m = set(st.m[loose].tolist())
     clean_l = np.array([not any(m + q in flagged_m for q in range(lag)) for m in stl.m], dtype=bool)
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
-    noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
+    noise = gps_noise(st, stl, ~loose, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
     for rej, size in bursts:  # the bursts of the steps, widened over their ramps now that the noise is known
         rej = _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), noise, rej, out)

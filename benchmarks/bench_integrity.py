@@ -10,7 +10,7 @@ and on each faulty copy, with GPS + odometry alone and with the visual fixes as 
   frames.csv names one image again), through the whole front end;
 - ``GPS 500 m``: the middle GPS fix moved 500 m; ``GPS burst``: 10 s of GPS shifted by 15 m;
 - ``KITTI camera frame``: the true trajectory with 1 % step noise written as a KITTI pose file (camera frame)
-  and read as body-frame odometry (``odometry.external_frame: body``), against the same file read right.
+  and declared body-frame odometry (``odometry.external_frame: body``), against the same file read right.
 
 Odometry and GPS faults change the back end's input only: the visual fixes are the clean run's (the faulty
 odometry would also move pass 3's priors, which this leaves out). Printed per case: fused median / p95 (m),
@@ -89,10 +89,13 @@ def _kitti_case(seq_root: Path, seq, tr, cfg, rng: np.random.Generator, frame: s
         yaw = tr.yaw + np.concatenate([[0.0], np.cumsum(rng.normal(0, math.radians(0.05), n - 1))])
         faults.kitti_camera_poses(tr.t, x, y, yaw, path)
     ocfg = cfg.odometry.model_copy(update={"external_frame": frame, "external_path": path})
-    return deltas_from_file(path, seq.frames.frame, seq.frames.t, ocfg, seq.camera)
+    notes: list[str] = []
+    deltas = deltas_from_file(path, seq.frames.frame, seq.frames.t, ocfg, seq.camera, notes=notes)
+    return deltas, notes
 
 
 def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool) -> list[dict]:
+    from backend.screen import Finding
     from fusion.core.config import load_config
     from fusion.io.sequence import load_sequence
     from fusion.pipeline import backend_solve, frozen_camera_findings, localize_sequence
@@ -136,10 +139,13 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
     g, hit_g = faults.gps_burst(gps, float(t[0] + 0.5 * (t[-1] - t[0])))
     cases.append(Case("GPS burst 15 m", "gps", {int(ids[np.argmin(np.abs(t - gps[k].t))]) for k in hit_g},
                       g, odo, fixes))
-    kitti_right = _kitti_case(root, seq, tr, cfg, np.random.default_rng(seed + 100), "camera")
-    kitti_wrong = _kitti_case(root, seq, tr, cfg, np.random.default_rng(seed + 100), "body")
+    kitti_right, _ = _kitti_case(root, seq, tr, cfg, np.random.default_rng(seed + 100), "camera")
+    kitti_wrong, notes = _kitti_case(root, seq, tr, cfg, np.random.default_rng(seed + 100), "body")
+    # the pose file's own reader may put the frame right (a note): that names the fault as well
+    read_as = [Finding("odometry", int(ids[0]), int(ids[-1]), "read as camera-frame", n, against="its declared frame")
+               for n in notes if "read as camera-frame" in n]
     cases.append(Case("KITTI, right frame", "", set(), gps, kitti_right, fixes))
-    cases.append(Case("KITTI camera frame", "odometry", {int(f) for f in ids[1:]}, gps, kitti_wrong, fixes))
+    cases.append(Case("KITTI camera frame", "odometry", {int(f) for f in ids[1:]}, gps, kitti_wrong, fixes, read_as))
     rows = []
     clean: dict[str, float] = {}
     for c in cases:

@@ -13,7 +13,9 @@ Two file formats:
 ``camera`` (OpenCV x right, y down, z forward, as ORB-SLAM and the KITTI odometry benchmark write
 them), or ``auto`` (the default): decided from the motion itself (:mod:`fusion.core.pose_frame`: the
 axis that carries the forward motion, the axis of the turns), a KITTI file being camera-frame unless
-its motion clearly says body; a file whose motion decides nothing is refused. Camera poses are turned
+its motion clearly says body; a file whose motion decides nothing is refused. A frame given that the
+motion confidently contradicts (a KITTI file declared body-frame: its forward motion is along z) is
+replaced by the motion's, with a note, unless ``external_frame_strict``. Camera poses are turned
 into body motion with the mount's rotation ``R_body_from_cam(pitch, roll)`` (sequence.yaml's
 pitch/roll, else 0). ``external_scale`` multiplies the translations (for a
 monocular SLAM's arbitrary scale). Covariance: the OdometryConfig floor only (the file has none).
@@ -141,6 +143,12 @@ class ExternalOdometry:
             d = detect_frame_poses(self.poses.T, fmt=self.poses.format, path=self.poses.path).require_confident(
                 "give it with odometry.external_frame=body|camera (skyfix fuse --frame)")
             self.frame, self.note = d.frame, d.note()
+        elif not cfg.external_frame_strict:
+            d = detect_frame_poses(self.poses.T, fmt=self.poses.format, path=self.poses.path)
+            if d.confident and d.by == "motion" and d.frame != self.frame:
+                self.note = (f"{self.poses.path}: given as {self.frame}-frame poses, but {d.reason}: read as "
+                             f"{d.frame}-frame (odometry.external_frame_strict=true keeps {self.frame})")
+                self.frame = d.frame
         T_bs = np.eye(4)
         if self.frame == "camera":
             pitch = np.deg2rad(camera.pitch_deg) if camera is not None and camera.pitch_deg is not None else 0.0

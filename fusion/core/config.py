@@ -308,6 +308,9 @@ class OdometryConfig(Section):
     external_format: Literal["auto", "tum", "kitti"] = "auto"
     # the frame the pose file's poses are in; auto: told from the motion (KITTI files: camera unless it says body)
     external_frame: Literal["auto", "body", "camera"] = "auto"
+    # a given frame that the motion confidently contradicts is replaced by the motion's, with a note; strict:
+    # use it as given
+    external_frame_strict: bool = False
     external_scale: float = Field(1.0, gt=0)
     external_max_gap_s: float = Field(0.5, gt=0)
 

@@ -80,11 +80,17 @@ def test_kitti_camera_poses_by_index(tmp_path):
         assert d.dx == pytest.approx(tx, abs=3e-3) and d.dy == pytest.approx(ty, abs=3e-3)
         assert d.dyaw == pytest.approx(tyaw, abs=1e-3)
     # without the camera-frame conversion the motion comes out along the optical axis (z), not x
-    wrong = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(external_frame="body"),
-                             cam)
+    wrong = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft,
+                             OdometryConfig(external_frame="body", external_frame_strict=True), cam)
     assert abs(wrong[5].dx) < 0.5 * abs(deltas[5].dx)
-    # the default (auto) tells the camera frame from the motion and says so
+    # declared body-frame, the motion says camera-frame: read as camera, and the note says so
     notes: list[str] = []
+    fixed = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(external_frame="body"),
+                             cam, notes=notes)
+    assert [(d.dx, d.dy, d.dyaw) for d in fixed] == [(d.dx, d.dy, d.dyaw) for d in deltas]
+    assert len(notes) == 1 and "given as body-frame" in notes[0] and "read as camera-frame" in notes[0]
+    # the default (auto) tells the camera frame from the motion and says so
+    notes = []
     auto = deltas_from_file(tmp_path / "poses.txt", np.arange(len(ft)), ft, OdometryConfig(), cam, notes=notes)
     assert [(d.dx, d.dy, d.dyaw) for d in auto] == [(d.dx, d.dy, d.dyaw) for d in deltas]
     assert len(notes) == 1 and "camera-frame" in notes[0] and "poses.txt" in notes[0]
@@ -108,8 +114,9 @@ def test_bad_files_name_the_line(tmp_path):
 
 
 def test_kitti_pose_file_read_in_the_wrong_frame_is_caught(tmp_path) -> None:
-    """A KITTI pose file (camera frame) read as body frame gives planar motion near zero: the back end's
-    integrity screen leaves that odometry out, names it, and the track stays GPS quality."""
+    """A KITTI pose file (camera frame) read as body frame (strictly: otherwise the motion's frame is
+    used) gives planar motion near zero: the back end's integrity screen leaves that odometry out, names
+    it, and the track stays GPS quality."""
     from backend import BatchSmoother
     from backend.synthetic import make_sequence
     from fusion.core.config import BackendConfig
@@ -120,7 +127,8 @@ def test_kitti_pose_file_read_in_the_wrong_frame_is_caught(tmp_path) -> None:
     path = faults.kitti_camera_poses(seq.frame_t, seq.truth_xy[:, 0], seq.truth_xy[:, 1], seq.truth_yaw,
                                      tmp_path / "poses.txt")
     right = deltas_from_file(path, seq.frame_ids, seq.frame_t, OdometryConfig(external_frame="camera"))
-    wrong = deltas_from_file(path, seq.frame_ids, seq.frame_t, OdometryConfig(external_frame="body"))
+    wrong = deltas_from_file(path, seq.frame_ids, seq.frame_t,
+                             OdometryConfig(external_frame="body", external_frame_strict=True))
     steps_right = np.median([np.hypot(d.dx, d.dy) for d in right])
     assert steps_right > 3.0 and np.median([np.hypot(d.dx, d.dy) for d in wrong]) < 0.1 * steps_right
 
