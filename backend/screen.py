@@ -6,6 +6,9 @@ fallback pair off by metres, a frozen camera's zero motion, a pose file in the w
 the GPS bias states and drags the whole track; one GPS fix a kilometre off moves the initialisation. So
 :func:`screen` looks first, and says what it found (:class:`Finding`):
 
+0. **Odometry against its own neighbours** (backend.kinematics): a pair whose step the motion of the pairs
+   either side cannot give is replaced by that motion, before anything is tested against the GPS (at
+   10 Hz a GPS interval holds ten pairs and cannot tell which one is wrong).
 1. **GPS point outliers.** Each fix against the robust line of its neighbours within ``LOCAL_S``: a fix
    further than ``GPS_JUMP_M`` (and ``GPS_JUMP_SIGMAS`` of the track's own scatter) is rejected.
 2. **Steps between consecutive fixes.** The GPS displacement less the odometry's (rotated onto the GPS by
@@ -57,6 +60,7 @@ from backend.dead_reckoning import (
     per_axis_variance,
     windows,
 )
+from backend.kinematics import kinematic_outliers
 from fusion.core.config import BackendConfig
 from fusion.core.types import GpsFix, OdometryDelta
 
@@ -65,6 +69,8 @@ LOCAL_S = 5.0
 #: a GPS fix this far (m) from its neighbours' line, and GPS_JUMP_SIGMAS of their scatter, is an outlier
 GPS_JUMP_M = 30.0
 GPS_JUMP_SIGMAS = 8.0
+#: replaced pairs this many frames apart or fewer make one finding
+KIN_GROUP = 20
 #: a stretch needs this many agreeing GPS fixes before and after a suspected burst to blame the GPS
 BURST_SIDE_FIXES = 3
 #: the lengths (s) of the windows tested
@@ -125,6 +131,8 @@ class Screen:
 
     gps_rejected: set[int] = field(default_factory=set)
     odometry_dropped: set[int] = field(default_factory=set)
+    #: chain pair -> its replacement from the neighbours' motion (backend.kinematics), found first
+    odometry_replaced: dict[int, OdometryDelta] = field(default_factory=dict)
     #: chain pair -> factor its covariance is scaled by (the pairs of a stretch no single cause explains)
     odometry_scaled: dict[int, float] = field(default_factory=dict)
     gps_noise: GpsNoise | None = None
@@ -229,6 +237,7 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     out = Screen()
     ids = np.asarray(frame_ids)
     t = np.asarray(frame_t, dtype=np.float64)
+    chain = _kinematic_stage(ids, t, chain, out)
     if not gps:
         return out
     tg = np.array([g.t for g in gps])
@@ -312,6 +321,27 @@ def _window_stage(t: np.ndarray, ids: np.ndarray, chain: list[OdometryDelta | No
         if not new:
             break
         near = {j + d for j in new for d in (-1, 0, 1)} - out.odometry_dropped
+
+
+def _kinematic_stage(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None], out: Screen
+                     ) -> list[OdometryDelta | None]:
+    """Stage 0: the pairs their neighbours' motion contradicts (backend.kinematics) replaced, one finding per
+    group of them no more than ``KIN_GROUP`` frames apart; returns the chain with the replacements."""
+    bad = kinematic_outliers(t, chain)
+    if not bad:
+        return chain
+    out.odometry_replaced = {k: d for k, (d, _c2) in bad.items()}
+    ks = sorted(bad)
+    groups: list[list[int]] = [[ks[0]]]
+    for k in ks[1:]:
+        (groups[-1].append(k) if k - groups[-1][-1] <= KIN_GROUP else groups.append([k]))
+    for g in groups:
+        off = max(math.hypot(chain[k].dx - bad[k][0].dx, chain[k].dy - bad[k][0].dy) for k in g)  # type: ignore[union-attr]
+        srcs = sorted({chain[k].source for k in g})  # type: ignore[union-attr]
+        out.findings.append(Finding("odometry", int(ids[g[0] - 1]), int(ids[g[-1]]), "replaced",
+                                    f"{len(g)} pair(s) ({', '.join(srcs)}) up to {off:.1f} m off the motion of "
+                                    "the pairs either side; replaced by it", len(g), against="its neighbours"))
+    return [out.odometry_replaced.get(i, d) for i, d in enumerate(chain)]
 
 
 def _usable(n: int, out: Screen) -> np.ndarray:
@@ -547,6 +577,7 @@ def apply_screen(chain: list[OdometryDelta | None], gps: list[GpsFix], s: Screen
                  ) -> tuple[list[OdometryDelta | None], list[GpsFix]]:
     """The chain with the dropped pairs removed (None) and the scaled ones' covariances scaled, and the
     time-sorted GPS without the rejected fixes."""
+    chain = [s.odometry_replaced.get(i, d) for i, d in enumerate(chain)]
     new_chain = [None if (d is None or i in s.odometry_dropped) else
                  replace(d, cov=np.asarray(d.cov) * s.odometry_scaled[i]) if i in s.odometry_scaled else d
                  for i, d in enumerate(chain)]

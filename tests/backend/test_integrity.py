@@ -137,17 +137,18 @@ def test_scale_error_is_found() -> None:
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_odometry_outliers_against_the_fixes(seed: int) -> None:
-    """10 % of the pairs 2-6 m off with their small sigmas: the fixes find those they bracket, and the
-    track stays within 1.8x of the clean one's median error."""
+    """10 % of the pairs 2-6 m off with their small sigmas: their neighbours' motion finds nearly all of
+    them (backend.kinematics), the fixes any left, and the track stays near the clean one."""
     seq = _seq(seed, fix_fraction=0.6)
     clean = float(np.median(errors_m(seq, _solve(seq)[0])))
     odo, hit = faults.odometry_outliers(seq.odometry, np.random.default_rng(seed + 50))
     est, report, s = _solve(seq, odo=odo)
-    found = {int(seq.frame_ids[i]) for i in s.odometry_downweighted}
-    assert len(found & set(hit)) >= len(hit) / 4  # pairs without fixes near them cannot be judged
-    # measured 1.34-1.76x on seeds 0-5 (docs/tuning.md): short of the 1.2x the integrity issue asks
-    assert np.median(errors_m(seq, est)) <= 1.8 * clean
-    assert any(v.startswith("odometry inconsistent with the visual fixes") for v in report.verdict)
+    assert s.screen is not None
+    found = {int(seq.frame_ids[i]) for i in (*s.odometry_downweighted, *s.screen.odometry_replaced)}
+    assert len(found & set(hit)) >= 0.75 * len(hit)
+    # measured 1.04-1.19x on seeds 0-3 (1.34-1.76x with the fixes' test alone)
+    assert np.median(errors_m(seq, est)) <= 1.25 * clean
+    assert any(v.startswith("odometry inconsistent with its neighbours") for v in report.verdict)
 
 
 def test_clean_run_with_fixes_has_honest_sigmas() -> None:
