@@ -359,7 +359,7 @@ class GpsGuard:
 
     def _at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The recent estimates at time ``t``: linear between the frames around it (their larger covariance)."""
-        for (ta, xa, pa), (tb, xb, pb) in zip(self._recent, self._recent[1:]):
+        for (ta, xa, pa), (tb, xb, pb) in zip(self._recent, self._recent[1:], strict=False):
             if ta <= t <= tb:
                 w = (t - ta) / max(tb - ta, 1e-9)
                 return (1.0 - w) * xa + w * xb, pa if np.trace(pa) > np.trace(pb) else pb
@@ -398,7 +398,8 @@ class GpsGuard:
                 self.n_resolves += 1
                 # a displacement the GPS's contradicts: the odometry over it is wrong, and the estimate is
                 # not used again before its displacement agrees with the GPS's over a later span
-                self.inner.resolve(drop_between=(self._moved_at - MOVE_S - 1.0, e.t) if moved else None)
+                span = (self._moved_at - MOVE_S - 1.0, e.t) if moved and self._moved_at is not None else None
+                self.inner.resolve(drop_between=span)
                 self._recent = []
                 e2 = self.inner.estimate(e.frame)
                 r = e2.xy - g.xy

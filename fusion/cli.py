@@ -153,9 +153,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, help="frames to simulate (default: the preset's)")
 
     p = _cmd(sub, "simulate", "write a synthetic sequence folder with ground truth")
+    from fusion.sim.presets import PRESETS
+
+    p.epilog = "presets:\n" + "\n".join(f"  {k:<13} {v.about}" for k, v in PRESETS.items()) + "\n\n" + p.epilog
     p.add_argument("out", type=Path)
-    p.add_argument("--preset", default="demo")
+    p.add_argument("--preset", default="demo", metavar="NAME", help="the world, camera and GNSS (below; default: demo)")
     p.add_argument("--seed", type=int, default=0)
+    n = p.add_mutually_exclusive_group()
+    n.add_argument("--frames", type=int, default=None, help="frames to simulate (default: the preset's, drawn per seed)")
+    n.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="or the drive's length in seconds (frames = seconds x the preset's frame rate)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
 
     p = _cmd(sub, "localize", "front end only: visual fixes and odometry to files")
@@ -418,7 +425,8 @@ def _cmd_import_kitti(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from fusion import pipeline
 
-    print(pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force))
+    print(pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force,
+                                n_frames=args.frames, duration_s=args.duration))
     return 0
 
 

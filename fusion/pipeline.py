@@ -574,11 +574,15 @@ def write_run_outputs(out: Path, seq: Any, summary: RunSummary, cfg: Config) -> 
 # simulate and demo
 # ---------------------------------------------------------------------------------------------
 def simulate_cmd(out: Path, *, preset: str = "demo", seed: int = 0, n_frames: int | None = None,
-                 force: bool = False) -> str:
+                 force: bool = False, duration_s: float | None = None) -> str:
     from fusion.sim import PRESETS, simulate
 
     if preset not in PRESETS:
         raise SkyfixError(f"unknown simulator preset {preset!r}; available: {', '.join(sorted(PRESETS))}")
+    if duration_s is not None:
+        n_frames = int(round(duration_s * PRESETS[preset].frame_rate_hz)) + 1
+    if n_frames is not None and not 2 <= n_frames <= 100_000:
+        raise SkyfixError(f"simulate: --frames/--duration give {n_frames} frames; expected 2 to 100000")
     t0 = time.perf_counter()
     with progress_bar(f"simulating {preset}", 100) as advance:
         last = [0]

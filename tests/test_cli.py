@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fusion.cli import EXAMPLES, build_parser, main, parse_overrides
@@ -78,3 +79,28 @@ def test_export_with_a_bad_format_is_one_line_and_exit_1(tmp_path: Path) -> None
     # a good one writes the file and says so
     r = run_cli("export", str(run), "--out", str(tmp_path / "run.gpx"))
     assert r.returncode == 0 and r.stdout.startswith(f"wrote {tmp_path / 'run.gpx'}") and r.stderr == ""
+
+
+def test_simulate_takes_frames_or_a_duration_and_the_car_presets(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """``--frames`` / ``--duration`` set the length; ``kitti-like`` is KITTI's rig (1242x375, 1.65 m, about
+    1 deg from level, 10 Hz); the presets and what they are show in --help; a length of 1 is one line."""
+    from fusion.io.csvtable import read_csv
+    from fusion.io.sequence import load_sequence
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["simulate", "--help"])
+    helptext = capsys.readouterr().out
+    for name in ("car-urban", "car-suburban", "kitti-like", "set-like"):
+        assert f"\n  {name} " in helptext
+    out = tmp_path / "kl"
+    assert main(["simulate", str(out), "--preset", "kitti-like", "--duration", "0.9", "--seed", "2"]) == 0
+    seq = load_sequence(out)
+    assert len(seq.frames) == 10 and (seq.camera.intrinsics.width, seq.camera.intrinsics.height) == (1242, 375)
+    tr = read_csv(out / "truth.csv")
+    assert 0.3 <= float(np.median(tr.floats("pitch_deg"))) <= 2.0
+    assert abs(float(np.median(tr.floats("height_m"))) - 1.65) < 0.05
+    assert float(np.median(np.diff(tr.floats("t")))) == pytest.approx(0.1, abs=0.01)
+    assert main(["simulate", str(tmp_path / "one"), "--frames", "1"]) == 1
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "expected 2 to 100000" in err[0]

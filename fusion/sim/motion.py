@@ -124,8 +124,10 @@ class Attitude:
     height: np.ndarray
 
 
-def attitude(platform: str, t: np.ndarray, motion: Motion, rng: np.random.Generator) -> Attitude:
-    """Attitude at the fine motion times ``t`` (uniform step DT_S)."""
+def attitude(platform: str, t: np.ndarray, motion: Motion, rng: np.random.Generator,
+             car_pitch_deg: tuple[float, float] = (5.0, 7.0)) -> Attitude:
+    """Attitude at the fine motion times ``t`` (uniform step DT_S); a car's steady pitch is drawn from
+    ``car_pitch_deg``."""
     n = len(t)
     if platform == "helmet":
         base = float(rng.uniform(10.0, 12.5))
@@ -138,7 +140,7 @@ def attitude(platform: str, t: np.ndarray, motion: Motion, rng: np.random.Genera
         yaw_off_deg = 1.5 * _ou(rng, n, DT_S, 1.0, 2.0)
         height = 2.0 + 0.03 * _ou(rng, n, DT_S, 1.0, 5.0)
     elif platform == "car":
-        base = float(rng.uniform(5.0, 7.0))
+        base = float(rng.uniform(*car_pitch_deg))
         acc = np.gradient(motion.speed, t)
         pitch_deg = base + 0.2 * _ou(rng, n, DT_S, 1.0, 30.0) + 0.15 * acc + 0.1 * _ou(rng, n, DT_S, 1.0, 0.3)
         roll_deg = 0.3 + 0.25 * _ou(rng, n, DT_S, 1.0, 10.0) + 0.1 * _ou(rng, n, DT_S, 1.0, 0.3)

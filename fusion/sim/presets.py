@@ -13,7 +13,8 @@ class SimPreset:
     (timestamp jitter), ``drop_prob`` (dropped frames leave gaps in the ids), ``t0_s`` (the epoch of
     the first frame, Unix seconds). Camera: ``width``/``height`` px, ``hfov_deg``, ``distortion``
     (OpenCV k1 k2 p1 p2 k3), ``platform`` ('helmet': 2.0 m, pitch 8-15 deg drifting, roll jitter with
-    frames beyond 4 deg, head yaw jitter; 'car': 1.65 m, steady pitch near 6 deg, roll within 1 deg),
+    frames beyond 4 deg, head yaw jitter; 'car': 1.65 m, a steady pitch drawn from ``mount_pitch_deg``,
+    roll within 1 deg),
     ``known_mount`` (write pitch_deg/roll_deg to sequence.yaml). Motion: ``speed_mps`` cruise,
     ``stop_prob`` at stop lines. GPS: ``gps_rate_hz``, ``gps_bias_rms_m`` (lo, hi) drawn per seed,
     ``gps_bias_tau_s``, ``gps_white_m``, ``multipath_per_min``, ``multipath_m`` (lo, hi) burst size.
@@ -38,6 +39,7 @@ class SimPreset:
     hfov_deg: float = 90.0
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     platform: str = "helmet"
+    mount_pitch_deg: tuple[float, float] = (5.0, 7.0)
     known_mount: bool = False
     speed_mps: float = 4.5
     stop_prob: float = 0.5
@@ -66,6 +68,8 @@ class SimPreset:
     lidar_beams: int = 32
     lidar_azimuth_steps: int = 1800
     crs: str = "EPSG:32632"
+    #: one line for ``skyfix simulate --help``
+    about: str = ""
 
     @property
     def route_length_m(self) -> float:
@@ -89,15 +93,18 @@ class SimPreset:
 PRESETS: dict[str, SimPreset] = {
     # small and quick: a helmet camera on a bike, ~60 frames at 2 Hz, 640x360
     "demo": SimPreset("demo", n_frames=(60, 60), frame_rate_hz=2.0, width=640, height=360, speed_mps=4.5,
-                      gps_bias_rms_m=(3.0, 4.0)),
+                      gps_bias_rms_m=(3.0, 4.0),
+                      about="a helmet camera on a bike, 60 frames at 2 Hz, 640x360 (quick)"),
     # like the report's sets: 1.6 Hz, 50-220 frames, 960x540 at 90 deg hfov, helmet at 2 m
     "set-like": SimPreset("set-like", n_frames=(50, 220), frame_rate_hz=1.6, width=960, height=540,
                           hfov_deg=90.0, distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), speed_mps=4.5,
-                          drop_prob=0.02, gps_bias_rms_m=(3.4, 5.2)),
+                          drop_prob=0.02, gps_bias_rms_m=(3.4, 5.2),
+                          about="the report's helmet sets: 1.6 Hz, 50-220 frames, 960x540"),
     # a car camera at 10 Hz
     "dense": SimPreset("dense", n_frames=(300, 300), frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
                        platform="car", known_mount=False, speed_mps=8.0, lane_frac=0.5,
-                       gps_bias_rms_m=(2.5, 4.0)),
+                       gps_bias_rms_m=(2.5, 4.0),
+                       about="a car camera at 10 Hz, 300 frames, 640x360"),
     # a car (1.65 m, nearly level) at 10 m/s logging 1.6 frames a second in a street canyon: facades
     # 1-2 m behind the kerb on both sides, trees over the road, a GNSS 5-8 m off with frequent multipath
     "car-canyon": SimPreset("car-canyon", n_frames=(80, 110), frame_rate_hz=1.6, width=960, height=540,
@@ -105,26 +112,39 @@ PRESETS: dict[str, SimPreset] = {
                             stop_prob=0.3, drop_prob=0.02, lane_frac=0.5, road_width_m=(6.5, 9.0),
                             urban_share=1.0, sidewalk_m=(1.5, 2.5), building_setback_m=(0.0, 0.5), flush_facades=True,
                             tree_share=0.6,
-                            gps_bias_rms_m=(5.0, 8.0), multipath_per_min=2.0, aerial_gsd_m=0.1),
+                            gps_bias_rms_m=(5.0, 8.0), multipath_per_min=2.0, aerial_gsd_m=0.1,
+                            about="a car at 10 m/s, 1.6 Hz, street canyons, GNSS 5-8 m off with multipath"),
     # the same car and camera in open suburban streets: few buildings, a GNSS 2-3.5 m off
     "car-open": SimPreset("car-open", n_frames=(80, 110), frame_rate_hz=1.6, width=960, height=540, hfov_deg=90.0,
                           distortion=(-0.02, 0.004, 0.0, 0.0, 0.0), platform="car", speed_mps=10.0, stop_prob=0.3,
                           drop_prob=0.02, lane_frac=0.5, urban_share=0.15, tree_share=0.3,
-                          gps_bias_rms_m=(2.0, 3.5), multipath_per_min=0.5, aerial_gsd_m=0.1),
+                          gps_bias_rms_m=(2.0, 3.5), multipath_per_min=0.5, aerial_gsd_m=0.1,
+                          about="the same car in open suburban streets, GNSS 2-3.5 m off"),
     # a KITTI-like rig: 1242x375 (fx about 721 px: 81.5 deg), 1.65 m up, 10 Hz, mixed streets
     "car-10hz": SimPreset("car-10hz", n_frames=(250, 320), frame_rate_hz=10.0, width=1242, height=375,
                           hfov_deg=81.5, platform="car", speed_mps=9.0, stop_prob=0.3, drop_prob=0.01, lane_frac=0.5,
-                          urban_share=0.5, gps_bias_rms_m=(2.5, 5.0), aerial_gsd_m=0.1),
+                          urban_share=0.5, gps_bias_rms_m=(2.5, 5.0), aerial_gsd_m=0.1,
+                          about="a KITTI-sized rig (1242x375, 81.5 deg) at 10 Hz in mixed streets"),
     # scaling: 3000 frames (25 min at 2 Hz, ~6 km) on a serpentine route; small 320x180 images, a 5 cm
     # finest ground texture and a 0.2 m aerial keep it tractable. write_images=False skips the images
     # (frames.csv still names them) for back-end-only scaling runs.
     "long": SimPreset("long", n_frames=(3000, 3000), frame_rate_hz=2.0, width=320, height=180, hfov_deg=90.0,
                       speed_mps=5.0, route_style="serpentine", aerial_gsd_m=0.2, ground_gsd_m=0.05,
-                      gps_bias_rms_m=(2.5, 4.5)),
+                      gps_bias_rms_m=(2.5, 4.5),
+                      about="3000 frames on a serpentine route, small images (scaling)"),
     # a car with a 32-beam LiDAR at 10 Hz (scans in lidar/, KITTI .bin)
     "lidar": SimPreset("lidar", n_frames=(180, 180), stop_prob=0.3, frame_rate_hz=10.0, width=640, height=360, hfov_deg=80.0,
-                       platform="car", speed_mps=6.0, lidar=True, lane_frac=0.5, gps_bias_rms_m=(2.5, 4.0)),
+                       platform="car", speed_mps=6.0, lidar=True, lane_frac=0.5, gps_bias_rms_m=(2.5, 4.0),
+                       about="a car with a 32-beam LiDAR at 10 Hz (KITTI .bin scans)"),
 }
+# the car regimes under the names a navigation engineer looks for
+PRESETS["car-urban"] = replace(PRESETS["car-canyon"], name="car-urban",
+                               about="car-canyon: a car at 1.6 Hz in street canyons, GNSS 5-8 m off")
+PRESETS["car-suburban"] = replace(PRESETS["car-open"], name="car-suburban",
+                                  about="car-open: a car at 1.6 Hz in open suburban streets")
+# KITTI's rig: 1242x375 at about 81 deg, 1.65 m up and within a degree or so of level, 10 Hz
+PRESETS["kitti-like"] = replace(PRESETS["car-10hz"], name="kitti-like", mount_pitch_deg=(0.5, 1.5),
+                                about="KITTI: 1242x375, 81.5 deg, 1.65 m up, about 1 deg from level, 10 Hz")
 
 
 def get_preset(name: str) -> SimPreset:

@@ -142,7 +142,7 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
     world = World.generate(replace(pr, n_frames=(n_req, n_req)), rng_world)
     duration = FIRST_FRAME_S + n_req / pr.frame_rate_hz + 3.0
     motion = drive_profile(world, duration, pr.speed_mps, pr.stop_prob, rng_motion)
-    att = attitude(pr.platform, motion.t, motion, rng_motion)
+    att = attitude(pr.platform, motion.t, motion, rng_motion, pr.mount_pitch_deg)
     ids, t_rel = _frame_times(pr, n_req, float(motion.t[-1]), rng_motion)
 
     # --- per-frame truth ---
