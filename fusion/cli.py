@@ -423,17 +423,17 @@ def _cmd_import_kitti(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from fusion import pipeline
+    from fusion import demo
 
-    print(pipeline.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force,
-                                n_frames=args.frames, duration_s=args.duration))
+    print(demo.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force,
+                            n_frames=args.frames, duration_s=args.duration))
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from fusion import pipeline
+    from fusion import demo
 
-    return pipeline.run_demo(args.out, seed=args.seed, preset=args.preset, n_frames=args.frames)
+    return demo.run_demo(args.out, seed=args.seed, preset=args.preset, n_frames=args.frames)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
