@@ -11,7 +11,11 @@ read, not recomputed), and, pooled over the seeds per preset:
   frames beyond 5 sigma;
 - online: ``trajectory.csv`` of the filter run, and its frames beyond max(2 x the GPS's error, 3 m).
 
-    python benchmarks/bench_regimes.py [--seeds 1 2 3] [--presets ...] [--seqs DIR] [--runs DIR]
+    python benchmarks/bench_regimes.py [--seeds 1 2 3] [--presets ...] [--seqs DIR] [--runs DIR] [--replay]
+
+``--replay`` judges a back-end change without running the front end again: the smoothed and online tracks
+are solved anew from the runs' fixes.csv and odometry.csv (the smooth run's pass-3 re-registration is not
+repeated).
 """
 
 from __future__ import annotations
@@ -44,9 +48,26 @@ def _run(seq: Path, runs: Path, name: str) -> tuple[Path, Path]:
     return sm, fi
 
 
-def evaluate(seq: Path, sm: Path, fi: Path) -> dict[str, np.ndarray]:
+def _replayed(s, run: Path, cfg, online: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The back end of now on a run's own fixes.csv and odometry.csv: positions (N, 2) and covariances."""
+    from backend import filter_online, smooth
+    from fusion.io.run import read_fixes_csv, read_odometry_csv
+
+    fixes = [r.fix for r in read_fixes_csv(run / "fixes.csv") if r.fix is not None]
+    odo = read_odometry_csv(run / "odometry.csv")
+    gps = s.gps.fixes(cfg.gps)
+    if online:
+        est, _ = filter_online(s.frames.frame, s.frames.t, gps, fixes, odo, cfg.backend,
+                               estimator=cfg.online.estimator, online=cfg.online)
+    else:
+        est = smooth(s.frames.frame, s.frames.t, gps, fixes, odo, cfg.backend)
+    return np.array([[q.x, q.y] for q in est]), np.array([np.asarray(q.cov)[:2, :2] for q in est])
+
+
+def evaluate(seq: Path, sm: Path, fi: Path, replay: bool = False) -> dict[str, np.ndarray]:
     """Per frame: the GPS's, GPS + odometry's, smoothed and online errors (m), the smoothed errors in
-    sigmas, and whether the online error is beyond max(2 x GPS, 3 m)."""
+    sigmas, and whether the online error is beyond max(2 x GPS, 3 m). ``replay``: the smoothed and online
+    tracks are the current back end's on the runs' fixes and odometry, not their trajectory.csv."""
     from backend import smooth
     from fusion.core.config import load_config
     from fusion.evaluate import sigma_errors
@@ -63,13 +84,17 @@ def evaluate(seq: Path, sm: Path, fi: Path) -> dict[str, np.ndarray]:
                  cfg.backend)
     out["gps+odo"] = np.hypot(np.array([q.x for q in est]) - tr.x, np.array([q.y for q in est]) - tr.y)
     for key, run in (("smoothed", sm), ("online", fi)):
-        t = read_csv(run / "trajectory.csv")
-        dx, dy = t.floats("x") - tr.x, t.floats("y") - tr.y
-        out[key] = np.hypot(dx, dy)
-        if key == "smoothed":  # in sigmas of each frame's own 2-D covariance
+        if replay:
+            xy, cov = _replayed(s, run, cfg, online=key == "online")
+        else:
+            t = read_csv(run / "trajectory.csv")
+            xy = np.column_stack([t.floats("x"), t.floats("y")])
             sx, sy, cxy = t.floats("sigma_x"), t.floats("sigma_y"), t.floats("cov_xy")
             cov = np.stack([np.stack([sx**2, cxy], -1), np.stack([cxy, sy**2], -1)], -2)
-            out["sigmas"] = sigma_errors(np.column_stack([dx, dy]), cov)
+        d = xy - np.column_stack([tr.x, tr.y])
+        out[key] = np.hypot(d[:, 0], d[:, 1])
+        if key == "smoothed":  # in sigmas of each frame's own 2-D covariance
+            out["sigmas"] = sigma_errors(d, cov)
     out["beyond"] = out["online"] > np.maximum(2.0 * out["gps"], 3.0)
     return out
 
@@ -80,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", nargs="+", default=list(PRESETS))
     ap.add_argument("--seqs", type=Path, default=CACHE / "regimes" / "seq")
     ap.add_argument("--runs", type=Path, default=CACHE / "regimes" / "runs")
+    ap.add_argument("--replay", action="store_true",
+                    help="smoothed and online from the current back end on the runs' fixes and odometry")
     a = ap.parse_args(argv)
     print(f"{'preset':11s} {'GPS':>16s} {'GPS + odometry':>16s} {'smoothed':>16s} {'1.5 sigma':>9s} {'>5 sigma':>8s}"
           f" {'online':>16s} {'online beyond':>13s}")
@@ -88,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         for seed in a.seeds:
             name = f"{preset}-{seed}"
             seq = simulated(a.seqs / name, preset, seed)
-            for k, v in evaluate(seq, *_run(seq, a.runs, name)).items():
+            for k, v in evaluate(seq, *_run(seq, a.runs, name), replay=a.replay).items():
                 pooled.setdefault(k, []).append(v)
         c = {k: np.concatenate(v) for k, v in pooled.items()}
         print(f"{preset:11s} {_stats(c['gps']):>16s} {_stats(c['gps+odo']):>16s} {_stats(c['smoothed']):>16s} "
