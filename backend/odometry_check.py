@@ -9,6 +9,11 @@ fixes agree with another fix on their side of the pair: a wrong fix agrees with 
 condemn the good pairs around it. Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
 again and the pairs whose joint residual is beyond ``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise
 (the pairs without brackets, which the ones found no longer hide).
+
+A stretch of wrong pairs that share one error, a scale (a VO scale carried on by the constant-speed guess,
+a wrong camera height, a pose file's scale), leaves no fix agreeing with another through the odometry
+inside it, so no bracket there counts. :func:`scaled_stretches` tests windows of fixes for a scale of the
+odometry instead, and its pairs join the first round.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from collections.abc import Callable
 
 import gtsam
 import numpy as np
+from scipy.stats import chi2
 
 from backend import factors as fx
 from backend.graph import BetweenSpec, FixSpec, GraphBuilder
@@ -27,6 +33,13 @@ ODOMETRY_BRACKET = 3
 ODOMETRY_GATE = 13.82
 ODOMETRY_JOINT_GATE = 16.27
 ODOMETRY_ROUNDS = 4
+#: the scale test: pairs per window, fewest fixes in it, the 1-dof gate of a free scale (1e-4), the gate of
+#: the scaled fit, and the smallest scale error acted on
+SCALE_WINDOW = 6
+SCALE_MIN_FIXES = 4
+SCALE_GATE = 23.93
+SCALE_ALPHA = 1e-3
+SCALE_MIN = 0.1
 
 
 def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec, a: int, c: int) -> float:
@@ -47,13 +60,18 @@ def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec
     return float(r @ np.linalg.solve(S + P[:2, :2], r))
 
 
-def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
-    """Frame index j -> chi-square of each pair j-1 -> j that its brackets reject (module docstring)."""
+def _fix_index(b: GraphBuilder) -> dict[int, FixSpec]:
     at: dict[int, FixSpec] = {}
     for slot in b.fix_slots:
         spec = b.specs[slot]
         assert isinstance(spec, FixSpec)
         at.setdefault(b.index_of[int(spec.fix.frame)], spec)
+    return at
+
+
+def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
+    """Frame index j -> chi-square of each pair j-1 -> j that its brackets reject (module docstring)."""
+    at = _fix_index(b)
     chi: dict[tuple[int, int], float] = {}
 
     def between(a: int, c: int) -> float:  # fix c against fix a through the odometry (a < c), or inf
@@ -80,12 +98,67 @@ def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float
     return bad
 
 
+def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
+    """Frame index j -> covariance factor of each pair j-1 -> j in a window of ``SCALE_WINDOW`` pairs whose
+    fixes (at least ``SCALE_MIN_FIXES``) the odometry fits only once stretched or shrunk: the weighted fit
+    of the fixes to the dead reckoning (its heading from the Huber stage) with a free scale beats the fit
+    without by ``SCALE_GATE`` (1 dof), passes its own gate, and the scale is ``SCALE_MIN`` or more from 1.
+    Within such a stretch no fix agrees with another through the odometry, so the brackets' test cannot
+    condemn it. The factor makes each pair's share of the misfit one sigma."""
+    at = _fix_index(b)
+    out: dict[int, float] = {}
+    n = b.n_frames
+    for k in range(n - SCALE_WINDOW):
+        pairs = range(k + 1, k + SCALE_WINDOW + 1)
+        if not all(j in b.odometry_slots for j in pairs):
+            continue
+        idx = [i for i in range(k, k + SCALE_WINDOW + 1) if i in at]
+        if len(idx) < SCALE_MIN_FIXES:
+            continue
+        pose = gtsam.Pose2(0.0, 0.0, values.atPose2(fx.frame_key(k)).theta())
+        dr = {k: np.zeros(2)}
+        var = {k: 0.0}
+        for j in pairs:
+            spec = b.specs[b.odometry_slots[j]]
+            assert isinstance(spec, BetweenSpec)
+            pose = pose.compose(spec.rel)
+            dr[j] = np.array([pose.x(), pose.y()])
+            var[j] = var[j - 1] + 0.5 * float(spec.cov[0, 0] + spec.cov[1, 1])
+        # q_i = t + s p_i, weighted by each fix's covariance plus the odometry's from the window's start
+        rows, rhs, ws = [], [], []
+        for i in idx:
+            f = at[i].fix
+            W = np.linalg.inv(np.asarray(f.cov) + var[i] * np.eye(2))
+            L = np.linalg.cholesky(W).T
+            A = np.array([[1.0, 0.0, dr[i][0]], [0.0, 1.0, dr[i][1]]])
+            rows.append(L @ A)
+            rhs.append(L @ np.array([f.x - at[i].origin[0], f.y - at[i].origin[1]]))
+            ws.append(L)
+        A, y = np.vstack(rows), np.concatenate(rhs)
+        sol, *_ = np.linalg.lstsq(A, y, rcond=None)
+        chi_s = float(np.sum((A @ sol - y) ** 2))
+        y1 = y - A[:, 2]  # s = 1: translation only
+        sol1, *_ = np.linalg.lstsq(A[:, :2], y1, rcond=None)
+        chi_1 = float(np.sum((A[:, :2] @ sol1 - y1) ** 2))
+        scale = float(sol[2])
+        dof = 2 * len(idx) - 3
+        if (chi_1 - chi_s > SCALE_GATE and chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof) and abs(scale - 1.0) >= SCALE_MIN):
+            for j in pairs:
+                spec = b.specs[b.odometry_slots[j]]
+                assert isinstance(spec, BetweenSpec)
+                miss = (scale - 1.0) ** 2 * (spec.rel.x() ** 2 + spec.rel.y() ** 2)
+                out[j] = max(out.get(j, 1.0), 1.0 + miss / (0.5 * float(spec.cov[0, 0] + spec.cov[1, 1])))
+    return out
+
+
 def reweight(b: GraphBuilder, values: gtsam.Values, solve: Callable[[gtsam.Values], gtsam.Values],
              downweighted: dict[int, float]) -> gtsam.Values:
     """Down-weight the odometry pairs the fixes contradict (module docstring), solving the Huber stage again
     with ``solve`` after each round; returns the last solution. ``downweighted`` (frame index -> the total
     factor its covariance was scaled by) is filled in."""
     bad = bracketed_outliers(b, values)
+    for j, k in scaled_stretches(b, values).items():
+        bad[j] = max(bad.get(j, 1.0), k)
     for _round in range(ODOMETRY_ROUNDS):
         if not bad:
             break

@@ -4,6 +4,7 @@ fused track costs."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -227,3 +228,39 @@ def test_a_metre_of_gps_wander_is_not_a_burst() -> None:
     off = np.hypot(*(g.floats(c) - np.interp(tg, tr.floats("t"), tr.floats(c)) for c in ("x", "y")))
     assert s.screen is not None and s.screen.gps_rejected
     assert all(off[k] > 2.5 for k in s.screen.gps_rejected)  # only the burst that follows the stop
+
+
+def test_a_scale_error_under_the_fixes_is_found_by_its_scale() -> None:
+    """car-open seed 1 with its visual fixes (tests/data/screen/car-open-1) and bench_integrity's fault: the
+    steps of 30 pairs stretched by 20 %. Within the stretch no fix agrees with another through the
+    odometry, so the brackets' test condemns none; the fixes then fit the odometry only with a free scale
+    (backend.odometry_check.scaled_stretches), and those pairs are down-weighted."""
+    from backend import odometry_check
+    from fusion.core.types import GpsFix
+    from fusion.io.csvtable import read_csv
+    from fusion.io.run import read_fixes_csv, read_odometry_csv
+
+    root = Path(__file__).resolve().parents[1] / "data" / "screen" / "car-open-1"
+    g, tr = read_csv(root / "gps.csv"), read_csv(root / "truth.csv")
+    gps = [GpsFix(float(t), float(x), float(y), float(s))
+           for t, x, y, s in zip(g.floats("t"), g.floats("x"), g.floats("y"), g.floats("sigma_m"), strict=True)]
+    ids, t = tr.ints("frame"), tr.floats("t")
+    truth = np.column_stack([tr.floats("x"), tr.floats("y")])
+    fixes = [r.fix for r in read_fixes_csv(root / "fixes.csv") if r.fix is not None]
+    odo = read_odometry_csv(root / "odometry.csv")
+    scaled, hit = faults.odometry_scale(odo, int(ids[len(ids) // 3]), 30)
+
+    def median(o: list) -> tuple[float, BatchSmoother]:
+        s = BatchSmoother(BackendConfig())
+        s.build(ids, t, gps, fixes, o)
+        est = s.optimize(covariances=False)
+        return float(np.median(np.hypot(*(np.array([[q.x, q.y] for q in est]) - truth).T))), s
+
+    clean, _ = median(odo)
+    got, s = median(scaled)
+    found = {int(ids[j]) for j in s.odometry_downweighted}
+    assert len(found & set(hit)) >= 8
+    assert got <= 1.7 * clean  # measured 1.55 x (0.31 against 0.20 m)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(odometry_check, "SCALE_MIN", math.inf)
+        assert median(scaled)[0] >= 2.0 * clean  # 2.36 x without the scale test
