@@ -38,13 +38,13 @@ def _within(est, truth_xy: np.ndarray, k: float = 1.5) -> np.ndarray:
     return sigma_errors(xy - truth_xy, np.array([np.asarray(e.cov)[:2, :2] for e in est])) <= k
 
 
-#: per regime, what issue 17 asks (and set-like's own): fix rate %, fix median m, fixes > 3 m %, offline median
-#: and p95 m, online median m
-GOALS = {
-    "set-like": (60, 0.3, 2, 0.3, 1.0, 0.6),
-    "car-suburban": (60, 0.3, 2, 0.3, 1.0, 0.6),
+#: per regime, what the issues ask (15 for set-like, 17 for the cars; None where they ask nothing): fix rate
+#: %, fix median m, fixes > 3 m %, offline median and p95 m, online median m
+GOALS: dict[str, tuple[float | None, ...]] = {
+    "set-like": (60, 0.3, 2, 0.15, 0.8, 0.6),
+    "car-suburban": (60, None, None, 0.3, 1.0, None),
     "car-urban": (40, 0.4, 2, 0.5, 2.0, 1.0),
-    "kitti-like": (50, 0.3, 2, 0.3, 1.0, 0.6),
+    "kitti-like": (50, None, None, 0.3, 1.0, 0.6),
 }
 
 
@@ -117,8 +117,9 @@ def _table(rows: dict[str, dict]) -> None:
         cells = []
         for c, unit, gi, op in cols:
             v = r[c]
-            ok = "" if goal is None or not np.isfinite(v) else (
-                " ok" if (v >= goal[gi] if op == ">=" else v < goal[gi] if op == "<" else v <= goal[gi]) else " NO")
+            g = None if goal is None else goal[gi]
+            ok = "" if g is None or not np.isfinite(v) else (
+                " ok" if (v >= g if op == ">=" else v < g if op == "<" else v <= g) else " NO")
             cells.append(f"{v:9.2f} {unit:<2s}{ok:>3s}".rjust(16))
         print(f"{preset:13s} {r['frames']:6d} {r['GPS median']:6.2f} m " + " ".join(cells)
               + f" {r['within 1.5 sigma']:8.0f}%")
