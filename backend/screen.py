@@ -12,9 +12,9 @@ the GPS bias states and drags the whole track; one GPS fix a kilometre off moves
 1. **GPS point outliers.** Each fix against the robust line of its neighbours within ``LOCAL_S``: a fix
    further than ``GPS_JUMP_M`` (and ``GPS_JUMP_SIGMAS`` of the track's own scatter) is rejected.
 2. **Steps between consecutive fixes.** The GPS displacement less the odometry's (rotated onto the GPS by
-   a rigid fit of the window around it), against its robust spread: a jump away and a jump back that cancel
-   within ``MAX_BURST_S``, of at least ``MIN_BURST_M``, are a GPS burst (its fixes rejected, and the neighbours on its ramps that are
-   still off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
+   a rigid fit of the window around it), against its robust spread: a jump away and a jump back of at least
+   ``MIN_BURST_M`` that cancel within ``MAX_BURST_S`` are a GPS burst (its fixes rejected, and the neighbours
+   on its ramps that are still off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
 3. **The GPS noise** (:class:`GpsNoise`): a Gauss-Markov bias (its level from the receiver's reported
    accuracy, at least the configured prior) under white noise; the white part and the time constant are
    read from the unflagged steps one fix and about ``WALK_LAG_S`` apart (medians, the odometry's own
@@ -268,13 +268,10 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     dt_gps = float(np.median(np.diff(tg))) if len(tg) > 1 else 1.0
     lag = max(2, int(round(WALK_LAG_S / max(dt_gps, 1e-3))))
     stl = differences(track, wins, lag)
-    import os
-    ta=float(os.environ.get('TAUA','0'))
-    loose = flag if ta == 0 else np.sum(st.d**2, axis=1) / np.maximum(v1 + st.var, 1e-6) > _gate(2, ta)
-    flagged_m = set(st.m[loose].tolist())
+    flagged_m = set(st.m[flag].tolist())
     clean_l = np.array([not any(m + q in flagged_m for q in range(lag)) for m in stl.m], dtype=bool)
     reported = float(np.median([g.sigma_m for g in gps])) / REPORTED_TO_BIAS
-    noise = gps_noise(st, stl, ~loose, clean_l, max(bias_m, reported), tau_s)
+    noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
     for rej, size in bursts:  # the bursts of the steps, widened over their ramps now that the noise is known
         rej = _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), noise, rej, out)
@@ -334,7 +331,10 @@ def _kinematic_stage(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta |
     ks = sorted(bad)
     groups: list[list[int]] = [[ks[0]]]
     for k in ks[1:]:
-        (groups[-1].append(k) if k - groups[-1][-1] <= KIN_GROUP else groups.append([k]))
+        if k - groups[-1][-1] <= KIN_GROUP:
+            groups[-1].append(k)
+        else:
+            groups.append([k])
     for g in groups:
         off = max(math.hypot(chain[k].dx - bad[k][0].dx, chain[k].dy - bad[k][0].dy) for k in g)  # type: ignore[union-attr]
         srcs = sorted({chain[k].source for k in g})  # type: ignore[union-attr]
@@ -354,9 +354,8 @@ def _gps_bursts(track: Track, st: Steps, flag: np.ndarray, v1: float, alpha: flo
                 ) -> tuple[set[int], list[tuple[list[int], float]]]:
     """Flagged steps between consecutive fixes: a jump away and a jump back within ``MAX_BURST_S`` that
     cancel (to ``BURST_CANCEL`` of their size and within the gate), the larger at least ``MIN_BURST_M``, are
-    a GPS burst, whose fixes are
-    rejected. Returns the first fixes of the other flagged steps (for the windows' attribution) and the
-    bursts (their fixes, their size in m)."""
+    a GPS burst, whose fixes are rejected. Returns the first fixes of the other flagged steps (for the
+    windows' attribution) and the bursts (their fixes, their size in m)."""
     ks = [int(k) for k in np.flatnonzero(flag)]
     done: set[int] = set()
     bursts: list[tuple[list[int], float]] = []
