@@ -33,8 +33,8 @@ ODOMETRY_BRACKET = 3
 ODOMETRY_GATE = 13.82
 ODOMETRY_JOINT_GATE = 16.27
 ODOMETRY_ROUNDS = 4
-#: the scale test: pairs per window, fewest fixes in it, the 1-dof gate of a free scale (1e-4), the gate of
-#: the scaled fit, and the smallest scale error acted on
+#: the scale test: pairs per window, fewest fixes in it, the 1-dof gate of a free scale (1e-6), the false-alarm
+#: rate of the scaled fit's own gate, and the smallest scale error acted on
 SCALE_WINDOW = 6
 SCALE_MIN_FIXES = 4
 SCALE_GATE = 23.93
@@ -125,7 +125,7 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
             dr[j] = np.array([pose.x(), pose.y()])
             var[j] = var[j - 1] + 0.5 * float(spec.cov[0, 0] + spec.cov[1, 1])
         # q_i = t + s p_i, weighted by each fix's covariance plus the odometry's from the window's start
-        rows, rhs, ws = [], [], []
+        rows, rhs = [], []
         for i in idx:
             f = at[i].fix
             W = np.linalg.inv(np.asarray(f.cov) + var[i] * np.eye(2))
@@ -133,7 +133,6 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
             A = np.array([[1.0, 0.0, dr[i][0]], [0.0, 1.0, dr[i][1]]])
             rows.append(L @ A)
             rhs.append(L @ np.array([f.x - at[i].origin[0], f.y - at[i].origin[1]]))
-            ws.append(L)
         A, y = np.vstack(rows), np.concatenate(rhs)
         sol, *_ = np.linalg.lstsq(A, y, rcond=None)
         chi_s = float(np.sum((A @ sol - y) ** 2))
