@@ -85,6 +85,12 @@ CONFIRM_CHI2 = 5.99
 CONFIRM_LEN_CHI2 = 3.84
 
 
+def _velocity(later: GpsFix, earlier: GpsFix) -> np.ndarray | None:
+    """The GPS's velocity (m/s) from two fixes, None where they are not 0-``MAX_VELOCITY_GAP_S`` apart."""
+    dt = later.t - earlier.t
+    return (later.xy - earlier.xy) / dt if 0 < dt <= MAX_VELOCITY_GAP_S else None
+
+
 class GpsGuard:
     """``inner`` (any causal estimator with ``add_gps``, ``add_fix``, ``add_frame``, ``estimate``) checked
     against the GPS (module docstring)."""
@@ -110,8 +116,8 @@ class GpsGuard:
         self._any_fix = False
         self._recent: list[tuple[float, np.ndarray, np.ndarray]] = []  # the last frames' (t, xy, 2x2 cov)
         self._moved_at: float | None = None  # the GPS time last tested by :meth:`_moved_off`
-        self._move_fail_t: float | None = None  # the end of its last failed span, until a later one passes
-        self._moved_off_t: float | None = None  # when the last failure was found
+        self._fail_t: float | None = None  # the end of the last span that failed it
+        self._pass_t0: float | None = None  # the start of the last span that passed it
         self.n_moved_off = 0
 
     # -- the estimator's interface -----------------------------------------------------------------------
@@ -132,10 +138,10 @@ class GpsGuard:
         if len(self._gps) < 3:
             return
         h, k = self._gps[-2], self._gps[-3]
-        if not (0 < fix.t - h.t <= MAX_VELOCITY_GAP_S and 0 < h.t - k.t <= MAX_VELOCITY_GAP_S):
+        v = _velocity(h, k)
+        if v is None or not 0 < fix.t - h.t <= MAX_VELOCITY_GAP_S:
             return
-        pred = h.xy + (h.xy - k.xy) / (h.t - k.t) * (fix.t - h.t)
-        if float(np.hypot(*(fix.xy - pred))) > GPS_JUMP_M:
+        if float(np.hypot(*(fix.xy - (h.xy + v * (fix.t - h.t))))) > GPS_JUMP_M:
             self._last_jump_t = fix.t
 
     def add_fix(self, fix: AbsoluteFix) -> None:
@@ -241,10 +247,10 @@ class GpsGuard:
         if 0 < k < len(ts) and ts[k] - ts[k - 1] <= MAX_VELOCITY_GAP_S:
             w = (t - ts[k - 1]) / max(ts[k] - ts[k - 1], 1e-9)
             return (1.0 - w) * self._gps[k - 1].xy + w * self._gps[k].xy, 0.0
-        if k == len(ts) and k >= 2 and 0 < ts[-1] - ts[-2] <= MAX_VELOCITY_GAP_S and t - ts[-1] <= MAX_VELOCITY_GAP_S:
-            g, h = self._gps[-1], self._gps[-2]
-            dt = t - g.t
-            return g.xy + (g.xy - h.xy) / (g.t - h.t) * dt, (VELOCITY_SIGMA_MPS * dt) ** 2
+        v = _velocity(self._gps[-1], self._gps[-2]) if k == len(ts) and k >= 2 else None
+        if v is not None and t - ts[-1] <= MAX_VELOCITY_GAP_S:
+            dt = t - ts[-1]
+            return self._gps[-1].xy + v * dt, (VELOCITY_SIGMA_MPS * dt) ** 2
         return None
 
     def _take(self, pair: tuple[AbsoluteFix, AbsoluteFix], frame: int, e: Estimate) -> Estimate:
@@ -302,16 +308,13 @@ class GpsGuard:
             return None
         g = self._gps[-1]
         dt = t - g.t
-        v = np.zeros(2)
-        s_v = VELOCITY_SIGMA_MPS
-        if len(self._gps) > 1:
-            h = self._gps[-2]
-            if 0 < g.t - h.t <= MAX_VELOCITY_GAP_S:
-                v = (g.xy - h.xy) / (g.t - h.t)
-                if float(np.hypot(*v)) > 1.0:
-                    yaw, yaw_var = math.atan2(v[1], v[0]), math.radians(20.0) ** 2
-        else:
-            s_v = 10.0  # no velocity yet: the vehicle may move at any city speed
+        # with one fix there is no velocity yet: the vehicle may move at any city speed
+        s_v = VELOCITY_SIGMA_MPS if len(self._gps) > 1 else 10.0
+        v = _velocity(g, self._gps[-2]) if len(self._gps) > 1 else None
+        if v is None:
+            v = np.zeros(2)
+        elif float(np.hypot(*v)) > 1.0:
+            yaw, yaw_var = math.atan2(v[1], v[0]), math.radians(20.0) ** 2
         s2 = self._gps_var(g) + (s_v * abs(dt)) ** 2
         xy = g.xy + v * dt
         return Estimate(frame, t, float(xy[0]), float(xy[1]), yaw, np.diag([s2, s2, yaw_var]))
@@ -341,19 +344,21 @@ class GpsGuard:
         r = (x1 - x0) - (g1[0] - g0[0])
         S = p0 + p1 + (2.0 * MOVE_SIGMA_M**2 + g0[1] + g1[1]) * np.eye(2)
         if float(r @ np.linalg.solve(S, r)) <= MOVE_CHI2:
-            if self._move_fail_t is not None and t0 > self._move_fail_t:
-                self._move_fail_t = None
+            self._pass_t0 = t0
             return False
-        self._move_fail_t = t1
-        self._moved_off_t = e.t
+        self._fail_t = t1
         self.n_moved_off += 1
         return True
+
+    def _moves_with_gps(self) -> bool:
+        """No displacement failure yet, or a span after the last one passed."""
+        return self._fail_t is None or (self._pass_t0 is not None and self._pass_t0 > self._fail_t)
 
     def _anchored(self, e: Estimate, P: np.ndarray, G: np.ndarray) -> bool:
         """Within ``MOVE_RECOVER_S`` of a displacement failure the estimate is used again only once it knows
         the position to half the GPS's sigma (a visual fix has anchored it again): the odometry that failed
         has left it offset, moving in step with the GPS, and as unsure as the GPS."""
-        if self._moved_off_t is None or e.t - self._moved_off_t >= MOVE_RECOVER_S:
+        if self._fail_t is None or e.t - self._fail_t >= MOVE_RECOVER_S:
             return True
         return float(np.linalg.eigvalsh(P).max()) <= 0.25 * float(G[0, 0])
 
@@ -407,7 +412,7 @@ class GpsGuard:
                     self._trusted = True
                     self._outside_since = None
                     return e2
-        elif not self._trusted and inside and knows and self._move_fail_t is None and self._anchored(e, P, G):
+        elif not self._trusted and inside and knows and self._moves_with_gps() and self._anchored(e, P, G):
             self._trusted = True
         # trusted, its fixes confirmed, and knowing the position at least as well as the GPS (a long stretch
         # without fixes on poor odometry can make it know less: the GPS is then the better answer)
