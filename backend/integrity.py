@@ -25,7 +25,7 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-from backend.screen import Finding, GpsNoise, Screen
+from backend.screen import Finding, GpsNoise, Screen, runs
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 
 #: fewer visual fixes than this share of the frames (or than MIN_FIXES) cannot carry the track
@@ -197,16 +197,12 @@ def _stretch_findings(frames_j: list[int], frame_ids: np.ndarray, odometry: list
     first = {int(d.frame_j): int(d.frame_i) for d in odometry}
     order = {int(f): k for k, f in enumerate(frame_ids)}
     out: list[Finding] = []
-    run: list[int] = []
-    for f in frames_j + [None]:  # type: ignore[list-item]
-        if run and (f is None or order.get(f, -9) != order.get(run[-1], -9) + 1):
-            worst = max(math.sqrt(c2[j]) for j in run)
-            out.append(Finding("odometry", first.get(run[0], run[0]), run[-1], "down-weighted",
-                               f"{len(run)} pair(s) contradict the visual fixes (up to {worst:.0f} sigma)", len(run),
-                               against="the visual fixes"))
-            run = []
-        if f is not None:
-            run.append(f)
+    for run in runs(sorted(order[f] for f in frames_j)):
+        ids = [int(frame_ids[k]) for k in run]
+        worst = max(math.sqrt(c2[j]) for j in ids)
+        out.append(Finding("odometry", first.get(ids[0], ids[0]), ids[-1], "down-weighted",
+                           f"{len(ids)} pair(s) contradict the visual fixes (up to {worst:.0f} sigma)", len(ids),
+                           against="the visual fixes"))
     return out
 
 

@@ -320,6 +320,17 @@ def _window_stage(t: np.ndarray, ids: np.ndarray, chain: list[OdometryDelta | No
         near = {j + d for j in new for d in (-1, 0, 1)} - out.odometry_dropped
 
 
+def runs(ks: list[int], max_gap: int = 1) -> list[list[int]]:
+    """Sorted integers split where two neighbours are more than ``max_gap`` apart."""
+    out: list[list[int]] = []
+    for k in ks:
+        if out and k - out[-1][-1] <= max_gap:
+            out[-1].append(k)
+        else:
+            out.append([k])
+    return out
+
+
 def _kinematic_stage(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None], out: Screen
                      ) -> list[OdometryDelta | None]:
     """Stage 0: the pairs their neighbours' motion contradicts (backend.kinematics) replaced, one finding per
@@ -328,14 +339,7 @@ def _kinematic_stage(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta |
     if not bad:
         return chain
     out.odometry_replaced = {k: d for k, (d, _c2) in bad.items()}
-    ks = sorted(bad)
-    groups: list[list[int]] = [[ks[0]]]
-    for k in ks[1:]:
-        if k - groups[-1][-1] <= KIN_GROUP:
-            groups[-1].append(k)
-        else:
-            groups.append([k])
-    for g in groups:
+    for g in runs(sorted(bad), KIN_GROUP):
         off = max(math.hypot(chain[k].dx - bad[k][0].dx, chain[k].dy - bad[k][0].dy) for k in g)  # type: ignore[union-attr]
         srcs = sorted({chain[k].source for k in g})  # type: ignore[union-attr]
         out.findings.append(Finding("odometry", int(ids[g[0] - 1]), int(ids[g[-1]]), "replaced",
