@@ -23,59 +23,55 @@ import math
 import re
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._common import true_step  # noqa: E402
+from frontend.odometry.common import integrate  # noqa: E402
 from fusion.core.types import wrap_angle  # noqa: E402
 from fusion.io.run import read_odometry_csv  # noqa: E402
 from fusion.sim import load_truth  # noqa: E402
 
 
-def chained(run: Path, seq: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, list[float]]:
-    """The chain's (x, y, yaw) per frame, the truth's, the cumulative true distance (m), the frames started
-    again from the truth, and the ground pairs' length ratios."""
+def chained(run: Path, seq: Path) -> tuple[SimpleNamespace, SimpleNamespace, np.ndarray, int, list[float]]:
+    """The chain's poses (x, y, yaw per frame), the truth's, the cumulative true distance (m), the frames
+    started again from the truth, and the ground pairs' length ratios."""
     tr = load_truth(seq)
     idx = {int(f): k for k, f in enumerate(tr.frame)}
     pairs = {d.frame_j: d for d in read_odometry_csv(run / "odometry.csv")}
-    n = len(tr.t)
-    est = np.zeros((n, 3))
+    est = np.zeros((len(tr.t), 3))
     est[0] = tr.x[0], tr.y[0], tr.yaw[0]
     restarts, ratios = 0, []
-    for k in range(1, n):
+    for k in range(1, len(tr.t)):
         d = pairs.get(int(tr.frame[k]))
         if d is None or idx.get(d.frame_i) != k - 1:
             est[k] = tr.x[k], tr.y[k], tr.yaw[k]
             restarts += 1
             continue
-        x, y, yaw = est[k - 1]
-        c, s = math.cos(yaw), math.sin(yaw)
-        est[k] = x + c * d.dx - s * d.dy, y + s * d.dx + c * d.dy, yaw + d.dyaw
-        true_len = math.hypot(tr.x[k] - tr.x[k - 1], tr.y[k] - tr.y[k - 1])
+        est[k] = integrate([d], *est[k - 1])[1]
+        true_len = float(np.hypot(*true_step(tr, k - 1, k)[:2]))
         if d.source == "ground" and true_len >= 0.3:
             ratios.append(math.hypot(d.dx, d.dy) / true_len)
-    truth = np.column_stack([tr.x, tr.y, tr.yaw])
     dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tr.x), np.diff(tr.y)))])
-    return est, truth, dist, restarts, ratios
+    chain = SimpleNamespace(x=est[:, 0], y=est[:, 1], yaw=est[:, 2])
+    return chain, SimpleNamespace(x=tr.x, y=tr.y, yaw=tr.yaw), dist, restarts, ratios
 
 
-def _local(p: np.ndarray, i: int, j: int) -> np.ndarray:
-    c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
-    d = p[j, :2] - p[i, :2]
-    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-
-
-def segment_errors(est: np.ndarray, truth: np.ndarray, dist: np.ndarray, length: float
+def segment_errors(est: SimpleNamespace, truth: SimpleNamespace, dist: np.ndarray, length: float
                    ) -> tuple[list[float], list[float]]:
-    """Relative translational (fraction of ``length``) and heading (rad) errors of its segments."""
+    """Relative translational (fraction of ``length``) and heading (rad) errors of its segments: each
+    segment's motion in its first pose's own axes (``true_step``), chain against truth."""
     te, re_ = [], []
     for i in range(0, len(dist), 5):
         j = int(np.searchsorted(dist, dist[i] + length))
         if j >= len(dist):
             break
-        te.append(float(np.hypot(*(_local(est, i, j) - _local(truth, i, j)))) / length)
-        re_.append(abs(float(wrap_angle((est[j, 2] - est[i, 2]) - (truth[j, 2] - truth[i, 2])))))
+        (ex, ey, eyaw), (tx, ty, tyaw) = true_step(est, i, j), true_step(truth, i, j)
+        te.append(math.hypot(ex - tx, ey - ty) / length)
+        re_.append(abs(float(wrap_angle(eyaw - tyaw))))
     return te, re_
 
 
@@ -92,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     print(head)
     for run, seq in zip(a.pairs[::2], a.pairs[1::2], strict=True):
         est, truth, dist, restarts, ratios = chained(run, seq)
-        final = 100.0 * float(np.hypot(*(est[-1, :2] - truth[-1, :2]))) / max(float(dist[-1]), 1e-9)
+        final = 100.0 * math.hypot(est.x[-1] - truth.x[-1], est.y[-1] - truth.y[-1]) / max(float(dist[-1]), 1e-9)
         regime = re.sub(r"-\d+$", "", seq.name)
         pool = pooled.setdefault(regime, {"final": [], "ratio": [], **{f"t{L:g}": [] for L in a.lengths},
                                           **{f"r{L:g}": [] for L in a.lengths}})
