@@ -4,6 +4,7 @@ the odometry cannot explain, measured from the run itself."""
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -89,18 +90,35 @@ class Track:
         self.t, self.chain, self.tg, self.zg = t, chain, tg, zg
         self.xy, self.yaw, self.seg = dead_reckon(chain)
         k = np.searchsorted(t, tg, side="right") - 1  # the frame at or before each fix
-        inside = (k >= 0) & (k < len(t) - 1) & usable
         kk = np.clip(k, 0, len(t) - 2)
-        inside &= self.seg[kk] == self.seg[kk + 1]  # between two frames of one stretch
+        # between two frames of one stretch
+        self._between = (k >= 0) & (k < len(t) - 1) & (self.seg[kk] == self.seg[kk + 1])
         self.k = kk
-        self.inside = inside
+        self.inside = self._between & usable
         self.alpha = np.clip((tg - t[kk]) / np.maximum(t[kk + 1] - t[kk], 1e-9), 0.0, 1.0)
+        self._variances(chain)
+
+    def _variances(self, chain: list[OdometryDelta | None]) -> None:
         cov = np.array([np.asarray(d.cov) if d is not None else np.zeros((3, 3)) for d in chain]).reshape(-1, 3, 3)
         sxy, sth = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1]), cov[:, 2, 2]
         self._a = np.cumsum(sxy)
         self._b = np.cumsum(sth)
         self._bx = np.cumsum(sth[:, None] * self.xy, axis=0)
         self._b2 = np.cumsum(sth * np.sum(self.xy**2, axis=1))
+
+    def with_usable(self, usable: np.ndarray) -> Track:
+        """This track with other GPS fixes usable (the dead reckoning is not chained again)."""
+        out = copy.copy(self)
+        out.inside = self._between & usable
+        return out
+
+    def with_covariances(self, chain: list[OdometryDelta | None]) -> Track:
+        """This track with the covariances of ``chain``, the same pairs otherwise (a stretch's pairs
+        down-weighted: the positions are unchanged)."""
+        out = copy.copy(self)
+        out.chain = chain
+        out._variances(chain)
+        return out
 
     def frame_variance(self, k: np.ndarray, c: np.ndarray) -> np.ndarray:
         """Position variance (m^2 per axis) of frames ``k`` relative to frames ``c`` (same shapes, one

@@ -27,8 +27,27 @@ KIN_ALPHA = 1e-4
 KIN_REACH = 2
 
 
-def _velocity(d: OdometryDelta, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([d.dx, d.dy]) / dt, np.asarray(d.cov)[:2, :2] / dt**2
+def _first_pass(t: np.ndarray, chain: list[OdometryDelta | None]) -> np.ndarray:
+    """Chi-square of every pair against its immediate neighbours, all at once (NaN where a neighbour is
+    missing): the test of :func:`kinematic_outliers` before anything is found."""
+    n = len(chain)
+    ok = np.array([d is not None for d in chain])
+    D = np.array([[d.dx, d.dy] if d is not None else [0.0, 0.0] for d in chain]).reshape(n, 2)
+    C = np.array([np.asarray(d.cov)[:2, :2] if d is not None else np.eye(2) for d in chain]).reshape(n, 2, 2)
+    dt = np.diff(t, prepend=t[0])
+    out = np.full(n, np.nan)
+    k = np.arange(2, n - 1)
+    k = k[ok[k - 1] & ok[k] & ok[k + 1] & (np.minimum(np.minimum(dt[k - 1], dt[k]), dt[k + 1]) > 0)]
+    if not len(k):
+        return out
+    a, b, dk = k - 1, k + 1, dt[k]
+    pred = 0.5 * (D[a] / dt[a, None] + D[b] / dt[b, None]) * dk[:, None]
+    pred_cov = 0.25 * (C[a] / dt[a, None, None] ** 2 + C[b] / dt[b, None, None] ** 2) * dk[:, None, None] ** 2
+    tol = np.maximum(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dk * 0.5 * (t[b] - t[a - 1]))
+    S = C[k] + pred_cov + tol[:, None, None] ** 2 * np.eye(2)
+    r = D[k] - pred
+    out[k] = np.einsum("ni,nij,nj->n", r, np.linalg.inv(S), r)
+    return out
 
 
 def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
@@ -36,7 +55,8 @@ def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
     """``chain[i]``: the pair from frame i-1 to i (None where there is none), ``t`` the frames' times (s).
     Returns frame index i -> (the replacement pair, the chi-square the original failed with)."""
     n = len(chain)
-    bad: dict[int, tuple[OdometryDelta, float]] = {}
+    t = np.asarray(t, dtype=np.float64)
+    bad: dict[int, float] = {}
     gate = float(chi2.ppf(1.0 - KIN_ALPHA, 2))
 
     def side(k: int, step: int) -> int | None:
@@ -49,6 +69,7 @@ def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
         return None
 
     def test(k: int) -> tuple[float, OdometryDelta] | None:
+        """Pair k against its nearest neighbours not found wrong: chi-square and the replacement."""
         d = chain[k]
         a, b = side(k, -1), side(k, +1)
         if d is None or a is None or b is None:
@@ -57,29 +78,40 @@ def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
         dta, dtb = float(t[a] - t[a - 1]), float(t[b] - t[b - 1])
         if min(dt, dta, dtb) <= 0:
             return None
-        va, ca = _velocity(chain[a], dta)  # type: ignore[arg-type]
-        vb, cb = _velocity(chain[b], dtb)  # type: ignore[arg-type]
-        pred = 0.5 * (va + vb) * dt
-        pred_cov = 0.25 * (ca + cb) * dt**2
-        span = 0.5 * float(t[b] - t[a - 1])
-        tol = max(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dt * span)
+        da, db = chain[a], chain[b]
+        assert da is not None and db is not None
+        pred = 0.5 * (np.array([da.dx, da.dy]) / dta + np.array([db.dx, db.dy]) / dtb) * dt
+        pred_cov = 0.25 * (np.asarray(da.cov)[:2, :2] / dta**2 + np.asarray(db.cov)[:2, :2] / dtb**2) * dt**2
+        tol = max(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dt * 0.5 * float(t[b] - t[a - 1]))
         r = np.array([d.dx, d.dy]) - pred
-        S = np.asarray(d.cov)[:2, :2] + pred_cov + tol**2 * np.eye(2)
-        c2 = float(r @ np.linalg.solve(S, r))
+        c2 = float(r @ np.linalg.solve(np.asarray(d.cov)[:2, :2] + pred_cov + tol**2 * np.eye(2), r))
         cov = np.array(d.cov, dtype=np.float64)
         cov[:2, :2] = pred_cov + tol**2 * np.eye(2)
         cov[:2, 2] = cov[2, :2] = 0.0
         return c2, OdometryDelta(d.frame_i, d.frame_j, float(pred[0]), float(pred[1]), d.dyaw, cov, d.source)
 
-    stats = {k: test(k) for k in range(1, n)}
+    held: dict[int, OdometryDelta] = {}  # each found pair's replacement when it was found
+    first = _first_pass(t, chain)
+    stats = {int(k): float(first[k]) for k in np.flatnonzero(first > gate)}
     while True:
-        cand = [(st[0], k) for k, st in stats.items() if st is not None and k not in bad and st[0] > gate]
+        cand = [(c2, k) for k, c2 in stats.items() if k not in bad and c2 > gate]
         if not cand:
-            return bad
+            break
         c2, k = max(cand)
-        bad[k] = (stats[k][1], c2)  # type: ignore[index]
-        for j in range(k - KIN_REACH, k + KIN_REACH + 1):
-            if j != k and 1 <= j < n:
-                stats[j] = test(j)
-                if j in bad and stats[j] is not None:  # a replacement made from a pair now found wrong
-                    bad[j] = (stats[j][1], bad[j][1])  # type: ignore[index]
+        bad[k] = c2
+        found = test(k)
+        if found is not None:
+            held[k] = found[1]
+        for j in range(k - KIN_REACH, k + KIN_REACH + 1):  # its neighbours, against the next pairs out
+            if j != k and 1 <= j < n and j not in bad:
+                st = test(j)
+                if st is not None:
+                    stats[j] = st[0]
+                else:
+                    stats.pop(j, None)
+    out: dict[int, tuple[OdometryDelta, float]] = {}
+    for k, c2 in bad.items():  # each replaced from the neighbours that are not wrong themselves
+        st = test(k)
+        if st is not None or k in held:
+            out[k] = (st[1] if st is not None else held[k], c2)
+    return out

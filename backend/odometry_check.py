@@ -108,45 +108,65 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
     at = _fix_index(b)
     out: dict[int, float] = {}
     n = b.n_frames
-    for k in range(n - SCALE_WINDOW):
-        pairs = range(k + 1, k + SCALE_WINDOW + 1)
-        if not all(j in b.odometry_slots for j in pairs):
+    # the dead reckoning once (restarted where a pair is missing: those windows are skipped), each window's
+    # positions then a rotation of its differences; the odometry's variance summed along it
+    has = np.zeros(n, bool)
+    has[list(at)] = True
+    linked = np.zeros(n, bool)
+    G = np.zeros((n, 3))
+    step = np.zeros((n, 2))
+    V = np.zeros(n)
+    for j in range(1, n):
+        slot = b.odometry_slots.get(j)
+        if slot is None:
+            G[j], V[j] = G[j - 1], V[j - 1]
             continue
-        idx = [i for i in range(k, k + SCALE_WINDOW + 1) if i in at]
-        if len(idx) < SCALE_MIN_FIXES:
-            continue
-        pose = gtsam.Pose2(0.0, 0.0, values.atPose2(fx.frame_key(k)).theta())
-        dr = {k: np.zeros(2)}
-        var = {k: 0.0}
-        for j in pairs:
-            spec = b.specs[b.odometry_slots[j]]
-            assert isinstance(spec, BetweenSpec)
-            pose = pose.compose(spec.rel)
-            dr[j] = np.array([pose.x(), pose.y()])
-            var[j] = var[j - 1] + 0.5 * float(spec.cov[0, 0] + spec.cov[1, 1])
-        # q_i = t + s p_i, weighted by each fix's covariance plus the odometry's from the window's start
-        rows, rhs = [], []
-        for i in idx:
-            f = at[i].fix
-            W = np.linalg.inv(np.asarray(f.cov) + var[i] * np.eye(2))
-            L = np.linalg.cholesky(W).T
-            A = np.array([[1.0, 0.0, dr[i][0]], [0.0, 1.0, dr[i][1]]])
-            rows.append(L @ A)
-            rhs.append(L @ np.array([f.x - at[i].origin[0], f.y - at[i].origin[1]]))
-        A, y = np.vstack(rows), np.concatenate(rhs)
-        sol, *_ = np.linalg.lstsq(A, y, rcond=None)
-        chi_s = float(np.sum((A @ sol - y) ** 2))
-        y1 = y - A[:, 2]  # s = 1: translation only
-        sol1, *_ = np.linalg.lstsq(A[:, :2], y1, rcond=None)
-        chi_1 = float(np.sum((A[:, :2] @ sol1 - y1) ** 2))
-        scale = float(sol[2])
-        dof = 2 * len(idx) - 3
-        if (chi_1 - chi_s > SCALE_GATE and chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof) and abs(scale - 1.0) >= SCALE_MIN):
-            for j in pairs:
-                spec = b.specs[b.odometry_slots[j]]
-                assert isinstance(spec, BetweenSpec)
-                miss = (scale - 1.0) ** 2 * (spec.rel.x() ** 2 + spec.rel.y() ** 2)
-                out[j] = max(out.get(j, 1.0), 1.0 + miss / (0.5 * float(spec.cov[0, 0] + spec.cov[1, 1])))
+        spec = b.specs[slot]
+        assert isinstance(spec, BetweenSpec)
+        c, sn = math.cos(G[j - 1, 2]), math.sin(G[j - 1, 2])
+        rx, ry = spec.rel.x(), spec.rel.y()
+        G[j] = G[j - 1, 0] + c * rx - sn * ry, G[j - 1, 1] + sn * rx + c * ry, G[j - 1, 2] + spec.rel.theta()
+        linked[j], step[j] = True, (rx**2 + ry**2, 0.5 * float(spec.cov[0, 0] + spec.cov[1, 1]))
+        V[j] = V[j - 1] + step[j, 1]
+    n_fix = np.concatenate([[0], np.cumsum(has)])
+    n_linked = np.concatenate([[0], np.cumsum(linked)])
+    K = np.arange(max(n - SCALE_WINDOW, 0))
+    K = K[(n_linked[K + SCALE_WINDOW + 1] - n_linked[K + 1] == SCALE_WINDOW)
+          & (n_fix[K + SCALE_WINDOW + 1] - n_fix[K] >= SCALE_MIN_FIXES)]
+    if not len(K):
+        return out
+    # all windows at once: q_i = t + s p_i over each window's fixes, each weighted by its covariance plus
+    # the odometry's variance from the window's start
+    q = np.zeros((n, 2))
+    C = np.tile(np.eye(2), (n, 1, 1))
+    for i, spec in at.items():
+        q[i] = spec.fix.x - spec.origin[0], spec.fix.y - spec.origin[1]
+        C[i] = np.asarray(spec.fix.cov)
+    Ii = K[:, None] + np.arange(SCALE_WINDOW + 1)[None, :]
+    m = has[Ii].astype(float)[:, :, None, None]
+    W = np.linalg.inv(C[Ii] + (V[Ii] - V[K][:, None])[:, :, None, None] * np.eye(2)) * m
+    th = np.array([values.atPose2(fx.frame_key(int(k))).theta() for k in K]) - G[K, 2]
+    c, sn = np.cos(th)[:, None], np.sin(th)[:, None]
+    d = G[Ii, :2] - G[K, None, :2]
+    P = np.stack([c * d[..., 0] - sn * d[..., 1], sn * d[..., 0] + c * d[..., 1]], axis=-1)
+    J = np.zeros(Ii.shape + (2, 3))
+    J[..., 0, 0] = J[..., 1, 1] = 1.0
+    J[..., :, 2] = P
+    JW = np.swapaxes(J, -1, -2) @ W
+    Q = q[Ii][..., None]
+    sol = np.linalg.solve((JW @ J).sum(1), (JW @ Q).sum(1))
+    qWq = (np.swapaxes(Q, -1, -2) @ W @ Q).sum(1)[:, 0, 0]
+    chi_s = qWq - (np.swapaxes(sol, -1, -2) @ (JW @ Q).sum(1))[:, 0, 0]
+    Y = Q - P[..., None]  # s = 1: translation only
+    b1 = (W @ Y).sum(1)
+    chi_1 = (np.swapaxes(Y, -1, -2) @ W @ Y).sum(1)[:, 0, 0] - (np.swapaxes(b1, -1, -2)
+                                                              @ np.linalg.solve(W.sum(1), b1))[:, 0, 0]
+    scale = sol[:, 2, 0]
+    dof = 2 * has[Ii].sum(1) - 3
+    hit = (chi_1 - chi_s > SCALE_GATE) & (np.abs(scale - 1.0) >= SCALE_MIN) & (chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof))
+    for k, s_ in zip(K[hit], scale[hit], strict=True):
+        for j in range(int(k) + 1, int(k) + SCALE_WINDOW + 1):  # each pair's share of the misfit at one sigma
+            out[j] = max(out.get(j, 1.0), 1.0 + (float(s_) - 1.0) ** 2 * step[j, 0] / step[j, 1])
     return out
 
 

@@ -274,7 +274,7 @@ def screen(frame_ids: np.ndarray, frame_t: np.ndarray, chain: list[OdometryDelta
     noise = gps_noise(st, stl, ~flag, clean_l, max(bias_m, reported), tau_s)
     out.gps_noise = noise
     for rej, size in bursts:  # the bursts of the steps, widened over their ramps now that the noise is known
-        rej = _grow_burst(Track(t, chain, tg, zg, _usable(len(tg), out)), noise, rej, out)
+        rej = _grow_burst(track.with_usable(_usable(len(tg), out)), noise, rej, out)
         out.findings.append(_burst_finding(ids, t, tg, rej, f"{size:.1f} m "))
     # 3. windows of two lengths (a drift such as a scale error shows over the long ones)
     _window_stage(t, ids, chain, tg, zg, noise, alpha, suspects, out)
@@ -464,7 +464,7 @@ def _attribute(track: Track, ids: np.ndarray, a: int, b: int, noise: GpsNoise, a
     if burst is not None:
         rej = [int(k) for k in gi[burst[0]:burst[1] + 1]]
         out.gps_rejected.update(rej)
-        rej = _grow_burst(Track(t, track.chain, track.tg, track.zg, _usable(len(track.tg), out)), noise, rej, out)
+        rej = _grow_burst(track.with_usable(_usable(len(track.tg), out)), noise, rej, out)
         out.findings.append(_burst_finding(ids, t, track.tg, rej))
         return
     # 2. wrong pairs between one or two pairs of consecutive fixes (greedy)
@@ -547,7 +547,7 @@ def _inflate(track: Track, ids: np.ndarray, gi: np.ndarray, pairs: list[int], no
     def ok(k: float) -> bool:
         chain = [replace(d, cov=np.asarray(d.cov) * k) if (j in pairs and d is not None) else d
                  for j, d in enumerate(track.chain)]
-        st, sc, _ = Track(track.t, chain, track.tg, track.zg, track.inside).stat(gi, noise)
+        st, sc, _ = track.with_covariances(chain).stat(gi, noise)
         return _consistent(st, 2 * len(gi) - 3, sc, alpha)
 
     if not ok(MAX_INFLATION):
