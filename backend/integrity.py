@@ -25,7 +25,8 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-from backend.screen import Finding, GpsNoise, Screen, runs
+from backend.kinematics import runs
+from backend.screen import Finding, GpsNoise, Screen
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 
 #: fewer visual fixes than this share of the frames (or than MIN_FIXES) cannot carry the track

@@ -27,6 +27,17 @@ KIN_ALPHA = 1e-4
 KIN_REACH = 2
 
 
+def runs(ks: list[int], max_gap: int = 1) -> list[list[int]]:
+    """Sorted integers split where two neighbours are more than ``max_gap`` apart."""
+    out: list[list[int]] = []
+    for k in ks:
+        if out and k - out[-1][-1] <= max_gap:
+            out[-1].append(k)
+        else:
+            out.append([k])
+    return out
+
+
 def _first_pass(t: np.ndarray, chain: list[OdometryDelta | None]) -> np.ndarray:
     """Chi-square of every pair against its immediate neighbours, all at once (NaN where a neighbour is
     missing): the test of :func:`kinematic_outliers` before anything is found."""

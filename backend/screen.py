@@ -60,7 +60,7 @@ from backend.dead_reckoning import (
     per_axis_variance,
     windows,
 )
-from backend.kinematics import kinematic_outliers
+from backend.kinematics import kinematic_outliers, runs
 from fusion.core.config import BackendConfig
 from fusion.core.types import GpsFix, OdometryDelta
 
@@ -318,17 +318,6 @@ def _window_stage(t: np.ndarray, ids: np.ndarray, chain: list[OdometryDelta | No
         if not new:
             break
         near = {j + d for j in new for d in (-1, 0, 1)} - out.odometry_dropped
-
-
-def runs(ks: list[int], max_gap: int = 1) -> list[list[int]]:
-    """Sorted integers split where two neighbours are more than ``max_gap`` apart."""
-    out: list[list[int]] = []
-    for k in ks:
-        if out and k - out[-1][-1] <= max_gap:
-            out[-1].append(k)
-        else:
-            out.append([k])
-    return out
 
 
 def _kinematic_stage(ids: np.ndarray, t: np.ndarray, chain: list[OdometryDelta | None], out: Screen
