@@ -230,7 +230,8 @@ class _FrontEnd:
         self._last_pushed = f
         res = self.odometry.push(OdometryFrame(
             frame=f, t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
-            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None, ground=ground,
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
+            attitude_sigma_rad=(att.sigma_pitch_rad, att.sigma_roll_rad) if known else None, ground=ground,
             ground_pair=pair))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res

@@ -152,6 +152,7 @@ def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> N
         fe.odometry.push(OdometryFrame(
             frame=int(fids[k]), t=float(ts[k]), index=k, image=img, scan=scan,
             pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
+            attitude_sigma_rad=(att.sigma_pitch_rad, att.sigma_roll_rad) if known else None,
             ground=kp if k == q else None))
     restore(fe, recs[-1]["st"])  # last: the pushes above may have touched it
 

@@ -24,7 +24,8 @@ from fusion.core.types import OdometryDelta, wrap_angle
 class OdometryFrame:
     """One frame's input. ``index``: row in frames.csv (KITTI pose files are indexed so);
     ``image``: HxW[x3] uint8 BGR; ``scan``: (N, >=3) LiDAR points in the LiDAR frame (m);
-    ``pitch_rad``/``roll_rad``: the camera's per-frame angles (None: the mount's, else 0);
+    ``pitch_rad``/``roll_rad``: the camera's per-frame angles (None: the mount's, else 0), and
+    ``attitude_sigma_rad`` their 1-sigma (pitch, roll) where the calibrator gave them;
     ``ground``: this frame's ground features (frontend.ground.GroundKeypoints) where the calibrator has
     already found them, which the ``ground`` source then does not detect again; ``ground_pair``: their
     fit with the previous frame's (frontend.ground.GroundPair), which it does not fit again."""
@@ -36,6 +37,7 @@ class OdometryFrame:
     scan: np.ndarray | None = None
     pitch_rad: float | None = None
     roll_rad: float | None = None
+    attitude_sigma_rad: tuple[float, float] | None = None
     ground: Any = None
     ground_pair: Any = None
 

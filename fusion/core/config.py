@@ -298,6 +298,11 @@ class OdometryConfig(Section):
     # ground: a homography whose inliers are fewer than this share of its matches is not trusted
     ground_min_inlier_ratio: float = Field(0.25, ge=0, le=1)
     ground_bootstrap: int = Field(16, ge=0)
+    # ground: the step from the homography's own decomposition (which estimates the plane too), from PnP
+    # on the plane the frame's attitude gives (plane), or whichever of the two has the smaller position
+    # covariance (auto); the attitude's sigma where the calibrator gives none (degrees)
+    ground_solver: Literal["auto", "homography", "plane"] = "auto"
+    ground_attitude_sigma_deg: float = Field(0.3, gt=0)
     # --- kiss-icp ---
     deskew: bool = False
     threads: int = Field(2, ge=1)

@@ -10,6 +10,7 @@ from frontend.calibration import GroundFlowCalibrator
 from frontend.odometry import FallbackOdometry, make_odometry
 from frontend.odometry.common import OdometryFrame, integrate
 from frontend.odometry.ground import GroundOdometry
+from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.config import CalibrationConfig, OdometryConfig
 
 
@@ -132,3 +133,54 @@ def test_auto_is_the_ground_source_first(drive):
     frames = _frames(drive)[:3]
     res = _run(auto, frames)
     assert all(r.ok and r.delta.source == "ground" for r in res)
+
+
+@pytest.fixture(scope="module")
+def level_drive(ground):
+    """A KITTI-like rig (1242x375, 81.5 deg, 1.65 m up) about 1 deg from level, 1 m steps at 10 Hz, its
+    pitch jittering 0.2 deg from frame to frame: the road is a narrow band of rows."""
+    rng = np.random.default_rng(5)
+    poses = arc_trajectory(14, 1.0, 0.6, wiggle=0.3, rng=rng) + [-20.0, -10.0, 0.3]
+    pitch = np.deg2rad(1.0 + rng.normal(0, 0.2, len(poses)))
+    roll = np.deg2rad(0.3 + rng.normal(0, 0.1, len(poses)))
+    cam = CameraMount(Intrinsics.from_hfov(1242, 375, 81.5), 1.65)
+    images = [render(ground, cam, *p, pitch[k], roll[k]) for k, p in enumerate(poses)]
+    return cam, poses, pitch, roll, images
+
+
+def _level_errors(level_drive, solver, pitch_error_deg=0.0, sigma_deg=None, **cfg):
+    cam, poses, pitch, roll, images = level_drive
+    sig = None if sigma_deg is None else (np.deg2rad(sigma_deg),) * 2
+    frames = [OdometryFrame(k, 0.1 * k, index=k, image=img, pitch_rad=pitch[k] + np.deg2rad(pitch_error_deg),
+                            roll_rad=roll[k], attitude_sigma_rad=sig) for k, img in enumerate(images)]
+    res = _run(GroundOdometry(OdometryConfig(ground_solver=solver, **cfg), cam), frames)
+    assert len(res) == len(poses) - 1 and all(r.ok for r in res)
+    e = np.array([np.subtract([r.delta.dx, r.delta.dy, r.delta.dyaw], relative(poses[k - 1], poses[k]))
+                  for k, r in enumerate(res, start=1)])
+    sd = np.array([np.sqrt(np.diag(r.delta.cov)) for r in res])
+    return e, sd
+
+
+def test_a_level_camera_takes_the_plane_from_its_attitude(level_drive):
+    """Near level, the homography's own plane estimate trades against the step's length; given the plane
+    by the frame's attitude (PnP on the back-projected points) the steps are metric to 1 %."""
+    e_plane, sd_plane = _level_errors(level_drive, "plane")
+    e_hom, _ = _level_errors(level_drive, "homography")
+    assert np.abs(e_plane[:, 0]).max() < 0.01  # m per 1 m step
+    assert np.rad2deg(np.abs(e_plane[:, 2]).max()) < 0.1
+    assert np.abs(e_plane[:, 0]).mean() < 0.5 * np.abs(e_hom[:, 0]).mean()
+    assert np.all(np.abs(e_plane) < 4 * sd_plane)
+    e_auto, _ = _level_errors(level_drive, "auto")
+    assert np.abs(e_auto[:, 0]).mean() <= np.abs(e_hom[:, 0]).mean()
+
+
+def test_the_attitudes_sigma_covers_its_error(level_drive):
+    """A pitch 0.3 deg off (the camera's height over a 10-deg ray: 3 % of the step) is inside the
+    covariance the calibrator's 0.3-deg sigma gives, and outside the one a 0.02-deg sigma gives (the
+    source's floor set small, so that the fit's own covariance shows)."""
+    small = {"sigma_frac": 0.001, "min_sigma_m": 0.001}
+    e, sd = _level_errors(level_drive, "plane", pitch_error_deg=0.3, sigma_deg=0.3, **small)
+    assert np.abs(e[:, 0]).mean() > 0.01  # the pitch error does scale the steps
+    assert np.all(np.abs(e[:, 0]) < 3 * sd[:, 0])
+    e, sd = _level_errors(level_drive, "plane", pitch_error_deg=0.3, sigma_deg=0.02, **small)
+    assert np.mean(np.abs(e[:, 0]) > 3 * sd[:, 0]) > 0.5
