@@ -6,7 +6,10 @@ and one at most that many - 1 after, through the odometry between them (the head
 Huber-stage solution). A pair that all its brackets reject (chi-square, 2 dof, ``ODOMETRY_GATE``) has its
 covariance scaled by the smallest of their chi-squares. A rejecting bracket counts only where both its
 fixes agree with another fix on their side of the pair: a wrong fix agrees with none and would otherwise
-condemn the good pairs around it. Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
+condemn the good pairs around it. Nor is a pair condemned when two fixes farther out (up to
+``ODOMETRY_SPAN`` frames either side) agree with each other through the odometry across it: then the fixes in
+between are wrong, not the pairs (a run of aliased fixes, shifted together by a repeat of the road's
+markings, agrees with itself as well as a run of good ones). Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
 again and the pairs whose joint residual is beyond ``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise
 (the pairs without brackets, which the ones found no longer hide).
 
@@ -30,6 +33,8 @@ from backend.graph import BetweenSpec, FixSpec, GraphBuilder
 
 #: brackets reach this many frames from the pair; chi-square gates (2 dof and 3 dof, 99.9 %); joint rounds
 ODOMETRY_BRACKET = 3
+#: a pair is cleared when two fixes up to this many frames either side agree through the odometry across it
+ODOMETRY_SPAN = 12
 ODOMETRY_GATE = 13.82
 ODOMETRY_JOINT_GATE = 16.27
 ODOMETRY_ROUNDS = 4
@@ -69,21 +74,38 @@ def _fix_index(b: GraphBuilder) -> dict[int, FixSpec]:
     return at
 
 
-def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
-    """Frame index j -> chi-square of each pair j-1 -> j that its brackets reject (module docstring)."""
-    at = _fix_index(b)
-    chi: dict[tuple[int, int], float] = {}
+class _Brackets:
+    """Fix against fix through the odometry between them (:func:`bracket_chi2`), each pair of fixes once."""
 
-    def between(a: int, c: int) -> float:  # fix c against fix a through the odometry (a < c), or inf
-        if (a, c) not in chi:
-            linked = a in at and c in at and all(k in b.odometry_slots for k in range(a + 1, c + 1))
-            chi[(a, c)] = bracket_chi2(b, values, at[a], at[c], a, c) if linked else math.inf
-        return chi[(a, c)]
+    def __init__(self, b: GraphBuilder, values: gtsam.Values) -> None:
+        self.b, self.values, self.at = b, values, _fix_index(b)
+        self._chi: dict[tuple[int, int], float] = {}
 
-    def supported(a: int, j: int) -> bool:
+    def between(self, a: int, c: int) -> float:
+        """Fix c against fix a (a < c) through the odometry, or inf where either is missing or a pair is."""
+        if (a, c) not in self._chi:
+            at, slots = self.at, self.b.odometry_slots
+            linked = a in at and c in at and all(k in slots for k in range(a + 1, c + 1))
+            self._chi[(a, c)] = bracket_chi2(self.b, self.values, at[a], at[c], a, c) if linked else math.inf
+        return self._chi[(a, c)]
+
+    def supported(self, a: int, j: int) -> bool:
         """Does another fix on the same side of pair j agree with fix a?"""
         side = range(max(a - 2 * ODOMETRY_BRACKET, 0), j) if a < j else range(j, a + 2 * ODOMETRY_BRACKET + 1)
-        return any(between(min(a, o), max(a, o)) <= ODOMETRY_GATE for o in side if o != a)
+        return any(self.between(min(a, o), max(a, o)) <= ODOMETRY_GATE for o in side if o != a)
+
+    def cleared(self, k0: int, k1: int) -> bool:
+        """Do a fix at most ``ODOMETRY_SPAN`` frames before frame k0 (or at it) and one as far after frame k1
+        agree through the odometry across k0..k1?"""
+        return any(self.between(a, c) <= ODOMETRY_GATE for a in range(k0 - ODOMETRY_SPAN, k0 + 1) if a in self.at
+                   for c in range(k1, k1 + ODOMETRY_SPAN + 1) if c in self.at)
+
+
+def bracketed_outliers(b: GraphBuilder, values: gtsam.Values, brackets: _Brackets | None = None
+                       ) -> dict[int, float]:
+    """Frame index j -> chi-square of each pair j-1 -> j that its brackets reject (module docstring)."""
+    br = brackets or _Brackets(b, values)
+    between, supported = br.between, br.supported
 
     bad: dict[int, float] = {}
     for j in b.odometry_slots:
@@ -93,18 +115,21 @@ def bracketed_outliers(b: GraphBuilder, values: gtsam.Values) -> dict[int, float
                 c2 = between(a, c)
                 if math.isfinite(c2) and c2 < worst and (c2 <= ODOMETRY_GATE or (supported(a, j) and supported(c, j))):
                     worst = c2
-        if math.isfinite(worst) and worst > ODOMETRY_GATE:
+        if math.isfinite(worst) and worst > ODOMETRY_GATE and not br.cleared(j - 1, j):
             bad[j] = worst
     return bad
 
 
-def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
+def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
+                     cleared: Callable[[int, int], bool] | None = None) -> dict[int, float]:
     """Frame index j -> covariance factor of each pair j-1 -> j in a window of ``SCALE_WINDOW`` pairs whose
     fixes (at least ``SCALE_MIN_FIXES``) the odometry fits only once stretched or shrunk: the weighted fit
     of the fixes to the dead reckoning (its heading from the Huber stage) with a free scale beats the fit
     without by ``SCALE_GATE`` (1 dof), passes its own gate, and the scale is ``SCALE_MIN`` or more from 1.
     Within such a stretch no fix agrees with another through the odometry, so the brackets' test cannot
-    condemn it. The factor makes each pair's share of the misfit one sigma."""
+    condemn it. The factor makes each pair's share of the misfit one sigma. A window that ``cleared(first,
+    last frame index)`` clears is left alone: a run of aliased fixes fits a scale as well, and the fixes
+    around it then agree across it (:meth:`_Brackets.cleared`)."""
     at = _fix_index(b)
     out: dict[int, float] = {}
     n = b.n_frames
@@ -165,6 +190,8 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values) -> dict[int, float]:
     dof = 2 * has[Ii].sum(1) - 3
     hit = (chi_1 - chi_s > SCALE_GATE) & (np.abs(scale - 1.0) >= SCALE_MIN) & (chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof))
     for k, s_ in zip(K[hit], scale[hit], strict=True):
+        if cleared is not None and cleared(int(k), int(k) + SCALE_WINDOW):
+            continue
         for j in range(int(k) + 1, int(k) + SCALE_WINDOW + 1):  # each pair's share of the misfit at one sigma
             out[j] = max(out.get(j, 1.0), 1.0 + (float(s_) - 1.0) ** 2 * step[j, 0] / step[j, 1])
     return out
@@ -175,8 +202,9 @@ def reweight(b: GraphBuilder, values: gtsam.Values, solve: Callable[[gtsam.Value
     """Down-weight the odometry pairs the fixes contradict (module docstring), solving the Huber stage again
     with ``solve`` after each round; returns the last solution. ``downweighted`` (frame index -> the total
     factor its covariance was scaled by) is filled in."""
-    bad = bracketed_outliers(b, values)
-    for j, k in scaled_stretches(b, values).items():
+    br = _Brackets(b, values)
+    bad = bracketed_outliers(b, values, br)
+    for j, k in scaled_stretches(b, values, br.cleared).items():
         bad[j] = max(bad.get(j, 1.0), k)
     for _round in range(ODOMETRY_ROUNDS):
         if not bad:

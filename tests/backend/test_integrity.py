@@ -264,3 +264,33 @@ def test_a_scale_error_under_the_fixes_is_found_by_its_scale() -> None:
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(odometry_check, "SCALE_MIN", math.inf)
         assert median(scaled)[0] >= 2.0 * clean  # 2.36 x without the scale test
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_run_of_aliased_fixes_is_left_out_not_the_odometry(seed: int) -> None:
+    """Five consecutive fixes 8 m along the road (the dense matcher locked onto a repeat of the markings,
+    as on sim set-like seed 11): they agree with each other, so both the brackets' test and the scale test
+    would blame the pairs into and out of them; the fixes either side agree across them through the
+    odometry, which clears the pairs, and the five fixes are left out instead."""
+    from backend import odometry_check
+    from fusion.core.types import AbsoluteFix
+
+    seq = _seq(seed, fix_fraction=1.0, wrong_fraction=0.0)
+    k0 = 60
+    alias = {int(f) for f in seq.frame_ids[k0:k0 + 5]}
+    at = {int(f): k for k, f in enumerate(seq.frame_ids)}
+    fixes = []
+    for f in seq.fixes:
+        if f.frame in alias:
+            yaw = seq.truth_yaw[at[f.frame]]
+            f = AbsoluteFix(f.frame, f.t, f.x + 8 * np.cos(yaw), f.y + 8 * np.sin(yaw), f.cov, f.quality)
+        fixes.append(f)
+    clean = np.median(errors_m(seq, _solve(seq)[0]))
+    est, report, s = _solve(seq, fixes=fixes)
+    e = errors_m(seq, est)
+    assert e[k0:k0 + 5].max() < 1.0 and np.median(e) <= 1.2 * clean
+    assert not {int(seq.frame_ids[j]) for j in s.odometry_downweighted} & alias
+    assert any("visual fix(es) disagreed" in v for v in report.verdict)
+    with pytest.MonkeyPatch.context() as mp:  # without the clearing, the pairs take the blame
+        mp.setattr(odometry_check, "ODOMETRY_SPAN", 0)
+        assert errors_m(seq, _solve(seq, fixes=fixes)[0])[k0:k0 + 5].max() > 3.0
