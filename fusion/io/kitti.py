@@ -13,9 +13,9 @@ What the sequence gets:
   left, z up; the IMU is mounted level, as the KITTI setup says). ``T_body_from_lidar`` =
   ``T_body_from_imu @ inv(T_velo_from_imu)``.
 - **camera**: ``P_rect_02`` (fx, fy, cx, cy; no distortion: the images are rectified) and the size
-  ``S_rect_02``; the height above the ground = ``imu_height_m`` (0.93 m in the KITTI setup
-  drawing, Geiger et al. 2013) + camera 2's height above the IMU from the calibration (about 1.65 m
-  in all); ``pitch_deg``/``roll_deg`` of the mount from ``R_rect_00 @ R_cam0_from_velo @
+  ``S_rect_02``, scaled per axis to the images' size where they were resized; the height above the
+  ground = ``imu_height_m`` (0.93 m in the KITTI setup drawing, Geiger et al. 2013) + camera 2's
+  height above the IMU from the calibration (about 1.65 m in all); ``pitch_deg``/``roll_deg`` of the mount from ``R_rect_00 @ R_cam0_from_velo @
   R_velo_from_imu`` (the vehicle assumed level; per-frame values in truth.csv).
 - **reference.csv**: the OXTS (RTK-grade) position of the camera centre (IMU position + the rotated
   lever arm, ``R = Rz(yaw) Ry(pitch) Rx(roll)`` as in the KITTI devkit), easting/northing in the UTM
@@ -348,6 +348,30 @@ def _copy_aerial(aerial: Path, out: Path) -> None:
     shutil.copyfile(js, out / "aerial.json")
 
 
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's header (its IHDR chunk), without decoding the image."""
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise InputError(path, "not a PNG image")
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def image_intrinsics(calib: KittiCalib, pngs: list[Path]) -> Intrinsics:
+    """The calibration's camera for the drive's images: ``P_rect_02`` as it is for images of ``S_rect_02``'s
+    size, scaled per axis (pixel centres kept) for images resized to another; all images one size."""
+    sizes = {p: png_size(p) for p in pngs}
+    w, h = sizes[pngs[0]]
+    odd = next((p for p, wh in sizes.items() if wh != (w, h)), None)
+    if odd is not None:
+        raise InputError(odd, f"{sizes[odd][0]}x{sizes[odd][1]} px; the drive's first image is {w}x{h}")
+    K = calib.intrinsics
+    if (w, h) == (K.width, K.height):
+        return K
+    sx, sy = w / K.width, h / K.height
+    return Intrinsics(w, h, K.fx * sx, K.fy * sy, (K.cx + 0.5) * sx - 0.5, (K.cy + 0.5) * sy - 0.5, K.distortion)
+
+
 def convert_kitti_raw(drive: str | Path, out: str | Path, *, aerial: str | Path | None = None, seed: int = 0,
                       noise: GpsNoise | None = None, imu_height_m: float = KITTI_IMU_HEIGHT_M,
                       lidar: bool = True, max_frames: int | None = None, name: str | None = None,
@@ -390,7 +414,7 @@ def convert_kitti_raw(drive: str | Path, out: str | Path, *, aerial: str | Path 
                                                              ("pitch", cam["pitch"]), ("roll", cam["roll"]))}
     height = calib.camera_height_m(imu_height_m)
     p0, r0 = mount_angles(calib.R_body_from_cam)
-    mount = CameraMount(calib.intrinsics, height, float(np.rad2deg(p0)), float(np.rad2deg(r0)))
+    mount = CameraMount(image_intrinsics(calib, pngs), height, float(np.rad2deg(p0)), float(np.rad2deg(r0)))
     meta = SequenceMeta(name or drive.name, mount, working.name,
                         LidarMeta("kitti-bin", calib.T_body_from_velo) if has_lidar else None)
     tg, xg, yg, sg = simulate_gps(oxts.t, cam["x"], cam["y"], noise or GpsNoise(), seed)

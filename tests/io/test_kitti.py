@@ -103,8 +103,9 @@ def test_gps_noise_is_seeded_and_of_the_stated_size():
     assert np.std(quiet[1] - 10 * quiet[0]) == pytest.approx(0.5, rel=0.15)
 
 
-def _write_drive(root, calib_src, n=6, seed=0):
-    """A KITTI-format drive: n frames at 10 Hz driving 1 m/frame north-east, with images and scans."""
+def _write_drive(root, calib_src, n=6, seed=0, size=(1242, 375)):
+    """A KITTI-format drive: n frames at 10 Hz driving 1 m/frame north-east, with images (of ``size``) and
+    scans."""
     rng = np.random.default_rng(seed)
     for f in ("calib_cam_to_cam.txt", "calib_imu_to_velo.txt", "calib_velo_to_cam.txt"):
         shutil.copyfile(calib_src / f, root / f)
@@ -122,7 +123,7 @@ def _write_drive(root, calib_src, n=6, seed=0):
         lon, lat = wf.to_lonlat(x, y)
         rec = [float(lat), float(lon), 116.0, 0.01, -0.02, yaw] + [0.0] * 17 + [0.05, 0.02, 4, 11, 6, 6, 6]
         (d / "oxts" / "data" / f"{k:010d}.txt").write_text(" ".join(repr(float(v)) for v in rec))
-        img = rng.integers(0, 255, (375, 1242, 3), dtype=np.uint8)
+        img = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
         cv2.imwrite(str(d / "image_02" / "data" / f"{k:010d}.png"), img)
         rng.normal(0, 10, (100, 4)).astype(np.float32).tofile(d / "velodyne_points" / "data" / f"{k:010d}.bin")
         truth.append((x, y))
@@ -173,6 +174,23 @@ def test_generated_drive_round_trips_through_load_sequence(shared_data, tmp_path
     again = convert_kitti_raw(drive, tmp_path / "seq", seed=3, force=True)
     assert (again / "gps.csv").read_text() == (out / "gps.csv").read_text()
     assert not (again / "aerial.png").exists()
+
+
+def test_resized_images_scale_the_camera_matrix(shared_data, tmp_path):
+    """Images resized from S_rect_02's 1242x375 to 640x192 (a common network input): fx, cx scale by
+    640/1242 and fy, cy by 192/375, pixel centres kept; a drive of mixed sizes is refused, naming the file."""
+    drive, _ = _write_drive(tmp_path, shared_data / "kitti_raw_calib_oxts_sample", n=3, size=(640, 192))
+    K = read_calibration(drive).intrinsics
+    got = load_sequence(convert_kitti_raw(drive, tmp_path / "seq")).camera.intrinsics
+    sx, sy = 640 / K.width, 192 / K.height
+    assert (got.width, got.height) == (640, 192)
+    assert got.fx == pytest.approx(K.fx * sx, rel=1e-12) and got.fy == pytest.approx(K.fy * sy, rel=1e-12)
+    assert got.cx == pytest.approx((K.cx + 0.5) * sx - 0.5, rel=1e-12)
+    assert got.cy == pytest.approx((K.cy + 0.5) * sy - 0.5, rel=1e-12)
+    odd = drive / "image_02" / "data" / "0000000001.png"
+    cv2.imwrite(str(odd), np.zeros((375, 1242, 3), np.uint8))
+    with pytest.raises(InputError, match="0000000001.png.*1242x375 px.*640x192"):
+        convert_kitti_raw(drive, tmp_path / "seq2")
 
 
 def test_broken_drive_names_the_file(shared_data, tmp_path):
