@@ -7,9 +7,11 @@ Huber-stage solution). A pair that all its brackets reject (chi-square, 2 dof, `
 covariance scaled by the smallest of their chi-squares. A rejecting bracket counts only where both its
 fixes agree with another fix on their side of the pair: a wrong fix agrees with none and would otherwise
 condemn the good pairs around it. Nor is a pair condemned when two fixes farther out (up to
-``ODOMETRY_SPAN`` frames either side) agree with each other through the odometry across it: then the fixes in
+``ODOMETRY_SPAN`` frames either side) agree with each other through the odometry across it (within the 95 %
+quantile) while a fix at the pair is off that chain by more than ``ODOMETRY_SPAN_SIGMAS`` of their test's sigma: then the fixes in
 between are wrong, not the pairs (a run of aliased fixes, shifted together by a repeat of the road's
-markings, agrees with itself as well as a run of good ones). Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
+markings, agrees with itself as well as a run of good ones; weak odometry, over which two far fixes agree
+whatever lies between, clears nothing). Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
 again and the pairs whose joint residual is beyond ``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise
 (the pairs without brackets, which the ones found no longer hide).
 
@@ -34,7 +36,11 @@ from backend.graph import BetweenSpec, FixSpec, GraphBuilder
 #: brackets reach this many frames from the pair; chi-square gates (2 dof and 3 dof, 99.9 %); joint rounds
 ODOMETRY_BRACKET = 3
 #: a pair is cleared when two fixes up to this many frames either side agree through the odometry across it
+#: (chi-square within 2 dof's 95 %: agreement, not just no rejection) while a fix between them is off that
+#: chain by more than this many of the agreeing test's sigmas
 ODOMETRY_SPAN = 12
+ODOMETRY_SPAN_SIGMAS = 3.0
+ODOMETRY_SPAN_AGREE = 5.99
 ODOMETRY_GATE = 13.82
 ODOMETRY_JOINT_GATE = 16.27
 ODOMETRY_ROUNDS = 4
@@ -47,8 +53,10 @@ SCALE_ALPHA = 1e-3
 SCALE_MIN = 0.1
 
 
-def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec, a: int, c: int) -> float:
-    """Chi-square (2 dof) of fix ``fc`` against fix ``fa`` moved by the odometry from frame a to c."""
+def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec, a: int, c: int
+                 ) -> tuple[float, float, float]:
+    """Chi-square (2 dof) of fix ``fc`` against fix ``fa`` moved by the odometry from frame a to c, the
+    test's 1-sigma along its least certain axis (m: both fixes and the chain), and the offset (m)."""
     pose = gtsam.Pose2(fa.fix.x - fa.origin[0], fa.fix.y - fa.origin[1], values.atPose2(fx.frame_key(a)).theta())
     S = np.asarray(fa.fix.cov) + np.asarray(fc.fix.cov)
     P = np.zeros((3, 3))  # the chain's own covariance, in the frame of a's pose
@@ -62,7 +70,8 @@ def bracket_chi2(b: GraphBuilder, values: gtsam.Values, fa: FixSpec, fc: FixSpec
         P = J @ P @ J.T + R @ spec.cov @ R.T
         pose = pose.compose(spec.rel)
     r = np.array([fc.fix.x - fc.origin[0] - pose.x(), fc.fix.y - fc.origin[1] - pose.y()])
-    return float(r @ np.linalg.solve(S + P[:2, :2], r))
+    T = S + P[:2, :2]
+    return float(r @ np.linalg.solve(T, r)), float(np.sqrt(np.linalg.eigvalsh(T)[-1])), float(np.hypot(*r))
 
 
 def _fix_index(b: GraphBuilder) -> dict[int, FixSpec]:
@@ -79,15 +88,19 @@ class _Brackets:
 
     def __init__(self, b: GraphBuilder, values: gtsam.Values) -> None:
         self.b, self.values, self.at = b, values, _fix_index(b)
-        self._chi: dict[tuple[int, int], float] = {}
+        self._chi: dict[tuple[int, int], tuple[float, float, float]] = {}
 
-    def between(self, a: int, c: int) -> float:
-        """Fix c against fix a (a < c) through the odometry, or inf where either is missing or a pair is."""
+    def test(self, a: int, c: int) -> tuple[float, float, float]:
+        """Fix c against fix a (a < c) through the odometry: chi-square, sigma and offset
+        (:func:`bracket_chi2`), or infinities where either fix is missing or a pair between them is."""
         if (a, c) not in self._chi:
             at, slots = self.at, self.b.odometry_slots
             linked = a in at and c in at and all(k in slots for k in range(a + 1, c + 1))
-            self._chi[(a, c)] = bracket_chi2(self.b, self.values, at[a], at[c], a, c) if linked else math.inf
+            self._chi[(a, c)] = bracket_chi2(self.b, self.values, at[a], at[c], a, c) if linked else (math.inf,) * 3
         return self._chi[(a, c)]
+
+    def between(self, a: int, c: int) -> float:
+        return self.test(a, c)[0]
 
     def supported(self, a: int, j: int) -> bool:
         """Does another fix on the same side of pair j agree with fix a?"""
@@ -95,10 +108,22 @@ class _Brackets:
         return any(self.between(min(a, o), max(a, o)) <= ODOMETRY_GATE for o in side if o != a)
 
     def cleared(self, k0: int, k1: int) -> bool:
-        """Do a fix at most ``ODOMETRY_SPAN`` frames before frame k0 (or at it) and one as far after frame k1
-        agree through the odometry across k0..k1?"""
-        return any(self.between(a, c) <= ODOMETRY_GATE for a in range(k0 - ODOMETRY_SPAN, k0 + 1) if a in self.at
-                   for c in range(k1, k1 + ODOMETRY_SPAN + 1) if c in self.at)
+        """Do a fix at most ``ODOMETRY_SPAN`` frames before frame k0 and one as far after frame k1 agree
+        through the odometry across k0..k1 (``ODOMETRY_SPAN_AGREE``), while a fix between them is off that chain
+        by more than ``ODOMETRY_SPAN_SIGMAS`` of the agreeing test's sigma (an offset that test would have seen)?"""
+        for a in range(k0 - ODOMETRY_SPAN, k0):
+            if a in self.at:
+                for c in range(k1 + 1, k1 + ODOMETRY_SPAN + 1):
+                    if c in self.at:
+                        c2, sigma, _ = self.test(a, c)
+                        if c2 <= ODOMETRY_SPAN_AGREE and any(self._off(a, m, sigma) for m in range(a + 1, c)
+                                                             if m in self.at):
+                            return True
+        return False
+
+    def _off(self, a: int, m: int, sigma: float) -> bool:
+        """Is fix m off fix a's chain by more than ``ODOMETRY_SPAN_SIGMAS`` x ``sigma``?"""
+        return self.test(a, m)[2] > ODOMETRY_SPAN_SIGMAS * sigma
 
 
 def bracketed_outliers(b: GraphBuilder, values: gtsam.Values, brackets: _Brackets | None = None
