@@ -7,13 +7,14 @@ Huber-stage solution). A pair that all its brackets reject (chi-square, 2 dof, `
 covariance scaled by the smallest of their chi-squares. A rejecting bracket counts only where both its
 fixes agree with another fix on their side of the pair: a wrong fix agrees with none and would otherwise
 condemn the good pairs around it. Nor is a pair condemned when two fixes farther out (up to
-``ODOMETRY_SPAN`` frames either side) agree with each other through the odometry across it (within the 95 %
-quantile) while a fix at the pair is off that chain by more than ``ODOMETRY_SPAN_SIGMAS`` of their test's sigma: then the fixes in
-between are wrong, not the pairs (a run of aliased fixes, shifted together by a repeat of the road's
-markings, agrees with itself as well as a run of good ones; weak odometry, over which two far fixes agree
-whatever lies between, clears nothing). Then, for at most ``ODOMETRY_ROUNDS`` rounds, the Huber stage is solved
-again and the pairs whose joint residual is beyond ``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise
-(the pairs without brackets, which the ones found no longer hide).
+``ODOMETRY_SPAN`` frames either side) agree with each other through the odometry across it (within the
+95 % quantile) while a fix between them is off that chain by more than ``ODOMETRY_SPAN_SIGMAS`` of their
+test's sigma: then the fixes in between are wrong, not the pairs (a run of aliased fixes, shifted together
+by a repeat of the road's markings, agrees with itself as well as a run of good ones; weak odometry, over
+which two far fixes agree whatever lies between, clears nothing). Then, for at most ``ODOMETRY_ROUNDS``
+rounds, the Huber stage is solved again and the pairs whose joint residual is beyond
+``ODOMETRY_JOINT_GATE`` (3 dof) are scaled likewise (the pairs without brackets, which the ones found no
+longer hide).
 
 A stretch of wrong pairs that share one error, a scale (a VO scale carried on by the constant-speed guess,
 a wrong camera height, a pose file's scale), leaves no fix agreeing with another through the odometry
@@ -96,7 +97,8 @@ class _Brackets:
         if (a, c) not in self._chi:
             at, slots = self.at, self.b.odometry_slots
             linked = a in at and c in at and all(k in slots for k in range(a + 1, c + 1))
-            self._chi[(a, c)] = bracket_chi2(self.b, self.values, at[a], at[c], a, c) if linked else (math.inf,) * 3
+            self._chi[(a, c)] = (bracket_chi2(self.b, self.values, at[a], at[c], a, c) if linked
+                                 else (math.inf, math.inf, math.inf))
         return self._chi[(a, c)]
 
     def between(self, a: int, c: int) -> float:
@@ -109,8 +111,8 @@ class _Brackets:
 
     def cleared(self, k0: int, k1: int) -> bool:
         """Do a fix at most ``ODOMETRY_SPAN`` frames before frame k0 and one as far after frame k1 agree
-        through the odometry across k0..k1 (``ODOMETRY_SPAN_AGREE``), while a fix between them is off that chain
-        by more than ``ODOMETRY_SPAN_SIGMAS`` of the agreeing test's sigma (an offset that test would have seen)?"""
+        through the odometry across k0..k1 (``ODOMETRY_SPAN_AGREE``), while a fix between them is off that
+        chain by more than ``ODOMETRY_SPAN_SIGMAS`` of the agreeing test's sigma (an offset it would see)?"""
         for a in range(k0 - ODOMETRY_SPAN, k0):
             if a in self.at:
                 for c in range(k1 + 1, k1 + ODOMETRY_SPAN + 1):

@@ -19,9 +19,9 @@ band of rows, where the homography's normal and step length trade off); ``auto``
 both and keeps the one with the smaller position covariance.
 
 Covariance: the spread of (dx, dy, dyaw) over ``ground_bootstrap`` resamples of the inliers (seeded),
-with ``plane`` plus the attitude's sigma propagated, plus the OdometryConfig floor. Statuses: ``no-image``, ``few-ground-matches`` (fewer than
-``min_inliers`` features, matches or inliers), ``no-ground-plane``, ``plane-mismatch`` (the two solvers
-below disagree by half the step), ``implausible-motion``.
+for ``plane`` plus the attitude's sigma propagated, plus the OdometryConfig floor. Statuses: ``no-image``,
+``few-ground-matches`` (fewer than ``min_inliers`` features, matches or inliers), ``no-ground-plane``,
+``plane-mismatch`` (the two solvers disagree by half the step), ``implausible-motion``.
 
 Measured on set-like seeds 11 and 12 with the true attitude (311 pairs, benchmarks/bench_odometry.py
 for the chained figures): per-pair position error p95 0.10 m against 0.27 m for ``vo``, from features
@@ -101,7 +101,8 @@ class GroundOdometry(PairwiseSource):
         if cfg.ground_solver != "homography":
             sig = sig_i or (np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
             got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
-            if got_plane is not None and np.hypot(*(got_plane[0][:2] - x[:2])) > 0.5 * max(np.hypot(*x[:2]), 0.5):
+            apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))
+            if apart is not None and apart > 0.5 * max(float(np.hypot(*x[:2])), 0.5):
                 # the attitude's plane and the homography's give steps that differ by half: either is
                 # wrong, and on sim kitti-like seed 12 the homography then erred by 0.37 m per 0.78 m
                 return fail(i, j, "plane-mismatch", fit.inliers)

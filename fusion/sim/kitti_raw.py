@@ -47,7 +47,7 @@ def _numbers(a: np.ndarray) -> str:
 
 
 def _vehicle_attitude(pitch: np.ndarray, roll: np.ndarray, R_bc_mount: np.ndarray) -> np.ndarray:
-    """(N, 2) OXTS (pitch, roll) such that Ry(pitch) Rx(roll) @ the mount gives each frame's camera attitude."""
+    """(N, 2) OXTS (pitch, roll): Ry(pitch) Rx(roll) @ the mount gives each frame's camera attitude."""
     out = np.empty((len(pitch), 2))
     for k, (p, r) in enumerate(zip(pitch, roll, strict=True)):
         R = R_body_from_cam(float(p), float(r)) @ R_bc_mount.T  # = Rz Ry Rx of the vehicle, yaw ~ 0
