@@ -164,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="or the drive's length in seconds (frames = seconds x the preset's frame rate)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--kitti-raw", type=Path, default=None, metavar="DIR",
+                   help="also write the sequence as a KITTI raw drive under DIR (DIR/<date>/<date>_drive_0001_sync, "
+                        "the day's calibration beside it), for import-kitti and other KITTI tools")
 
     p = _cmd(sub, "localize", "front end only: visual fixes and odometry to files")
     p.add_argument("seq", type=Path)
@@ -427,6 +430,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     print(demo.simulate_cmd(args.out, preset=args.preset, seed=args.seed, force=args.force,
                             n_frames=args.frames, duration_s=args.duration))
+    if args.kitti_raw is not None:
+        from fusion.sim.kitti_raw import write_kitti_raw
+
+        print(f"wrote KITTI raw drive {write_kitti_raw(args.out, args.kitti_raw)}")
     return 0
 
 

@@ -101,6 +101,14 @@ def test_simulate_takes_frames_or_a_duration_and_the_car_presets(tmp_path: Path,
     assert 0.3 <= float(np.median(tr.floats("pitch_deg"))) <= 2.0
     assert abs(float(np.median(tr.floats("height_m"))) - 1.65) < 0.05
     assert float(np.median(np.diff(tr.floats("t")))) == pytest.approx(0.1, abs=0.01)
+    # the same drive in the KITTI raw layout, which import-kitti reads back
+    assert main(["simulate", str(tmp_path / "kl3"), "--preset", "kitti-like", "--frames", "3",
+                 "--kitti-raw", str(tmp_path / "raw")]) == 0
+    drive = next((tmp_path / "raw").glob("*/*_drive_0001_sync"))
+    assert main(["import-kitti", str(drive), "--out", str(tmp_path / "kseq"),
+                 "--aerial", str(tmp_path / "kl3" / "aerial.tif")]) == 0
+    assert len(load_sequence(tmp_path / "kseq").frames) == 3
+    capsys.readouterr()
     assert main(["simulate", str(tmp_path / "one"), "--frames", "1"]) == 1
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and "expected 2 to 100000" in err[0]

@@ -19,6 +19,7 @@ scans, ``velodyne_points/``. What is written, so that the importer gives back th
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import shutil
 from pathlib import Path
 
@@ -28,8 +29,8 @@ import numpy as np
 from fusion.core.camera import R_body_from_cam
 from fusion.core.errors import InputError
 from fusion.io.kitti import KITTI_IMU_HEIGHT_M, OXTS_FIELDS
-from fusion.io.sequence import load_sequence
-from fusion.sim.run import load_truth
+from fusion.io.sequence import Sequence, load_sequence
+from fusion.sim.run import Truth, load_truth
 
 
 def kitti_time(t_s: float) -> str:
@@ -68,17 +69,38 @@ def write_kitti_raw(seq_dir: str | Path, root: str | Path, *, drive: int = 1,
                          field="camera.distortion")
     date = _dt.datetime.fromtimestamp(float(tr.t[0]), tz=_dt.timezone.utc).strftime("%Y_%m_%d")
     day = Path(root) / date
-    d = day / f"{date}_drive_{drive:04d}_sync"
-    if d.exists():
-        raise InputError(d, "already exists; expected a new drive folder")
-    for sub in ("oxts/data", "image_02/data"):
-        (d / sub).mkdir(parents=True)
-
-    # --- calibration: camera 2 = rectified camera 0; IMU below the camera; velodyne where the sequence says
-    K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
+    final = day / f"{date}_drive_{drive:04d}_sync"
+    if final.exists():
+        raise InputError(final, "already exists; expected a new drive folder")
     p0, r0 = float(np.median(tr.pitch_rad)), float(np.median(tr.roll_rad))
     R_bc = R_body_from_cam(p0, r0)
     cam_in_imu = np.array([0.0, 0.0, seq.camera.height_m - imu_height_m])
+    calib = _calibration(seq, R_bc, cam_in_imu)
+    for name, text in calib.items():  # a day's calibration is shared by its drives: never changed
+        if (day / name).exists() and (day / name).read_text() != text:
+            raise InputError(day / name, "holds another calibration; expected this drive's (write it elsewhere)")
+    d = day / f".{final.name}.partial"  # built whole, then renamed: an interrupted write leaves no drive
+    shutil.rmtree(d, ignore_errors=True)
+    try:
+        for sub in ("oxts/data", "image_02/data"):
+            (d / sub).mkdir(parents=True)
+        _write_frames(seq, seq_dir, tr, d, R_bc, cam_in_imu)
+        for name, text in calib.items():
+            tmp = day / f".{name}.partial"
+            tmp.write_text(text)
+            os.replace(tmp, day / name)
+        os.rename(d, final)
+    except BaseException:
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    return final
+
+
+def _calibration(seq: Sequence, R_bc: np.ndarray, cam_in_imu: np.ndarray) -> dict[str, str]:
+    """The day's three calibration files: camera 2 = rectified camera 0, the IMU ``cam_in_imu`` below the
+    camera with the body's axes, the velodyne where the sequence says (else at the IMU)."""
+    intr = seq.camera.intrinsics
+    K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
     T_cam_imu = np.eye(4)
     T_cam_imu[:3, :3], T_cam_imu[:3, 3] = R_bc.T, -R_bc.T @ cam_in_imu
     T_body_lidar = seq.meta.lidar.T_body_from_lidar if seq.meta.lidar is not None else np.eye(4)
@@ -95,14 +117,18 @@ def write_kitti_raw(seq_dir: str | Path, root: str | Path, *, drive: int = 1,
                f"R_{cam}: {_numbers(np.eye(3))}", f"T_{cam}: {_numbers(np.zeros(3))}",
                f"S_rect_{cam}: {_numbers(size)}", f"R_rect_{cam}: {_numbers(np.eye(3))}",
                f"P_rect_{cam}: {_numbers(P)}"]
-    (day / "calib_cam_to_cam.txt").write_text("\n".join(cc) + "\n")
-    (day / "calib_imu_to_velo.txt").write_text(
-        f"calib_time: 01-Jan-2000 00:00:00\nR: {_numbers(T_velo_imu[:3, :3])}\nT: {_numbers(T_velo_imu[:3, 3])}\n")
-    (day / "calib_velo_to_cam.txt").write_text(
-        f"calib_time: 01-Jan-2000 00:00:00\nR: {_numbers(T_cam_velo[:3, :3])}\nT: {_numbers(T_cam_velo[:3, 3])}\n"
-        "delta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n")
+    return {"calib_cam_to_cam.txt": "\n".join(cc) + "\n",
+            "calib_imu_to_velo.txt": f"calib_time: 01-Jan-2000 00:00:00\nR: {_numbers(T_velo_imu[:3, :3])}\n"
+                                     f"T: {_numbers(T_velo_imu[:3, 3])}\n",
+            "calib_velo_to_cam.txt": f"calib_time: 01-Jan-2000 00:00:00\nR: {_numbers(T_cam_velo[:3, :3])}\n"
+                                     f"T: {_numbers(T_cam_velo[:3, 3])}\n"
+                                     "delta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n"}
 
-    # --- OXTS: one record per frame at the camera's true position, the attitude beyond the mount
+
+def _write_frames(seq: Sequence, seq_dir: Path, tr: Truth, d: Path, R_bc: np.ndarray, cam_in_imu: np.ndarray
+                  ) -> None:
+    """OXTS (one record per frame, the IMU under the truth's camera, the attitude beyond the mount), the
+    images as PNG and the scans into the drive folder ``d``."""
     att = _vehicle_attitude(tr.pitch_rad, tr.roll_rad, R_bc)
     # the IMU below the camera along the vehicle's tilted z axis (Rz(yaw) Ry(pitch) Rx(roll) @ (0, 0, lever))
     cy, sy, sp = np.cos(tr.yaw), np.sin(tr.yaw), np.sin(att[:, 0])
@@ -132,4 +158,3 @@ def write_kitti_raw(seq_dir: str | Path, root: str | Path, *, drive: int = 1,
         for k, rel in enumerate(seq.frames.lidar):
             if rel:
                 shutil.copyfile(seq_dir / rel, d / "velodyne_points" / "data" / f"{k:010d}.bin")
-    return d

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.core.errors import InputError
 from fusion.io.kitti import convert_kitti_raw
 from fusion.io.sequence import load_sequence
 from fusion.pipeline import localize_sequence, smooth_sequence
@@ -38,6 +39,16 @@ def test_a_simulated_kitti_drive_imports_exactly_and_is_localised(tmp_path: Path
     simulate(sim, "kitti-like", 21, n_frames=40)
     drive = write_kitti_raw(sim, tmp_path / "raw")
     assert (drive.parent / "calib_cam_to_cam.txt").exists() and len(list((drive / "oxts" / "data").iterdir())) == 40
+    assert sorted(p.name for p in drive.parent.iterdir() if p.name.startswith(".")) == []  # no partial left
+    with pytest.raises(InputError, match="already exists"):
+        write_kitti_raw(sim, tmp_path / "raw")
+    assert write_kitti_raw(sim, tmp_path / "raw", drive=2).name.endswith("_drive_0002_sync")  # same day, same rig
+    (drive.parent / "calib_velo_to_cam.txt").write_text("R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n")
+    with pytest.raises(InputError, match="calib_velo_to_cam.txt.*another calibration"):
+        write_kitti_raw(sim, tmp_path / "raw", drive=3)
+    assert not (drive.parent / drive.name.replace("_0001_", "_0003_")).exists()
+    write_kitti_raw(sim, tmp_path / "raw2")
+    drive = next((tmp_path / "raw2").glob("*/*_drive_0001_sync"))
     seq = convert_kitti_raw(drive, tmp_path / "seq", aerial=sim / "aerial.tif", seed=2)
     _round_trip(sim, seq)
     run = smooth_sequence(seq, tmp_path / "run", progress=False)
