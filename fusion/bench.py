@@ -32,9 +32,10 @@ FULL_SKIP = {"bench_sim.py": "the simulator's own speed: `skyfix bench --only si
              "bench_integrity.py": "every regime's faults, about 5 min a sequence: `skyfix bench --only integrity`"}
 #: left out of ``--quick`` (the two-minute budget) unless named with ``only``
 QUICK_SKIP = {"bench_memory.py": "memory over a long run says little in a minute: `skyfix bench --only memory`",
+              "bench_profile.py": "three regimes' stage profile, 30 s: `skyfix bench --quick --only profile`",
               "bench_integrity.py": "a minute for one short sequence's faults: `skyfix bench --quick --only integrity`"}
-ORDER = ["bench_backend.py", "bench_frontend.py", "bench_calibration.py", "bench_odometry.py", "bench_sim.py",
-         "bench_accuracy.py"]
+ORDER = ["bench_backend.py", "bench_frontend.py", "bench_profile.py", "bench_calibration.py", "bench_odometry.py",
+         "bench_sim.py", "bench_accuracy.py"]
 
 
 def machine() -> dict[str, Any]:
