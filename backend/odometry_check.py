@@ -45,9 +45,12 @@ ODOMETRY_SPAN_AGREE = 5.99
 ODOMETRY_GATE = 13.82
 ODOMETRY_JOINT_GATE = 16.27
 ODOMETRY_ROUNDS = 4
-#: the scale test: pairs per window, fewest fixes in it, the 1-dof gate of a free scale (1e-6), the false-alarm
-#: rate of the scaled fit's own gate, and the smallest scale error acted on
+#: the scale test: pairs per window (at least; more where the steps are short, so that a window spans
+#: ``SCALE_MIN_LENGTH_M`` of median steps, up to ``SCALE_MAX_WINDOW`` pairs), fewest fixes in it, the 1-dof gate
+#: of a free scale (1e-6), the false-alarm rate of the scaled fit's own gate, and the smallest scale error acted on
 SCALE_WINDOW = 6
+SCALE_MIN_LENGTH_M = 15.0
+SCALE_MAX_WINDOW = 30
 SCALE_MIN_FIXES = 4
 SCALE_GATE = 23.93
 SCALE_ALPHA = 1e-3
@@ -149,7 +152,7 @@ def bracketed_outliers(b: GraphBuilder, values: gtsam.Values, brackets: _Bracket
 
 def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
                      cleared: Callable[[int, int], bool] | None = None) -> dict[int, float]:
-    """Frame index j -> covariance factor of each pair j-1 -> j in a window of ``SCALE_WINDOW`` pairs whose
+    """Frame index j -> covariance factor of each pair j-1 -> j in a window of ``SCALE_WINDOW`` pairs or more whose
     fixes (at least ``SCALE_MIN_FIXES``) the odometry fits only once stretched or shrunk: the weighted fit
     of the fixes to the dead reckoning (its heading from the Huber stage) with a free scale beats the fit
     without by ``SCALE_GATE`` (1 dof), passes its own gate, and the scale is ``SCALE_MIN`` or more from 1.
@@ -182,9 +185,13 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
         V[j] = V[j - 1] + step[j, 1]
     n_fix = np.concatenate([[0], np.cumsum(has)])
     n_linked = np.concatenate([[0], np.cumsum(linked)])
-    K = np.arange(max(n - SCALE_WINDOW, 0))
-    K = K[(n_linked[K + SCALE_WINDOW + 1] - n_linked[K + 1] == SCALE_WINDOW)
-          & (n_fix[K + SCALE_WINDOW + 1] - n_fix[K] >= SCALE_MIN_FIXES)]
+    moving = np.sqrt(step[linked, 0])
+    moving = moving[moving > 0.05]
+    w = SCALE_WINDOW  # at 10 Hz six pairs are 5 m, over which a 20 % scale moves the fixes by 1 m: too little
+    if len(moving):
+        w = int(np.clip(math.ceil(SCALE_MIN_LENGTH_M / float(np.median(moving))), SCALE_WINDOW, SCALE_MAX_WINDOW))
+    K = np.arange(max(n - w, 0))
+    K = K[(n_linked[K + w + 1] - n_linked[K + 1] == w) & (n_fix[K + w + 1] - n_fix[K] >= SCALE_MIN_FIXES)]
     if not len(K):
         return out
     # all windows at once: q_i = t + s p_i over each window's fixes, each weighted by its covariance plus
@@ -194,7 +201,7 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
     for i, spec in at.items():
         q[i] = spec.fix.x - spec.origin[0], spec.fix.y - spec.origin[1]
         C[i] = np.asarray(spec.fix.cov)
-    Ii = K[:, None] + np.arange(SCALE_WINDOW + 1)[None, :]
+    Ii = K[:, None] + np.arange(w + 1)[None, :]
     m = has[Ii].astype(float)[:, :, None, None]
     W = np.linalg.inv(C[Ii] + (V[Ii] - V[K][:, None])[:, :, None, None] * np.eye(2)) * m
     th = np.array([values.atPose2(fx.frame_key(int(k))).theta() for k in K]) - G[K, 2]
@@ -217,9 +224,9 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
     dof = 2 * has[Ii].sum(1) - 3
     hit = (chi_1 - chi_s > SCALE_GATE) & (np.abs(scale - 1.0) >= SCALE_MIN) & (chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof))
     for k, s_ in zip(K[hit], scale[hit], strict=True):
-        if cleared is not None and cleared(int(k), int(k) + SCALE_WINDOW):
+        if cleared is not None and cleared(int(k), int(k) + w):
             continue
-        for j in range(int(k) + 1, int(k) + SCALE_WINDOW + 1):  # each pair's share of the misfit at one sigma
+        for j in range(int(k) + 1, int(k) + w + 1):  # each pair's share of the misfit at one sigma
             out[j] = max(out.get(j, 1.0), 1.0 + (float(s_) - 1.0) ** 2 * step[j, 0] / step[j, 1])
     return out
 

@@ -294,3 +294,22 @@ def test_a_run_of_aliased_fixes_is_left_out_not_the_odometry(seed: int) -> None:
     with pytest.MonkeyPatch.context() as mp:  # without the clearing, the pairs take the blame
         mp.setattr(odometry_check, "ODOMETRY_SPAN", 0)
         assert errors_m(seq, _solve(seq, fixes=fixes)[0])[k0:k0 + 5].max() > 3.0
+
+
+def test_a_scale_error_at_10_hz_is_found_over_windows_of_metres_not_pairs() -> None:
+    """At 10 Hz six pairs are 5 m, over which a 20 % scale moves the fixes by 1 m, inside their noise: the
+    scale test's windows span 15 m of median steps instead (backend.odometry_check.SCALE_MIN_LENGTH_M)."""
+    from backend import odometry_check
+
+    seq = _seq(3, n_frames=400, rate_hz=10.0, fix_fraction=0.6, wrong_fraction=0.0)
+    clean = float(np.median(errors_m(seq, _solve(seq)[0])))
+    odo, hit = faults.odometry_scale(seq.odometry, int(seq.frame_ids[150]), 60, 1.2)
+    est, report, s = _solve(seq, odo=odo)
+    found = {int(seq.frame_ids[j]) for j in s.odometry_downweighted}
+    assert len(found & set(hit)) >= 20
+    assert np.median(errors_m(seq, est)) <= 1.2 * clean  # measured 1.05 x (1.41 x with windows of six pairs)
+    assert any(v.startswith("odometry inconsistent with the visual fixes") for v in report.verdict)
+    with pytest.MonkeyPatch.context() as mp:  # windows of six pairs: the fault is not seen
+        mp.setattr(odometry_check, "SCALE_MIN_LENGTH_M", 0.0)
+        s6 = _solve(seq, odo=odo)[2]
+        assert len({int(seq.frame_ids[j]) for j in s6.odometry_downweighted} & set(hit)) < len(found & set(hit))
