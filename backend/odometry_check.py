@@ -51,6 +51,8 @@ ODOMETRY_ROUNDS = 4
 SCALE_WINDOW = 6
 SCALE_MIN_LENGTH_M = 15.0
 SCALE_MAX_WINDOW = 30
+#: windows fitted at once (memory: windows x (pairs + 1) x 2 x 3 floats per array)
+SCALE_CHUNK = 2048
 SCALE_MIN_FIXES = 4
 SCALE_GATE = 23.93
 SCALE_ALPHA = 1e-3
@@ -194,13 +196,32 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
     K = K[(n_linked[K + w + 1] - n_linked[K + 1] == w) & (n_fix[K + w + 1] - n_fix[K] >= SCALE_MIN_FIXES)]
     if not len(K):
         return out
-    # all windows at once: q_i = t + s p_i over each window's fixes, each weighted by its covariance plus
-    # the odometry's variance from the window's start
+    # the windows a chunk at a time (_scale_fits): q_i = t + s p_i over each window's fixes, each weighted by
+    # its covariance plus the odometry's variance from the window's start
     q = np.zeros((n, 2))
     C = np.tile(np.eye(2), (n, 1, 1))
     for i, spec in at.items():
         q[i] = spec.fix.x - spec.origin[0], spec.fix.y - spec.origin[1]
         C[i] = np.asarray(spec.fix.cov)
+    found: list[tuple[int, float]] = []
+    for c0 in range(0, len(K), SCALE_CHUNK):
+        Kc = K[c0:c0 + SCALE_CHUNK]
+        chi_1, chi_s, scale, dof = _scale_fits(Kc, w, has, q, C, V, G, values)
+        hit = ((chi_1 - chi_s > SCALE_GATE) & (np.abs(scale - 1.0) >= SCALE_MIN)
+               & (chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof)))
+        found += [(int(k), float(s_)) for k, s_ in zip(Kc[hit], scale[hit], strict=True)]
+    for k, s_ in found:
+        if cleared is not None and cleared(k, k + w):
+            continue
+        for j in range(k + 1, k + w + 1):  # each pair's share of the misfit at one sigma
+            out[j] = max(out.get(j, 1.0), 1.0 + (s_ - 1.0) ** 2 * step[j, 0] / step[j, 1])
+    return out
+
+
+def _scale_fits(K: np.ndarray, w: int, has: np.ndarray, q: np.ndarray, C: np.ndarray, V: np.ndarray, G: np.ndarray,
+                values: gtsam.Values) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For the windows starting at frames ``K`` (``w`` pairs each): the fixes' chi-square against the dead
+    reckoning ``G`` without and with a free scale, the scale, and the degrees of freedom."""
     Ii = K[:, None] + np.arange(w + 1)[None, :]
     m = has[Ii].astype(float)[:, :, None, None]
     W = np.linalg.inv(C[Ii] + (V[Ii] - V[K][:, None])[:, :, None, None] * np.eye(2)) * m
@@ -220,15 +241,7 @@ def scaled_stretches(b: GraphBuilder, values: gtsam.Values,
     b1 = (W @ Y).sum(1)
     chi_1 = (np.swapaxes(Y, -1, -2) @ W @ Y).sum(1)[:, 0, 0] - (np.swapaxes(b1, -1, -2)
                                                               @ np.linalg.solve(W.sum(1), b1))[:, 0, 0]
-    scale = sol[:, 2, 0]
-    dof = 2 * has[Ii].sum(1) - 3
-    hit = (chi_1 - chi_s > SCALE_GATE) & (np.abs(scale - 1.0) >= SCALE_MIN) & (chi_s <= chi2.ppf(1.0 - SCALE_ALPHA, dof))
-    for k, s_ in zip(K[hit], scale[hit], strict=True):
-        if cleared is not None and cleared(int(k), int(k) + w):
-            continue
-        for j in range(int(k) + 1, int(k) + w + 1):  # each pair's share of the misfit at one sigma
-            out[j] = max(out.get(j, 1.0), 1.0 + (float(s_) - 1.0) ** 2 * step[j, 0] / step[j, 1])
-    return out
+    return chi_1, chi_s, sol[:, 2, 0], 2 * has[Ii].sum(1) - 3
 
 
 def reweight(b: GraphBuilder, values: gtsam.Values, solve: Callable[[gtsam.Values], gtsam.Values],
