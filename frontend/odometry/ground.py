@@ -99,7 +99,8 @@ class GroundOdometry(PairwiseSource):
         if cfg.ground_solver != "plane":
             cov = self._bootstrap(draws, h, Rbc_i, Rbc_j, x)
         if cfg.ground_solver != "homography":
-            sig = sig_i or (np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
+            sig = sig_i if sig_i is not None and np.all(np.isfinite(sig_i)) else (
+                np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
             got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
             apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))
             if apart is not None and apart > 0.5 * max(float(np.hypot(*x[:2])), 0.5):

@@ -15,8 +15,9 @@ What the sequence gets:
 - **camera**: ``P_rect_02`` (fx, fy, cx, cy; no distortion: the images are rectified) and the size
   ``S_rect_02``, scaled per axis to the images' size where they were resized; the height above the
   ground = ``imu_height_m`` (0.93 m in the KITTI setup drawing, Geiger et al. 2013) + camera 2's
-  height above the IMU from the calibration (about 1.65 m in all); ``pitch_deg``/``roll_deg`` of the mount from ``R_rect_00 @ R_cam0_from_velo @
-  R_velo_from_imu`` (the vehicle assumed level; per-frame values in truth.csv).
+  height above the IMU from the calibration (about 1.65 m in all); ``pitch_deg``/``roll_deg`` of the
+  mount from ``R_rect_00 @ R_cam0_from_velo @ R_velo_from_imu`` (the vehicle assumed level; per-frame
+  values in truth.csv).
 - **reference.csv**: the OXTS (RTK-grade) position of the camera centre (IMU position + the rotated
   lever arm, ``R = Rz(yaw) Ry(pitch) Rx(roll)`` as in the KITTI devkit), easting/northing in the UTM
   zone of the first record (the working ``crs``), at the OXTS times.
