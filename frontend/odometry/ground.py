@@ -40,9 +40,9 @@ from frontend.odometry.features import to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam
 from fusion.core.config import CalibrationConfig, OdometryConfig
 
-# frame, t, keypoints, pitch, roll, their sigmas (or None), the calibrator's fit of these keypoints with
-# the previous frame's
-_Feat = tuple[int, float, GroundKeypoints, float, float, tuple[float, float] | None, GroundPair | None]
+# frame, t, keypoints, pitch, roll, their sigmas (None: not given; "unknown": no attitude at all, the angles
+# being zeros), the calibrator's fit of these keypoints with the previous frame's
+_Feat = tuple[int, float, GroundKeypoints, float, float, tuple[float, float] | str | None, GroundPair | None]
 
 
 class GroundOdometry(PairwiseSource):
@@ -68,7 +68,8 @@ class GroundOdometry(PairwiseSource):
             if frame.image is None:
                 return None
             kp, pair = self.features_of.detect(self.features_of.prepare(to_gray(frame.image)), pitch, roll), None
-        return frame.frame, frame.t, kp, pitch, roll, frame.attitude_sigma_rad, pair
+        known = frame.pitch_rad is not None or self.camera.pitch_deg is not None
+        return frame.frame, frame.t, kp, pitch, roll, frame.attitude_sigma_rad if known else "unknown", pair
 
     @staticmethod
     def _planar(R: np.ndarray, t: np.ndarray, h: float, Rbc_i: np.ndarray, Rbc_j: np.ndarray
@@ -98,8 +99,9 @@ class GroundOdometry(PairwiseSource):
         x, cov = np.array(self._planar(fit.R, fit.t, h, Rbc_i, Rbc_j)), None
         if cfg.ground_solver != "plane":
             cov = self._bootstrap(draws, h, Rbc_i, Rbc_j, x)
-        if cfg.ground_solver != "homography":
-            sig = sig_i if sig_i is not None and np.all(np.isfinite(sig_i)) else (
+        if cfg.ground_solver != "homography" and (sig_i != "unknown" or cfg.ground_solver == "plane"):
+            # (without an attitude the plane would be the level one: auto keeps the homography's own)
+            sig = sig_i if isinstance(sig_i, tuple) and np.all(np.isfinite(sig_i)) else (
                 np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
             got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
             apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))

@@ -184,3 +184,17 @@ def test_the_attitudes_sigma_covers_its_error(level_drive):
     assert np.all(np.abs(e[:, 0]) < 3 * sd[:, 0])
     e, sd = _level_errors(level_drive, "plane", pitch_error_deg=0.3, sigma_deg=0.02, **small)
     assert np.mean(np.abs(e[:, 0]) > 3 * sd[:, 0]) > 0.5
+
+
+def test_without_an_attitude_auto_keeps_the_homographys_step(drive):
+    """A frame whose calibration failed comes without pitch and roll (and the sequence gives no mount):
+    the plane would be the level one, 8 deg off, so ``auto`` keeps the homography's own step."""
+    poses, _pitch, _roll, images = drive
+    frames = [OdometryFrame(k, 0.25 * k, index=k, image=img) for k, img in enumerate(images[:4])]
+    cam = default_camera()
+    auto = _run(GroundOdometry(OdometryConfig(ground_solver="auto"), cam), frames)
+    hom = _run(GroundOdometry(OdometryConfig(ground_solver="homography"), cam), frames)
+    assert [r.status for r in auto] == [r.status for r in hom] and any(r.ok for r in auto)
+    for a, h in zip(auto, hom, strict=True):
+        if a.ok:
+            assert (a.delta.dx, a.delta.dy, a.delta.dyaw) == (h.delta.dx, h.delta.dy, h.delta.dyaw)
