@@ -38,26 +38,38 @@ def runs(ks: list[int], max_gap: int = 1) -> list[list[int]]:
     return out
 
 
-def _first_pass(t: np.ndarray, chain: list[OdometryDelta | None]) -> np.ndarray:
+class _Pairs:
+    """The chain's steps (n, 2), their 2x2 covariances and intervals as arrays, and the test of pairs ``k``
+    against the mean velocity of pairs ``a`` and ``b`` (index arrays of one length)."""
+
+    def __init__(self, t: np.ndarray, chain: list[OdometryDelta | None]) -> None:
+        n = len(chain)
+        self.t = t
+        self.ok = np.array([d is not None for d in chain])
+        self.D = np.array([[d.dx, d.dy] if d is not None else [0.0, 0.0] for d in chain]).reshape(n, 2)
+        self.C = np.array([np.asarray(d.cov)[:2, :2] if d is not None else np.eye(2) for d in chain]).reshape(n, 2, 2)
+        self.dt = np.diff(t, prepend=t[0])
+
+    def test(self, k: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Chi-square of each pair k, and the prediction (n, 2) with its covariance and the tolerance (n, 2, 2)."""
+        D, C, dt, dk = self.D, self.C, self.dt, self.dt[k]
+        pred = 0.5 * (D[a] / dt[a, None] + D[b] / dt[b, None]) * dk[:, None]
+        tol = np.maximum(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dk * 0.5 * (self.t[b] - self.t[a - 1]))
+        pred_cov = (0.25 * (C[a] / dt[a, None, None] ** 2 + C[b] / dt[b, None, None] ** 2) * dk[:, None, None] ** 2
+                    + tol[:, None, None] ** 2 * np.eye(2))
+        r = D[k] - pred
+        return np.einsum("ni,nij,nj->n", r, np.linalg.inv(C[k] + pred_cov), r), pred, pred_cov
+
+
+def _first_pass(p: _Pairs) -> np.ndarray:
     """Chi-square of every pair against its immediate neighbours, all at once (NaN where a neighbour is
     missing): the test of :func:`kinematic_outliers` before anything is found."""
-    n = len(chain)
-    ok = np.array([d is not None for d in chain])
-    D = np.array([[d.dx, d.dy] if d is not None else [0.0, 0.0] for d in chain]).reshape(n, 2)
-    C = np.array([np.asarray(d.cov)[:2, :2] if d is not None else np.eye(2) for d in chain]).reshape(n, 2, 2)
-    dt = np.diff(t, prepend=t[0])
+    n, ok, dt = len(p.ok), p.ok, p.dt
     out = np.full(n, np.nan)
     k = np.arange(2, n - 1)
     k = k[ok[k - 1] & ok[k] & ok[k + 1] & (np.minimum(np.minimum(dt[k - 1], dt[k]), dt[k + 1]) > 0)]
-    if not len(k):
-        return out
-    a, b, dk = k - 1, k + 1, dt[k]
-    pred = 0.5 * (D[a] / dt[a, None] + D[b] / dt[b, None]) * dk[:, None]
-    pred_cov = 0.25 * (C[a] / dt[a, None, None] ** 2 + C[b] / dt[b, None, None] ** 2) * dk[:, None, None] ** 2
-    tol = np.maximum(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dk * 0.5 * (t[b] - t[a - 1]))
-    S = C[k] + pred_cov + tol[:, None, None] ** 2 * np.eye(2)
-    r = D[k] - pred
-    out[k] = np.einsum("ni,nij,nj->n", r, np.linalg.inv(S), r)
+    if len(k):
+        out[k] = p.test(k, k - 1, k + 1)[0]
     return out
 
 
@@ -67,6 +79,7 @@ def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
     Returns frame index i -> (the replacement pair, the chi-square the original failed with)."""
     n = len(chain)
     t = np.asarray(t, dtype=np.float64)
+    pairs = _Pairs(t, chain)
     bad: dict[int, float] = {}
     gate = float(chi2.ppf(1.0 - KIN_ALPHA, 2))
 
@@ -83,26 +96,17 @@ def kinematic_outliers(t: np.ndarray, chain: list[OdometryDelta | None]
         """Pair k against its nearest neighbours not found wrong: chi-square and the replacement."""
         d = chain[k]
         a, b = side(k, -1), side(k, +1)
-        if d is None or a is None or b is None:
+        if d is None or a is None or b is None or min(pairs.dt[k], pairs.dt[a], pairs.dt[b]) <= 0:
             return None
-        dt = float(t[k] - t[k - 1])
-        dta, dtb = float(t[a] - t[a - 1]), float(t[b] - t[b - 1])
-        if min(dt, dta, dtb) <= 0:
-            return None
-        da, db = chain[a], chain[b]
-        assert da is not None and db is not None
-        pred = 0.5 * (np.array([da.dx, da.dy]) / dta + np.array([db.dx, db.dy]) / dtb) * dt
-        pred_cov = 0.25 * (np.asarray(da.cov)[:2, :2] / dta**2 + np.asarray(db.cov)[:2, :2] / dtb**2) * dt**2
-        tol = max(KIN_FLOOR_M, KIN_ACCEL_MPS2 * dt * 0.5 * float(t[b] - t[a - 1]))
-        r = np.array([d.dx, d.dy]) - pred
-        c2 = float(r @ np.linalg.solve(np.asarray(d.cov)[:2, :2] + pred_cov + tol**2 * np.eye(2), r))
+        c2, pred, pred_cov = pairs.test(np.array([k]), np.array([a]), np.array([b]))
         cov = np.array(d.cov, dtype=np.float64)
-        cov[:2, :2] = pred_cov + tol**2 * np.eye(2)
+        cov[:2, :2] = pred_cov[0]
         cov[:2, 2] = cov[2, :2] = 0.0
-        return c2, OdometryDelta(d.frame_i, d.frame_j, float(pred[0]), float(pred[1]), d.dyaw, cov, d.source)
+        return float(c2[0]), OdometryDelta(d.frame_i, d.frame_j, float(pred[0, 0]), float(pred[0, 1]), d.dyaw, cov,
+                                           d.source)
 
     held: dict[int, OdometryDelta] = {}  # each found pair's replacement when it was found
-    first = _first_pass(t, chain)
+    first = _first_pass(pairs)
     stats = {int(k): float(first[k]) for k in np.flatnonzero(first > gate)}
     while True:
         cand = [(c2, k) for k, c2 in stats.items() if k not in bad and c2 > gate]
