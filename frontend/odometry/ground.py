@@ -37,7 +37,7 @@ from frontend.ground import GroundFeatures, GroundFit, GroundKeypoints, GroundPa
 from frontend.odometry.bev import frame_angles
 from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSource, fail, make_delta
 from frontend.odometry.features import to_gray
-from fusion.core.camera import CameraMount, R_body_from_cam
+from fusion.core.camera import CameraMount, R_body_from_cam, ground_points_cam
 from fusion.core.config import CalibrationConfig, OdometryConfig
 
 # frame, t, keypoints, pitch, roll, their sigmas (None: not given; "unknown": no attitude at all, the angles
@@ -156,15 +156,12 @@ def plane_motion(fit: GroundFit, h: float, pitch: float, roll: float, Rbc_j: np.
     the points' through ``n_boot`` bootstrap resamples of the inliers (seeded). None: no solution."""
     def solve(p: float, r: float, idx: np.ndarray | None, guess: tuple[np.ndarray, np.ndarray] | None
               ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
-        Rbc = R_body_from_cam(p, r)
-        n = -Rbc[2]  # the ground's normal (downwards) in the first camera
         a, b = (fit.a, fit.b) if idx is None else (fit.a[idx], fit.b[idx])
-        ray = np.concatenate([a, np.ones((len(a), 1))], axis=1)
-        depth = ray @ n
-        keep = depth > 1e-6  # rays that meet the plane ahead
+        X = ground_points_cam(np.concatenate([a, np.ones((len(a), 1))], axis=1), h, p, r)
+        keep = np.isfinite(X[:, 0])  # rays that meet the plane ahead
         if np.count_nonzero(keep) < 6:
             return None
-        X = h * ray[keep] / depth[keep, None]
+        X = X[keep]
         uv = np.ascontiguousarray(b[keep], dtype=np.float64)
         if guess is None:
             ok, rv, tv = cv2.solvePnP(X, uv, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
@@ -174,7 +171,7 @@ def plane_motion(fit: GroundFit, h: float, pitch: float, roll: float, Rbc_j: np.
             rv, tv = guess[0].copy(), guess[1].copy()
         rv, tv = cv2.solvePnPRefineLM(X, uv, np.eye(3), None, rv, tv)
         R = cv2.Rodrigues(rv)[0]
-        return np.array(GroundOdometry._planar(R, tv.ravel(), 1.0, Rbc, Rbc_j)), (rv, tv)
+        return np.array(GroundOdometry._planar(R, tv.ravel(), 1.0, R_body_from_cam(p, r), Rbc_j)), (rv, tv)
 
     main = solve(pitch, roll, None, None)
     if main is None or not np.all(np.isfinite(main[0])):

@@ -147,16 +147,22 @@ class CameraMount:
     lever_arm_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
 
 
+def ground_points_cam(rays: np.ndarray, height_m: float, pitch_rad: float, roll_rad: float) -> np.ndarray:
+    """(N, 3) camera-frame rays -> (N, 3) camera-frame points where they meet the ground ``height_m`` below
+    the camera, for a camera at that pitch and roll; NaN where the ray does not hit the ground ahead."""
+    rays = np.asarray(rays, dtype=np.float64)
+    dz = rays @ R_body_from_cam(pitch_rad, roll_rad)[2]  # each ray's vertical component, body frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(dz < -1e-9, height_m / -dz, np.nan)
+    return rays * s[:, None]
+
+
 def ground_from_pixel(intr: Intrinsics, height_m: float, pitch_rad: float, roll_rad: float,
                       uv_px: np.ndarray) -> np.ndarray:
     """(N, 2) pixels -> (N, 2) ground points (x forward, y left, metres from the camera's ground
     point); NaN where the ray does not hit the ground ahead."""
-    d_cam = intr.rays(uv_px)
-    d_body = d_cam @ R_body_from_cam(pitch_rad, roll_rad).T
-    dz = d_body[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(dz < -1e-9, height_m / -dz, np.nan)
-    return d_body[:, :2] * s[:, None]
+    p_cam = ground_points_cam(intr.rays(uv_px), height_m, pitch_rad, roll_rad)
+    return (p_cam @ R_body_from_cam(pitch_rad, roll_rad).T)[:, :2]
 
 
 def pixel_from_ground(intr: Intrinsics, height_m: float, pitch_rad: float, roll_rad: float,
