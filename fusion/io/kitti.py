@@ -251,7 +251,7 @@ def read_oxts(drive: str | Path) -> Oxts:
     return Oxts(t[idx], {k: a[:, n] for n, k in enumerate(OXTS_FIELDS)}, files)
 
 
-def _rot_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+def rot_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
     """(N, 3, 3) R = Rz(yaw) Ry(pitch) Rx(roll), the KITTI devkit's OXTS orientation."""
     cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     R = np.empty((len(yaw), 3, 3))
@@ -265,9 +265,9 @@ def camera_track(oxts: Oxts, calib: KittiCalib, working: WorkingFrame) -> dict[s
     """Per OXTS record: camera centre ``x``, ``y`` (working CRS, m), ``yaw`` (rad), and the camera's
     ``pitch``/``roll`` (rad, skyfix convention) = mount combined with the vehicle's attitude."""
     ex, ny = working.to_xy(oxts["lon"], oxts["lat"])
-    R = _rot_zyx(oxts["yaw"], oxts["pitch"], oxts["roll"])
+    R = rot_zyx(oxts["yaw"], oxts["pitch"], oxts["roll"])
     lever = R @ calib.cam_in_imu_m
-    R_level_from_vehicle = _rot_zyx(np.zeros(len(oxts)), oxts["pitch"], oxts["roll"])
+    R_level_from_vehicle = rot_zyx(np.zeros(len(oxts)), oxts["pitch"], oxts["roll"])
     att = np.array([mount_angles(Rl @ calib.R_body_from_cam) for Rl in R_level_from_vehicle])
     return {"x": ex + lever[:, 0], "y": ny + lever[:, 1], "yaw": oxts["yaw"].copy(), "pitch": att[:, 0],
             "roll": att[:, 1]}

@@ -28,7 +28,7 @@ import numpy as np
 
 from fusion.core.camera import R_body_from_cam
 from fusion.core.errors import InputError
-from fusion.io.kitti import KITTI_IMU_HEIGHT_M, OXTS_FIELDS
+from fusion.io.kitti import KITTI_IMU_HEIGHT_M, OXTS_FIELDS, rot_zyx
 from fusion.io.sequence import Sequence, load_sequence
 from fusion.sim.run import Truth, load_truth
 
@@ -130,11 +130,8 @@ def _write_frames(seq: Sequence, seq_dir: Path, tr: Truth, d: Path, R_bc: np.nda
     """OXTS (one record per frame, the IMU under the truth's camera, the attitude beyond the mount), the
     images as PNG and the scans into the drive folder ``d``."""
     att = _vehicle_attitude(tr.pitch_rad, tr.roll_rad, R_bc)
-    # the IMU below the camera along the vehicle's tilted z axis (Rz(yaw) Ry(pitch) Rx(roll) @ (0, 0, lever))
-    cy, sy, sp = np.cos(tr.yaw), np.sin(tr.yaw), np.sin(att[:, 0])
-    cr, sr = np.cos(att[:, 1]), np.sin(att[:, 1])
-    lon, lat = seq.working.to_lonlat(tr.x - cam_in_imu[2] * (cy * sp * cr + sy * sr),
-                                     tr.y - cam_in_imu[2] * (sy * sp * cr - cy * sr))
+    lever = rot_zyx(tr.yaw, att[:, 0], att[:, 1]) @ cam_in_imu  # the importer's: IMU + R @ lever = camera
+    lon, lat = seq.working.to_lonlat(tr.x - lever[:, 0], tr.y - lever[:, 1])
     ve, vn = np.gradient(tr.x, tr.t), np.gradient(tr.y, tr.t)
     (d / "oxts" / "dataformat.txt").write_text("".join(f"{name}: OXTS field {k + 1}\n"
                                                        for k, name in enumerate(OXTS_FIELDS)))
