@@ -30,8 +30,6 @@ the fused calibrator has already computed.
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
@@ -105,14 +103,14 @@ class GroundOdometry(PairwiseSource):
             # (without an attitude the plane would be the level one: auto keeps the homography's own)
             sig = sig_i if isinstance(sig_i, tuple) and np.all(np.isfinite(sig_i)) else (
                 np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
-            beat = math.inf if cov is None else float(np.trace(cov[:2, :2]))
-            got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap, beat)
+            got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
             apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))
             if apart is not None and apart > 0.5 * max(float(np.hypot(*x[:2])), 0.5):
                 # the attitude's plane and the homography's give steps that differ by half: either is
                 # wrong, and on sim kitti-like seed 12 the homography then erred by 0.37 m per 0.78 m
                 return fail(i, j, "plane-mismatch", fit.inliers)
-            if got_plane is not None and (cfg.ground_solver == "plane" or np.trace(got_plane[1][:2, :2]) < beat):
+            if got_plane is not None and (cfg.ground_solver == "plane" or cov is None
+                                          or np.trace(got_plane[1][:2, :2]) < np.trace(cov[:2, :2])):
                 x, cov = got_plane
             elif cfg.ground_solver == "plane":
                 return fail(i, j, "no-ground-plane", fit.inliers)
@@ -145,8 +143,7 @@ class GroundOdometry(PairwiseSource):
 
 
 def plane_motion(fit: GroundFit, h: float, pitch: float, roll: float, Rbc_j: np.ndarray,
-                 sigma_rad: tuple[float, float], n_boot: int, beat: float = math.inf
-                 ) -> tuple[np.ndarray, np.ndarray] | None:
+                 sigma_rad: tuple[float, float], n_boot: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(dx, dy, dyaw) and its covariance from the inliers of ``fit`` with the ground plane *given* by the
     first frame's attitude (``pitch``, ``roll``, radians) and the camera height ``h``: the first frame's
     points are back-projected onto that plane and the second camera's pose is their PnP solution.
@@ -156,9 +153,7 @@ def plane_motion(fit: GroundFit, h: float, pitch: float, roll: float, Rbc_j: np.
     and the step's length scatters (sim kitti-like seed 12, 146 pairs, true attitude: median |length
     error| 4.3 %, p90 20 %, against 0.9 % and 2.6 % given the plane). Here the plane's error is the
     attitude's, which enters the covariance through ``sigma_rad`` (pitch, roll: central differences),
-    the points' through ``n_boot`` bootstrap resamples of the inliers (seeded). None: no solution. Where the
-    attitude's share alone has a position trace of ``beat`` or more, the bootstrap (which only adds to it)
-    is not run: the covariance returned is that share, enough to lose the comparison it was asked for."""
+    the points' through ``n_boot`` bootstrap resamples of the inliers (seeded). None: no solution."""
     def solve(p: float, r: float, idx: np.ndarray | None, guess: tuple[np.ndarray, np.ndarray] | None
               ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
         a, b = (fit.a, fit.b) if idx is None else (fit.a[idx], fit.b[idx])
@@ -190,7 +185,7 @@ def plane_motion(fit: GroundFit, h: float, pitch: float, roll: float, Rbc_j: np.
             return None
         d = 0.5 * (up[0] - down[0])
         cov += np.outer(d, d)
-    if n_boot >= 3 and np.trace(cov[:2, :2]) < beat:
+    if n_boot >= 3:
         rng = np.random.default_rng(0)
         draws = [solve(pitch, roll, rng.integers(0, len(fit.a), len(fit.a)), guess) for _ in range(n_boot)]
         e = np.array([d[0] for d in draws if d is not None]) - x0
