@@ -40,9 +40,9 @@ from frontend.odometry.features import to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_points_cam
 from fusion.core.config import CalibrationConfig, OdometryConfig
 
-# frame, t, keypoints, pitch, roll, their sigmas (None: not given; "unknown": no attitude at all, the angles
-# being zeros), the calibrator's fit of these keypoints with the previous frame's
-_Feat = tuple[int, float, GroundKeypoints, float, float, tuple[float, float] | str | None, GroundPair | None]
+# frame, t, keypoints, pitch, roll, whether those are known (else zeros: no calibration, no mount given),
+# their sigmas (None: not given), the calibrator's fit of these keypoints with the previous frame's
+_Feat = tuple[int, float, GroundKeypoints, float, float, bool, tuple[float, float] | None, GroundPair | None]
 
 
 class GroundOdometry(PairwiseSource):
@@ -69,7 +69,7 @@ class GroundOdometry(PairwiseSource):
                 return None
             kp, pair = self.features_of.detect(self.features_of.prepare(to_gray(frame.image)), pitch, roll), None
         known = frame.pitch_rad is not None or self.camera.pitch_deg is not None
-        return frame.frame, frame.t, kp, pitch, roll, frame.attitude_sigma_rad if known else "unknown", pair
+        return frame.frame, frame.t, kp, pitch, roll, known, frame.attitude_sigma_rad, pair
 
     @staticmethod
     def _planar(R: np.ndarray, t: np.ndarray, h: float, Rbc_i: np.ndarray, Rbc_j: np.ndarray
@@ -80,8 +80,8 @@ class GroundOdometry(PairwiseSource):
         return float(t_body[0]), float(t_body[1]), float(np.arctan2(R_bb[1, 0], R_bb[0, 0]))
 
     def register(self, fi: _Feat, fj: _Feat) -> OdometryResult:
-        i, t_i, k_i, pitch_i, roll_i, sig_i, _ = fi
-        j, t_j, k_j, pitch_j, roll_j, _s, pair = fj
+        i, t_i, k_i, pitch_i, roll_i, known_i, sig_i, _ = fi
+        j, t_j, k_j, pitch_j, roll_j, _known, _sig, pair = fj
         cfg = self.cfg
         Rbc_i, Rbc_j = R_body_from_cam(pitch_i, roll_i), R_body_from_cam(pitch_j, roll_j)
         n_prior = -Rbc_i[2]  # the body's down axis in camera i: (R_bc^T e_z) negated
@@ -99,9 +99,9 @@ class GroundOdometry(PairwiseSource):
         x, cov = np.array(self._planar(fit.R, fit.t, h, Rbc_i, Rbc_j)), None
         if cfg.ground_solver != "plane":
             cov = self._bootstrap(draws, h, Rbc_i, Rbc_j, x)
-        if cfg.ground_solver != "homography" and (sig_i != "unknown" or cfg.ground_solver == "plane"):
+        if cfg.ground_solver != "homography" and (known_i or cfg.ground_solver == "plane"):
             # (without an attitude the plane would be the level one: auto keeps the homography's own)
-            sig = sig_i if isinstance(sig_i, tuple) and np.all(np.isfinite(sig_i)) else (
+            sig = sig_i if sig_i is not None and np.all(np.isfinite(sig_i)) else (
                 np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
             got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
             apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))
