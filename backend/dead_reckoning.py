@@ -207,7 +207,7 @@ def fit_windows(track: Track, groups: list[np.ndarray], noise: GpsNoise) -> tupl
             break
         d = np.linalg.solve(A + eye3, g[:, :, None])[:, :, 0]
         th, tr = th + d[:, 0], tr + d[:, 1:]
-    chi = sum(np.einsum("wi,wij,wj->w", r[:, :, ax], Si, r[:, :, ax]) for ax in (0, 1))
+    chi = np.einsum("wi,wij,wj->w", r[:, :, 0], Si, r[:, :, 0]) + np.einsum("wi,wij,wj->w", r[:, :, 1], Si, r[:, :, 1])
     info = i_ss - np.einsum("wi,wi->w", a_s, np.linalg.solve(A + eye3, a_s[:, :, None])[:, :, 0])
     score = np.where(info > 1e-12, g_s * g_s / np.maximum(info, 1e-12), 0.0)
     return chi, score, r
