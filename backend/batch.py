@@ -35,6 +35,7 @@ from backend import odometry_check
 from backend import screen as screening
 from backend.graph import FixSpec, GraphBuilder
 from backend.integrity import IntegrityReport, assess
+from backend.motion_prior import GpsVelocity
 from fusion.core.config import BackendConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -321,8 +322,12 @@ class BatchSmoother:
         origin = np.round(np.asarray(first if origin_xy is None else origin_xy, dtype=np.float64))
         poses = initial_poses(ids, t, chain, gps_sorted, fixes, origin, self.cfg.no_odometry_sigma_m)
         b = GraphBuilder(self.cfg, origin)
+        vel = GpsVelocity(gps_sorted) if self.cfg.gps_motion_prior else None
+        yaw_sigma = math.radians(self.cfg.no_odometry_sigma_yaw_deg)
         for i in range(len(ids)):
-            b.add_frame(int(ids[i]), float(t[i]), chain[i], poses[i])
+            prior = (vel.prior(float(t[i - 1]), float(t[i]), yaw_sigma)
+                     if vel is not None and i > 0 and chain[i] is None else None)
+            b.add_frame(int(ids[i]), float(t[i]), chain[i], poses[i], motion_prior=prior)
         for o in extra:
             b.add_extra_odometry(o)
         for g in gps_sorted:

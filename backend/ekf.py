@@ -32,6 +32,7 @@ from backend import factors as fx
 from backend.batch import BatchSmoother, check_frames
 from backend.causal import CausalInputs, bootstrap_done
 from backend.graph import gps_white_sigma
+from backend.motion_prior import RECENT_GPS, causal_prior
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import InputError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -60,6 +61,7 @@ class EkfFilter(CausalInputs):
         self.dim = 5 if self.cfg.gps_bias else 3
         self.kf: Any = None  # filterpy.kalman.ExtendedKalmanFilter, made on the first frame
         self._pending_gps: list[GpsFix] = []
+        self._recent_gps: list[GpsFix] = []  # the GPS fixes applied last, for a pair without odometry
         self._pending_fixes: list[AbsoluteFix] = []
         self._history: list[tuple[int, float, OdometryDelta | None, list[GpsFix], list[AbsoluteFix]]] = []
         self._path_m = 0.0
@@ -152,6 +154,7 @@ class EkfFilter(CausalInputs):
         rejected = {id(bs.builder.specs[s].fix) for s in bs.fix_outlier_slots}  # type: ignore[union-attr]
         self.kf = None
         self._last_t = None
+        self._recent_gps = []
         self.n_fixes_rejected = len(rejected)  # the re-run counts the whole history again
         self.n_gps_rejected = 0
         for frame, t, odo, g, f in self._history:
@@ -234,17 +237,16 @@ class EkfFilter(CausalInputs):
             self._init(start or gtsam.Pose2())
             rel_cov = None
         else:
+            assert self._last_t is not None
+            yaw_sigma = math.radians(self.cfg.no_odometry_sigma_yaw_deg)
             if odometry is not None:
                 rel_cov = (gtsam.Pose2(odometry.dx, odometry.dy, odometry.dyaw), np.asarray(odometry.cov))
             else:
-                rel_cov = (
-                    gtsam.Pose2(),
-                    fx.motion_prior_cov(
-                        self.cfg.no_odometry_sigma_m, math.radians(self.cfg.no_odometry_sigma_yaw_deg)
-                    ),
-                )
-            assert self._last_t is not None
+                rel_cov = (causal_prior(self._recent_gps + gps, self._last_t, t, yaw_sigma)
+                           if self.cfg.gps_motion_prior else None) or (
+                    gtsam.Pose2(), fx.motion_prior_cov(self.cfg.no_odometry_sigma_m, yaw_sigma))
             self._predict(rel_cov[0], rel_cov[1], t - self._last_t)
+        self._recent_gps = (self._recent_gps + list(gps))[-RECENT_GPS:]
         kf = self.kf
         assert kf is not None
         for g in gps:

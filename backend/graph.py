@@ -213,11 +213,13 @@ class GraphBuilder:
     # -- frames --------------------------------------------------------------------------------------
 
     def add_frame(
-        self, frame_id: int, t: float, odometry: OdometryDelta | None, guess: gtsam.Pose2 | None = None
+        self, frame_id: int, t: float, odometry: OdometryDelta | None, guess: gtsam.Pose2 | None = None,
+        motion_prior: tuple[gtsam.Pose2, np.ndarray] | None = None,
     ) -> int:
-        """Append a frame (time ``t`` s) with the odometry from the previous frame (None: weak motion prior).
-        ``guess``: initial pose in the local frame; None predicts it from the previous frame.
-        Returns its index."""
+        """Append a frame (time ``t`` s) with the odometry from the previous frame. Without odometry, the
+        pair is tied by ``motion_prior`` (a step and its 3x3 covariance: the GPS's velocity,
+        backend.motion_prior) or else the weak zero-motion prior. ``guess``: initial pose in the local
+        frame; None predicts it from the previous frame. Returns its index."""
         frame_id = int(frame_id)
         if frame_id in self.index_of:
             raise InputError(None, f"frame {frame_id} appears twice", field="frame")
@@ -242,6 +244,8 @@ class GraphBuilder:
                         field="frame_i",
                     )
                 rel_cov = (fx.odometry_pose(odometry), np.asarray(odometry.cov, dtype=np.float64))
+            elif motion_prior is not None:
+                rel_cov = (motion_prior[0], np.asarray(motion_prior[1], dtype=np.float64))
             else:
                 rel_cov = (
                     gtsam.Pose2(),
@@ -296,7 +300,8 @@ class GraphBuilder:
     # -- GPS -----------------------------------------------------------------------------------------
 
     def add_gps(self, fix: GpsFix) -> bool:
-        """Add a GPS fix (working CRS). False (and not used) when it lies outside the frames' time span."""
+        """Add a GPS fix (working CRS). False (and not used) when it lies outside the frames' time span by more
+        than one frame interval (batch) or at all (causal)."""
         if not self.frame_t:
             self.n_gps_skipped += 1
             return False
@@ -326,6 +331,22 @@ class GraphBuilder:
             node_guess = self.guess[base].compose(sub)
             self._add_value(key, node_guess)
             self._add_spec(BetweenSpec(fx.frame_key(base), key, sub, share * rel_cov[1] + fx.POSE2_COV_FLOOR))
+        elif not self.causal and len(self.frame_t) > 1 and (k == 0 or k == len(self.frame_t)):
+            # just before the first frame or after the last: tied to it by its interval's motion, extrapolated
+            # (at most one interval out); the first frame would otherwise wait a GPS period for a fix
+            i_e, i_n = (0, 1) if k == 0 else (k - 1, k - 2)
+            alpha = (t - self.frame_t[i_e]) / abs(self.frame_t[i_n] - self.frame_t[i_e])
+            if abs(alpha) > 1.0:
+                self.n_gps_skipped += 1
+                return False
+            rel_cov = self.interval[max(i_e, i_n)]
+            assert rel_cov is not None
+            sub = gtsam.Pose2.Expmap(alpha * gtsam.Pose2.Logmap(rel_cov[0]))
+            key = fx.gps_key(self._n_gps_nodes)
+            self._n_gps_nodes += 1
+            node_guess = self.guess[i_e].compose(sub)
+            self._add_value(key, node_guess)
+            self._add_spec(BetweenSpec(fx.frame_key(i_e), key, sub, abs(alpha) * rel_cov[1] + fx.POSE2_COV_FLOOR))
         else:
             self.n_gps_skipped += 1
             return False
@@ -337,7 +358,7 @@ class GraphBuilder:
         return True
 
     def _block_for(self, t: float, z_local: np.ndarray) -> _Block:
-        b = int(math.floor((t - self.frame_t[0]) / self.cfg.gps_bias_step_s))
+        b = max(int(math.floor((t - self.frame_t[0]) / self.cfg.gps_bias_step_s)), 0)  # 0: just before frame 0
         if b in self._blocks:
             return self._blocks[b]
         last = self._last_block

@@ -34,6 +34,7 @@ from backend.causal import CausalInputs, bootstrap_done
 from backend.ekf import EkfFilter
 from backend.graph import GraphBuilder
 from backend.guard import GpsGuard
+from backend.motion_prior import RECENT_GPS, causal_prior
 from fusion.core.config import BackendConfig, OnlineConfig
 from fusion.core.errors import SkyfixError
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta, wrap_angle
@@ -92,10 +93,15 @@ class OnlineSmoother(CausalInputs):
             )
             odometry = None
         guess = None
+        prior = None
         if b.n_frames == 0:
             xy = self._first_position(t, frame)
             guess = gtsam.Pose2(float(xy[0]), float(xy[1]), 0.0)
-        b.add_frame(frame, t, odometry, guess)
+        elif odometry is None and self.cfg.gps_motion_prior:
+            now = self._all_gps[-RECENT_GPS:] + [g for g in self._pending_gps if g.t <= t + self.cfg.gps_time_tol_s]
+            prior = causal_prior(sorted(now, key=lambda g: g.t), b.frame_t[-1], t,
+                                 math.radians(self.cfg.no_odometry_sigma_yaw_deg))
+        b.add_frame(frame, t, odometry, guess, motion_prior=prior)
         self._odometry.append(odometry)
         if odometry is not None:
             self._path_m += math.hypot(odometry.dx, odometry.dy)
@@ -324,8 +330,9 @@ class OnlineSmoother(CausalInputs):
         # the history as the batch smoother used it (the integrity screen's choices and GPS model)
         nb = GraphBuilder(bs.cfg, b.origin, causal=True)
         for i in range(b.n_frames):
-            nb.add_frame(b.frame_ids[i], b.frame_t[i], bs.used_chain[i] if i else None,
-                         bs.result.atPose2(fx.frame_key(i)))
+            odo = bs.used_chain[i] if i else None
+            nb.add_frame(b.frame_ids[i], b.frame_t[i], odo, bs.result.atPose2(fx.frame_key(i)),
+                         motion_prior=bs.builder.interval[i] if i and odo is None else None)
         for g in bs.used_gps:
             nb.add_gps(g)
         for f in self._all_fixes:

@@ -351,7 +351,8 @@ class BackendConfig(Section):
     of correlated errors; at 10 Hz that is many neighbours) while the solution keeps each fix's own
     covariance; online, where iSAM2 and the EKF cannot keep the two apart, each fix enters with its
     covariance scaled by the AR(1) factor (1 + rho) / (1 - rho) to the previous fix.
-    Frame pairs without odometry get a zero-motion prior of ``no_odometry_sigma_m`` /
+    Frame pairs without odometry move as the GPS's velocity says (``gps_motion_prior``,
+    backend.motion_prior), or where the GPS cannot say get a zero-motion prior of ``no_odometry_sigma_m`` /
     ``no_odometry_sigma_yaw_deg``; the first frame a weak heading prior of ``heading_prior_sigma_deg``.
     """
 
@@ -372,6 +373,8 @@ class BackendConfig(Section):
     fix_error_corr: float = Field(0.5, ge=0, lt=1)
     fix_error_corr_tau_s: float = Field(2.5, gt=0)
     no_odometry_sigma_m: float = Field(5.0, gt=0)
+    # a pair without odometry moves as the GPS's velocity says (backend.motion_prior), not by zero
+    gps_motion_prior: bool = True
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)
     heading_prior_sigma_deg: float = Field(180.0, gt=0)
     max_iterations: int = Field(100, ge=1)
