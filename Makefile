@@ -17,12 +17,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check fusion frontend backend tests benchmarks
-	$(VENV)/bin/mypy fusion/core backend frontend
+	$(VENV)/bin/mypy fusion frontend backend
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check fusion frontend backend tests benchmarks
-	$(VENV)/bin/mypy fusion/core backend frontend
+	$(VENV)/bin/mypy fusion frontend backend
 
 bench: $(STAMP)
 	$(VENV)/bin/skyfix bench

@@ -31,7 +31,8 @@ class _Paired(Protocol):
     """What :func:`evo_association_note` reads of a :class:`fusion.evaluate.Association` (typed by shape,
     so that this module does not import fusion.evaluate, which imports it)."""
 
-    by_index: bool
+    @property
+    def by_index(self) -> bool: ...
 
     def __len__(self) -> int: ...
 

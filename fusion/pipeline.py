@@ -153,8 +153,9 @@ class _FrontEnd:
         self.odometry = make_odometry(cfg.odometry, seq.camera, ipm_cfg=cfg.ipm,
                                       lidar=seq.meta.lidar, has_lidar=seq.frames.lidar is not None,
                                       calibration=cfg.calibration)
-        if getattr(self.odometry, "note", ""):  # an external pose file's frame, told from its motion
-            warn_once(seq, self.odometry.note)
+        note = str(getattr(self.odometry, "note", "") or "")
+        if note:  # an external pose file's frame, told from its motion
+            warn_once(seq, note)
         # the ground-flow calibrator's features of each frame and their fit, which the ground odometry reuses
         self._flow: Any = getattr(self.calibrator, "flow", self.calibrator)
         if not hasattr(self._flow, "last_keypoints"):

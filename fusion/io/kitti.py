@@ -313,13 +313,13 @@ def simulate_gps(t_s: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, noise: GpsNo
     for k in range(1, n):
         b[k] = phi * b[k - 1] + np.sqrt(1 - phi * phi) * noise.bias_sigma_m * rng.normal(size=2)
     e = b + rng.normal(0.0, noise.white_sigma_m, (n, 2))
-    k = 0.0
+    t_burst = 0.0  # the next burst's start, s after the first fix
     while True:
-        k += rng.exponential(60.0 / noise.burst_rate_per_min) if noise.burst_rate_per_min > 0 else np.inf
-        if not np.isfinite(k) or k > tg[-1] - tg[0]:
+        t_burst += rng.exponential(60.0 / noise.burst_rate_per_min) if noise.burst_rate_per_min > 0 else np.inf
+        if not np.isfinite(t_burst) or t_burst > tg[-1] - tg[0]:
             break
         dur = rng.uniform(*noise.burst_duration_s)
-        sel = (tg - tg[0] >= k) & (tg - tg[0] < k + dur)
+        sel = (tg - tg[0] >= t_burst) & (tg - tg[0] < t_burst + dur)
         e[sel] += rng.normal(0.0, noise.burst_sigma_m, 2)
     sig = np.hypot(noise.bias_sigma_m, noise.white_sigma_m) * np.exp(rng.normal(0.0, 0.3, n))
     return tg, xt + e[:, 0], yt + e[:, 1], sig

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import cast
 
 import cv2
 import numpy as np
@@ -93,7 +94,7 @@ class _Noise:
         self.base: list[np.ndarray] = []
         for period, g, sig in _NOISE_LAYERS:
             n = int(round(period / g))
-            a = rng.standard_normal((n, n)).astype(np.float32)
+            a: np.ndarray = rng.standard_normal((n, n)).astype(np.float32)
             if sig > 0:  # periodic blur: pad by wrapping, blur, crop
                 k = int(np.ceil(4 * sig))
                 a = cv2.GaussianBlur(np.pad(a, k, mode="wrap"), (0, 0), sig)[k:-k, k:-k]
@@ -232,16 +233,16 @@ class GroundPainter:
             if bb[2] < tb[0] or bb[0] > tb[2] or bb[3] < tb[1] or bb[1] > tb[3]:
                 continue
             if kind == "poly":
-                xy, mat = payload  # type: ignore[misc]
+                xy, mat = cast(tuple[np.ndarray, str], payload)
                 c, af, am, al = pal[mat]
                 pts = [px(xy)]
                 cv2.fillPoly(col, pts, c, cv2.LINE_AA, _SHIFT)
                 cv2.fillPoly(amp, pts, (af * 255, am * 255, al * 255), cv2.LINE_AA, _SHIFT)
             elif kind == "shade":
-                xy, f = payload  # type: ignore[misc]
+                xy, f = cast(tuple[np.ndarray, float], payload)
                 cv2.fillPoly(shade, [px(xy)], int(255 * f), cv2.LINE_AA, _SHIFT)
             elif kind == "shade_disc":
-                cxy, r, f = payload  # type: ignore[misc]
+                cxy, r, f = cast(tuple[np.ndarray, float, float], payload)
                 c = px(np.asarray(cxy)[None])[0]
                 cv2.circle(shade, (int(c[0]), int(c[1])), int(round(r / g * (1 << _SHIFT))), int(255 * f), -1,
                            cv2.LINE_AA, _SHIFT)
@@ -295,7 +296,7 @@ class GroundPainter:
             foliage = np.array([40, 95, 60], np.float32)[None, :] * (1 + 0.35 * leaf[m])[:, None]
             out[m] = out[m] * (1 - a) + foliage * a
         elif kind == "marker":
-            mx, my, r = payload  # type: ignore[misc]
+            mx, my, r = cast(tuple[float, float, float], payload)
             sq = np.array([[mx - 3 * r, my - 3 * r], [mx + 3 * r, my - 3 * r], [mx + 3 * r, my + 3 * r],
                            [mx - 3 * r, my + 3 * r]])
             layer = np.zeros(out.shape[:2], np.uint8)

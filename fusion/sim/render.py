@@ -129,7 +129,7 @@ class FrameRenderer:
         self._box_c = np.array([[b.cx, b.cy] for b in boxes]) if boxes else np.zeros((0, 2))
         self._box_r = np.array([np.hypot(b.length, b.width) / 2 for b in boxes]) if boxes else np.zeros(0)
         rng = np.random.default_rng([world.seed, 3])
-        cl = rng.standard_normal((256, 256)).astype(np.float32)
+        cl: np.ndarray = rng.standard_normal((256, 256)).astype(np.float32)
         cl = cv2.GaussianBlur(np.pad(cl, 24, mode="wrap"), (0, 0), 6.0)[24:-24, 24:-24]
         self._clouds = (cl - cl.min()) / max(float(np.ptp(cl)), 1e-6)
         self.sun = np.array([np.cos(self.style.sun_az_rad) * np.cos(self.style.sun_elev_rad),
@@ -472,7 +472,7 @@ def render_aerial(world: World, gsd_m: float = 0.05, *, blur_px: float = 0.8, jp
     i0 = int(round(xl / T))
     j1 = int(round(yt / T)) - 1
     nx, ny = geo.width // 512, geo.height // 512
-    img = np.empty((geo.height, geo.width, 3), np.uint8)
+    img: np.ndarray = np.empty((geo.height, geo.width, 3), np.uint8)
     for jj in range(ny):
         for ii in range(nx):
             img[jj * 512:(jj + 1) * 512, ii * 512:(ii + 1) * 512] = painter.tile(i0 + ii, j1 - jj)
@@ -480,5 +480,8 @@ def render_aerial(world: World, gsd_m: float = 0.05, *, blur_px: float = 0.8, jp
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
     if jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        dec = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if dec is None:
+            raise RuntimeError("render_aerial: the JPEG round trip of the aerial image failed")
+        img = dec
     return Orthophoto(img, geo, np.ones(img.shape[:2], bool), "sim")

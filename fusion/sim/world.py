@@ -498,7 +498,7 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
     # --- buildings, parked cars, trees ---
     occ = _Occupancy(all_roads)
     buildings, urban = _place_buildings(all_roads, drive, occ, rng, float(pr.urban_share),  # type: ignore[attr-defined]
-                                        tuple(getattr(pr, "building_setback_m", (0.5, 4.0))),
+                                        _pair(getattr(pr, "building_setback_m", (0.5, 4.0))),
                                         bool(getattr(pr, "flush_facades", False)))
     cars, spots = _place_cars(all_roads, rng)
     cars_aerial = _shuffle_cars(cars, spots, rng)
@@ -621,6 +621,12 @@ class _Occupancy:
         m = np.zeros_like(sub)
         cv2.fillPoly(m, [pts], 1, lineType=cv2.LINE_8, shift=2)
         return bool(m.any()) and not bool((m & sub).any())
+
+
+def _pair(v: object) -> tuple[float, float]:
+    """A preset's (low, high) range as two floats."""
+    a = np.asarray(v, dtype=np.float64).ravel()
+    return float(a[0]), float(a[1])
 
 
 def _place_buildings(roads: list[Road], drive: Path2, occ: _Occupancy, rng: np.random.Generator,
