@@ -22,11 +22,10 @@ import numpy as np
 from fusion.core.errors import InputError, SkyfixError
 from fusion.core.geodesy import WorkingFrame
 from fusion.io.csvtable import read_csv
+from fusion.io.geotrack import absolute_time_offset, parse_iso_time
 from fusion.io.trajectory import (
     SKYFIX_COVARIANCE_COLUMNS,
     Trajectory,
-    absolute_time_offset,
-    parse_iso_time,
     read_skyfix_csv,
     write_geojson,
     write_gpx,

@@ -27,6 +27,7 @@ from fusion.core.camera import CameraMount, Intrinsics
 from fusion.core.errors import InputError
 from fusion.io.aerial import read_orthophoto
 from fusion.io.csvtable import atomic_write_text
+from fusion.io.geotrack import GeoTrack, read_gpx_track, read_nmea_track
 from fusion.io.outdir import check_output_folder
 from fusion.io.sequence import (
     Frames,
@@ -39,7 +40,7 @@ from fusion.io.sequence import (
     write_image,
     write_sequence_yaml,
 )
-from fusion.io.trajectory import GeoTrack, detect_format, read_gpx_track, read_nmea_track
+from fusion.io.trajectory import detect_format
 from fusion.io.validate import check_intrinsics, check_mount
 
 CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "hfov_deg", "distortion", "height_m", "pitch_deg",

@@ -15,7 +15,8 @@ from xml.sax.saxutils import escape
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
 from fusion.io.csvtable import atomic_write_text
-from fusion.io.trajectory import Trajectory, absolute_time_offset, iso_utc
+from fusion.io.geotrack import absolute_time_offset, iso_utc
+from fusion.io.trajectory import Trajectory
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 GX_NS = "http://www.google.com/kml/ext/2.2"

@@ -12,21 +12,16 @@ import pytest
 
 from fusion.core.errors import InputError
 from fusion.core.geodesy import WorkingFrame
+from fusion.io.geotrack import read_gpx_track, read_nmea_track
+from fusion.io.poses import Trajectory, quat_from_rotmat, quat_from_yaw, rotmat_from_quat, yaw_from_quat
 from fusion.io.trajectory import (
-    Trajectory,
     detect_format,
-    quat_from_rotmat,
-    quat_from_yaw,
-    read_gpx_track,
-    read_nmea_track,
     read_trajectory,
-    rotmat_from_quat,
     write_geojson,
     write_gpx,
     write_kitti,
     write_skyfix_csv,
     write_tum,
-    yaw_from_quat,
 )
 
 CRS = "EPSG:32632"
