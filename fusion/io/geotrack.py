@@ -83,12 +83,9 @@ class _GpxPoint:
     fields: dict[str, tuple[str, int]] = field(default_factory=dict)  # tag -> (text, line)
 
 
-def read_gpx_track(path: str | Path) -> GeoTrack:
-    """GPX 1.0/1.1: every ``trkpt`` (else ``rtept``) with lat/lon attributes, ``ele``, ``time``
-    (ISO 8601, required) and ``hdop`` (-> sigma hint ``hdop * NMEA_UERE_M``)."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "file not found")
+def _gpx_points(path: Path) -> list[_GpxPoint]:
+    """Every ``trkpt`` and ``rtept`` of a GPX file with its lat/lon (checked) and the text of its ``ele``,
+    ``time`` and ``hdop`` children, with line numbers."""
     points: list[_GpxPoint] = []
     stack: list[str] = []
     cur: list[_GpxPoint] = []  # the open point, if any
@@ -135,6 +132,16 @@ def read_gpx_track(path: str | Path) -> GeoTrack:
         parser.Parse(path.read_bytes(), True)
     except xml.parsers.expat.ExpatError as e:
         raise InputError(path, f"not valid XML ({xml.parsers.expat.ErrorString(e.code)})", line=e.lineno) from None
+    return points
+
+
+def read_gpx_track(path: str | Path) -> GeoTrack:
+    """GPX 1.0/1.1: every ``trkpt`` (else ``rtept``) with lat/lon attributes, ``ele``, ``time``
+    (ISO 8601, required) and ``hdop`` (-> sigma hint ``hdop * NMEA_UERE_M``)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "file not found")
+    points = _gpx_points(path)
     use = "trkpt" if any(p.kind == "trkpt" for p in points) else "rtept"
     points = [p for p in points if p.kind == use]
     if not points:
