@@ -206,35 +206,8 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
         step = max(1.0, fps / rate_hz)  # video frames per kept frame
         t_lo, t_hi = float(trk.t[0]), float(trk.t[-1])
         with staged_folder(out, force=force, command="import") as tmp:
-            ids: list[int] = []
-            times: list[float] = []
-            images: list[str] = []
-            outside = 0
-            i = 0
-            next_keep = 0.0
-            while True:
-                if not cap.grab():
-                    break
-                if i >= next_keep - 1e-9:
-                    next_keep += step
-                    t = t_start + i / fps
-                    if t_lo <= t <= t_hi:
-                        ok, img = cap.retrieve()
-                        if not ok or img is None:
-                            raise InputError(video, f"cannot decode frame {i}")
-                        if img.shape[1] != width or img.shape[0] != height:
-                            raise InputError(video, f"frame {i} is {img.shape[1]}x{img.shape[0]}, "
-                                             f"the video says {width}x{height}")
-                        if out_size != (width, height):
-                            img = cv2.resize(img, out_size, interpolation=cv2.INTER_AREA)
-                        rel = f"images/{i:06d}{image_ext}"
-                        write_image(tmp, rel, img)
-                        ids.append(i)
-                        times.append(t)
-                        images.append(rel)
-                    else:
-                        outside += 1
-                i += 1
+            ids, times, images, outside, i = _write_frames(cap, tmp, video, (width, height), out_size, fps, step,
+                                                           t_start, (t_lo, t_hi), image_ext)
             if i == 0:
                 raise InputError(video, "no frame could be read from the video")
             if not ids:
@@ -252,3 +225,42 @@ def import_video(video: Path, track: Path, aerial: Path, out: Path, *, rate_hz: 
     finally:
         cap.release()
     return out
+
+
+def _write_frames(cap: Any, tmp: Path, video: Path, size: tuple[int, int], out_size: tuple[int, int], fps: float,
+                  step: float, t_start: float, span: tuple[float, float], image_ext: str
+                  ) -> tuple[list[int], list[float], list[str], int, int]:
+    """Every ``step``-th frame of the open video ``cap`` whose time (``t_start + i / fps``) falls in the
+    track's ``span``, written to ``tmp/images`` (resized to ``out_size``): (frame ids, times, image paths,
+    kept frames outside the span, frames read)."""
+    import cv2
+
+    width, height = size
+    ids: list[int] = []
+    times: list[float] = []
+    images: list[str] = []
+    outside = 0
+    i = 0
+    next_keep = 0.0
+    while cap.grab():
+        if i >= next_keep - 1e-9:
+            next_keep += step
+            t = t_start + i / fps
+            if span[0] <= t <= span[1]:
+                ok, img = cap.retrieve()
+                if not ok or img is None:
+                    raise InputError(video, f"cannot decode frame {i}")
+                if img.shape[1] != width or img.shape[0] != height:
+                    raise InputError(video, f"frame {i} is {img.shape[1]}x{img.shape[0]}, "
+                                     f"the video says {width}x{height}")
+                if out_size != (width, height):
+                    img = cv2.resize(img, out_size, interpolation=cv2.INTER_AREA)
+                rel = f"images/{i:06d}{image_ext}"
+                write_image(tmp, rel, img)
+                ids.append(i)
+                times.append(t)
+                images.append(rel)
+            else:
+                outside += 1
+        i += 1
+    return ids, times, images, outside, i
