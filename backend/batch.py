@@ -158,37 +158,8 @@ def initial_poses(
     """Initial Pose2 per frame (local frame = world - origin): dead reckoning per connected stretch, fitted
     onto the absolute data (module docstring)."""
     n = len(ids)
-    # absolute anchors at frames: GPS and visual fixes
-    a_i, a_xy, a_s = _gps_anchors(t, gps, origin)
-    index = {int(f): i for i, f in enumerate(ids)}
-    f_rows = [
-        (
-            index[int(f.frame)],
-            f.x - origin[0],
-            f.y - origin[1],
-            math.sqrt(max(float(np.linalg.eigvalsh(f.cov).max()), 1e-6)),
-        )
-        for f in fixes
-        if int(f.frame) in index
-    ]
-    if f_rows:
-        fr = np.array(f_rows)
-        a_i = np.concatenate([a_i, fr[:, 0].astype(int)])
-        a_xy = np.concatenate([a_xy, fr[:, 1:3]])
-        a_s = np.concatenate([a_s, fr[:, 3]])
-    # dead reckoning, restarted where odometry is missing (vectorised x_i = x_{i-1} (+) odometry_i)
-    brk = np.array([i == 0 or chain[i] is None for i in range(n)])
-    d = np.array([[o.dx, o.dy, o.dyaw] if o is not None else [0.0, 0.0, 0.0] for o in chain]).reshape(n, 3)
-    d[brk] = 0.0
-    start = np.maximum.accumulate(np.where(brk, np.arange(n), 0))  # first frame of each frame's stretch
-    yc = np.cumsum(d[:, 2])
-    dr_yaw = yc - yc[start]
-    yprev = np.concatenate([[0.0], dr_yaw[:-1]])
-    inc = np.column_stack(
-        [np.cos(yprev) * d[:, 0] - np.sin(yprev) * d[:, 1], np.sin(yprev) * d[:, 0] + np.cos(yprev) * d[:, 1]]
-    )
-    pc = np.cumsum(inc, axis=0)
-    dr_xy = pc - pc[start]
+    a_i, a_xy, a_s = _anchors(ids, t, gps, fixes, origin)
+    brk, dr_xy, dr_yaw = _dead_reckoning(chain)
     # chunks fitted separately (at most INIT_CHUNK_S long: over a long stretch the dead reckoning drifts, and
     # one rigid fit leaves LM more iterations); a chunk may continue the previous one's dead reckoning
     chunk_of = np.zeros(n, dtype=int)
@@ -210,24 +181,82 @@ def initial_poses(
         sl = slice(a_bounds[ci], a_bounds[ci + 1])
         if sl.start == sl.stop:
             continue
-        P, Q, S = dr_xy[a_i[sl]], a_xy[sl], a_s[sl]
-        extent = float(np.ptp(P, axis=0).max()) if len(P) > 1 else 0.0
-        w0 = 1.0 / S**2
-        if extent > max(3.0, 0.5 * float(np.median(S))):
-            w = w0.copy()
-            for _ in range(8):  # IRLS with Huber weights (k = 2 sigma) against wrong fixes and bursts
-                th, tr = _procrustes(P, Q, w)
-                R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
-                r = np.linalg.norm(P @ R.T + tr - Q, axis=1) / S
-                w = w0 * np.minimum(1.0, 2.0 / np.maximum(r, 1e-9))
-        elif continued[ci]:  # too short to see a heading: follow the previous chunk's dead reckoning
-            continue
-        else:  # too short to see a heading: keep 0, place by a robust centre
-            th = 0.0
-            tr = np.median(Q - P, axis=0) if len(Q) > 2 else (w0 @ (Q - P)) / w0.sum()
-        fs = slice(bounds[ci], bounds[ci + 1])
-        out_xy[fs], out_yaw[fs] = _rigid(th, tr, dr_xy[fs], dr_yaw[fs])
-    # chunks without a fit follow their neighbour: continuing its odometry, or standing still at a break
+        fit = _fit_chunk(dr_xy[a_i[sl]], a_xy[sl], a_s[sl], continued[ci])
+        if fit is not None:
+            fs = slice(bounds[ci], bounds[ci + 1])
+            out_xy[fs], out_yaw[fs] = _rigid(fit[0], fit[1], dr_xy[fs], dr_yaw[fs])
+    placed = _follow_neighbours(out_xy, out_yaw, dr_xy, dr_yaw, bounds, continued)
+    out_xy[~placed], out_yaw[~placed] = dr_xy[~placed], dr_yaw[~placed]
+    yaw_w = np.asarray(wrap_angle(out_yaw))
+    return [gtsam.Pose2(float(x), float(y), float(th)) for (x, y), th in zip(out_xy, yaw_w, strict=True)]
+
+
+def _anchors(ids: np.ndarray, t: np.ndarray, gps: list[GpsFix], fixes: list[AbsoluteFix], origin: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The absolute anchors at frames, GPS then visual fixes: (frame index, local xy, sigma m)."""
+    a_i, a_xy, a_s = _gps_anchors(t, gps, origin)
+    index = {int(f): i for i, f in enumerate(ids)}
+    f_rows = [
+        (
+            index[int(f.frame)],
+            f.x - origin[0],
+            f.y - origin[1],
+            math.sqrt(max(float(np.linalg.eigvalsh(f.cov).max()), 1e-6)),
+        )
+        for f in fixes
+        if int(f.frame) in index
+    ]
+    if f_rows:
+        fr = np.array(f_rows)
+        a_i = np.concatenate([a_i, fr[:, 0].astype(int)])
+        a_xy = np.concatenate([a_xy, fr[:, 1:3]])
+        a_s = np.concatenate([a_s, fr[:, 3]])
+    return a_i, a_xy, a_s
+
+
+def _dead_reckoning(chain: list[OdometryDelta | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(break before frame i, dead-reckoned xy (n, 2), yaw (n,)), restarted where odometry is missing
+    (vectorised x_i = x_{i-1} (+) odometry_i)."""
+    n = len(chain)
+    brk = np.array([i == 0 or chain[i] is None for i in range(n)])
+    d = np.array([[o.dx, o.dy, o.dyaw] if o is not None else [0.0, 0.0, 0.0] for o in chain]).reshape(n, 3)
+    d[brk] = 0.0
+    start = np.maximum.accumulate(np.where(brk, np.arange(n), 0))  # first frame of each frame's stretch
+    yc = np.cumsum(d[:, 2])
+    dr_yaw = yc - yc[start]
+    yprev = np.concatenate([[0.0], dr_yaw[:-1]])
+    inc = np.column_stack(
+        [np.cos(yprev) * d[:, 0] - np.sin(yprev) * d[:, 1], np.sin(yprev) * d[:, 0] + np.cos(yprev) * d[:, 1]]
+    )
+    pc = np.cumsum(inc, axis=0)
+    return brk, pc - pc[start], dr_yaw
+
+
+def _fit_chunk(P: np.ndarray, Q: np.ndarray, S: np.ndarray, continued: bool) -> tuple[float, np.ndarray] | None:
+    """The rotation and translation that put a chunk's dead-reckoned anchors ``P`` onto their absolute
+    positions ``Q`` (sigmas ``S``); None for a chunk too short to see a heading that continues the
+    previous one's dead reckoning (it follows that chunk)."""
+    extent = float(np.ptp(P, axis=0).max()) if len(P) > 1 else 0.0
+    w0 = 1.0 / S**2
+    if extent > max(3.0, 0.5 * float(np.median(S))):
+        w = w0.copy()
+        for _ in range(8):  # IRLS with Huber weights (k = 2 sigma) against wrong fixes and bursts
+            th, tr = _procrustes(P, Q, w)
+            R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+            r = np.linalg.norm(P @ R.T + tr - Q, axis=1) / S
+            w = w0 * np.minimum(1.0, 2.0 / np.maximum(r, 1e-9))
+        return th, tr
+    if continued:  # too short to see a heading: follow the previous chunk's dead reckoning
+        return None
+    # too short to see a heading: keep 0, place by a robust centre
+    return 0.0, np.median(Q - P, axis=0) if len(Q) > 2 else (w0 @ (Q - P)) / w0.sum()
+
+
+def _follow_neighbours(out_xy: np.ndarray, out_yaw: np.ndarray, dr_xy: np.ndarray, dr_yaw: np.ndarray,
+                       bounds: np.ndarray, continued: list[bool]) -> np.ndarray:
+    """Chunks without a fit follow their neighbour, continuing its odometry or standing still at a break
+    (``out_xy``/``out_yaw`` filled in place); returns the frames placed."""
+    n, n_chunks = len(out_yaw), len(continued)
     placed = ~np.isnan(out_yaw)
     for forward in (True, False):
         for ci in range(n_chunks) if forward else range(n_chunks - 1, -1, -1):
@@ -246,9 +275,7 @@ def initial_poses(
             tr = out_xy[ref] - _rigid(th, np.zeros(2), dr_xy[at : at + 1], dr_yaw[at : at + 1])[0][0]
             out_xy[fs], out_yaw[fs] = _rigid(th, tr, dr_xy[fs], dr_yaw[fs])
             placed[fs] = True
-    out_xy[~placed], out_yaw[~placed] = dr_xy[~placed], dr_yaw[~placed]
-    yaw_w = np.asarray(wrap_angle(out_yaw))
-    return [gtsam.Pose2(float(x), float(y), float(th)) for (x, y), th in zip(out_xy, yaw_w, strict=True)]
+    return placed
 
 
 @dataclass
@@ -391,6 +418,59 @@ class BatchSmoother:
             n_in += int(spec.mahalanobis(values.atPose2(spec.key)) <= self.cfg.fix_gate_sigma)
         return n_in / max(len(b.fix_slots), 1)
 
+    def _fix_outliers(self, values: gtsam.Values, without: gtsam.Values | None) -> set[int]:
+        """The fix slots the refit leaves out: beyond ``fix_gate_sigma`` of ``values``, or (with
+        ``fix_support_s``) an inlier with no other inlier near it in time."""
+        b, cfg = self.builder, self.cfg
+        assert b is not None
+        out: set[int] = set()
+        for slot in b.fix_slots:
+            spec = b.specs[slot]
+            assert isinstance(spec, FixSpec)
+            if spec.mahalanobis(values.atPose2(spec.key)) > cfg.fix_gate_sigma:
+                out.add(slot)
+        if cfg.fix_support_s > 0:  # an inlier with no other inlier near it in time is not trusted
+            t_in = np.sort([b.specs[s].fix.t for s in b.fix_slots if s not in out])  # type: ignore[union-attr]
+            for slot in b.fix_slots:
+                if slot in out:
+                    continue
+                tf = b.specs[slot].fix.t  # type: ignore[union-attr]
+                lo, hi = np.searchsorted(t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left")
+                hi = np.searchsorted(t_in, tf + cfg.fix_support_s, side="right")
+                lone_ok = len(b.fix_slots) < 3 and self._near_without(b.specs[slot], without)  # type: ignore[arg-type]
+                if hi - lo < 2 and not lone_ok:
+                    out.add(slot)
+        return out
+
+    def _world_covariances(self, g: gtsam.NonlinearFactorGraph, g_kernel: str, g_out: set[int],
+                           values: gtsam.Values, poses: list[gtsam.Pose2]) -> np.ndarray:
+        """(n, 3, 3) marginal covariances of the frames, in the world frame, from the solved graph ``g``
+        with the fixes' correlation counted (sets ``cov_graph``)."""
+        b, cfg = self.builder, self.cfg
+        assert b is not None
+        n = b.n_frames
+        g_cov = g
+        if cfg.fix_error_corr > 0 and b.fix_slots:
+            # the solution weighs each fix by its own covariance; the covariance reported counts the
+            # fixes' correlation in time (backend.factors.decorrelated_fixes): n fixes a second apart
+            # are not n independent measurements
+            kept = [s for s in b.fix_slots if s not in g_out]
+            scaled = fx.decorrelated_fixes([b.specs[s].fix for s in kept],  # type: ignore[union-attr]
+                                           cfg.fix_error_corr, cfg.fix_error_corr_tau_s)
+            g_cov = b.graph(g_kernel, cfg.gps_kernel, exclude=g_out, fixes=dict(zip(kept, scaled, strict=True)))
+        self.cov_graph = g_cov
+        marg = gtsam.Marginals(g_cov, values)
+        covs = np.tile(np.eye(3), (n, 1, 1))
+        for i in range(n - 1, -1, -1):  # from the end: nearer the Bayes tree's root, half the cost per call
+            covs[i] = marg.marginalCovariance(fx.frame_key(i))
+        th = np.array([p.theta() for p in poses])
+        J = np.zeros((n, 3, 3))
+        J[:, 0, 0] = J[:, 1, 1] = np.cos(th)
+        J[:, 0, 1], J[:, 1, 0] = -np.sin(th), np.sin(th)
+        J[:, 2, 2] = 1.0
+        covs = J @ covs @ J.transpose(0, 2, 1)  # body -> world, as backend.factors.world_covariance
+        return 0.5 * (covs + covs.transpose(0, 2, 1))
+
     def _near_without(self, spec: FixSpec, without: gtsam.Values | None) -> bool:
         """Is a fix within 2 sigma (its own and the GPS's) of the solution without any fix?"""
         if without is None or not self._gps_sigma:
@@ -432,24 +512,7 @@ class BatchSmoother:
         n_in = len(b.fix_slots)
         out: set[int] = set()
         if cfg.refit_inliers and b.fix_slots:
-            for slot in b.fix_slots:
-                spec = b.specs[slot]
-                assert isinstance(spec, FixSpec)
-                if spec.mahalanobis(values.atPose2(spec.key)) > cfg.fix_gate_sigma:
-                    out.add(slot)
-            if cfg.fix_support_s > 0:  # an inlier with no other inlier near it in time is not trusted
-                t_in = np.sort([b.specs[s].fix.t for s in b.fix_slots if s not in out])  # type: ignore[union-attr]
-                for slot in b.fix_slots:
-                    if slot in out:
-                        continue
-                    tf = b.specs[slot].fix.t  # type: ignore[union-attr]
-                    lo, hi = np.searchsorted(
-                        t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left"
-                    )
-                    hi = np.searchsorted(t_in, tf + cfg.fix_support_s, side="right")
-                    lone_ok = len(b.fix_slots) < 3 and self._near_without(b.specs[slot], without)  # type: ignore[arg-type]
-                    if hi - lo < 2 and not lone_ok:
-                        out.add(slot)
+            out = self._fix_outliers(values, without)
             n_in = len(b.fix_slots) - len(out)
             g = b.graph("gaussian", cfg.gps_kernel, exclude=out)
             g_kernel, g_out = "gaussian", out
@@ -463,28 +526,7 @@ class BatchSmoother:
         covs = np.tile(np.eye(3), (n, 1, 1))
         poses = [values.atPose2(fx.frame_key(i)) for i in range(n)]
         if covariances:
-            g_cov = g
-            if cfg.fix_error_corr > 0 and b.fix_slots:
-                # the solution weighs each fix by its own covariance; the covariance reported counts the
-                # fixes' correlation in time (backend.factors.decorrelated_fixes): n fixes a second apart
-                # are not n independent measurements
-                kept = [s for s in b.fix_slots if s not in g_out]
-                scaled = fx.decorrelated_fixes([b.specs[s].fix for s in kept],  # type: ignore[union-attr]
-                                               cfg.fix_error_corr, cfg.fix_error_corr_tau_s)
-                g_cov = b.graph(g_kernel, cfg.gps_kernel, exclude=g_out, fixes=dict(zip(kept, scaled, strict=True)))
-            self.cov_graph = g_cov
-            marg = gtsam.Marginals(g_cov, values)
-            for i in range(
-                n - 1, -1, -1
-            ):  # from the end: nearer the Bayes tree's root, half the cost per call
-                covs[i] = marg.marginalCovariance(fx.frame_key(i))
-            th = np.array([p.theta() for p in poses])
-            J = np.zeros((n, 3, 3))
-            J[:, 0, 0] = J[:, 1, 1] = np.cos(th)
-            J[:, 0, 1], J[:, 1, 0] = -np.sin(th), np.sin(th)
-            J[:, 2, 2] = 1.0
-            covs = J @ covs @ J.transpose(0, 2, 1)  # body -> world, as backend.factors.world_covariance
-            covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+            covs = self._world_covariances(g, g_kernel, g_out, values, poses)
         self.report.time_s["covariance"] = time.perf_counter() - tc
         te = time.perf_counter()
         est = [
