@@ -159,7 +159,28 @@ def make_sequence(
     truth_xy = txy + origin
     truth_yaw = np.asarray(wrap_angle(tyaw))
 
-    # GPS: own clock, Gauss-Markov bias, white noise, multipath bursts, optional gap
+    gps, gps_truth = _synthetic_gps(p, rng, t_dense, xy_d, yaw_d, duration, origin)
+    fixes, wrong = _synthetic_fixes(p, rng, t_rel, frame_ids, truth_xy)
+    odo = _synthetic_odometry(p, rng, frame_ids, truth_xy, truth_yaw)
+
+    return SyntheticSequence(
+        params=p,
+        frame_ids=frame_ids,
+        frame_t=p.t0_s + t_rel,
+        truth_xy=truth_xy,
+        truth_yaw=truth_yaw,
+        gps=gps,
+        fixes=fixes,
+        odometry=odo,
+        wrong_fix_frames=wrong,
+        gps_truth_xy=np.array(gps_truth).reshape(-1, 2),
+    )
+
+
+def _synthetic_gps(p: SynthParams, rng: np.random.Generator, t_dense: np.ndarray, xy_d: np.ndarray,
+                   yaw_d: np.ndarray, duration: float, origin: np.ndarray) -> tuple[list[GpsFix], list[np.ndarray]]:
+    """GPS: own clock, Gauss-Markov bias, white noise, multipath bursts, optional gap; and the true
+    positions at the fixes."""
     gps: list[GpsFix] = []
     gps_truth = []
     if p.with_gps:
@@ -184,7 +205,13 @@ def make_sequence(
             gps.append(GpsFix(t=float(p.t0_s + tg), x=float(z[0]), y=float(z[1]), sigma_m=sigma_total))
             gps_truth.append(gxy[i] + origin)
 
-    # visual fixes, a share of them wrong
+    return gps, gps_truth
+
+
+def _synthetic_fixes(p: SynthParams, rng: np.random.Generator, t_rel: np.ndarray, frame_ids: np.ndarray,
+                     truth_xy: np.ndarray) -> tuple[list[AbsoluteFix], set[int]]:
+    """Visual fixes on a share of the frames, their errors correlated in time, a share of them wrong
+    (the wrong ones' frames)."""
     fixes: list[AbsoluteFix] = []
     wrong: set[int] = set()
     g = rng.standard_normal(2)  # the correlated part, whitened, at every frame
@@ -207,8 +234,12 @@ def make_sequence(
                 frame=int(frame_ids[i]), t=float(p.t0_s + t_rel[i]), x=float(z[0]), y=float(z[1]), cov=cov
             )
         )
+    return fixes, wrong
 
-    # odometry between consecutive frames, in the body frame of the first
+
+def _synthetic_odometry(p: SynthParams, rng: np.random.Generator, frame_ids: np.ndarray, truth_xy: np.ndarray,
+                       truth_yaw: np.ndarray) -> list[OdometryDelta]:
+    """Odometry between consecutive frames, in the body frame of the first."""
     odo: list[OdometryDelta] = []
     if p.with_odometry:
         for i in range(p.n_frames - 1):
@@ -234,19 +265,7 @@ def make_sequence(
                     source="sim",
                 )
             )
-
-    return SyntheticSequence(
-        params=p,
-        frame_ids=frame_ids,
-        frame_t=p.t0_s + t_rel,
-        truth_xy=truth_xy,
-        truth_yaw=truth_yaw,
-        gps=gps,
-        fixes=fixes,
-        odometry=odo,
-        wrong_fix_frames=wrong,
-        gps_truth_xy=np.array(gps_truth).reshape(-1, 2),
-    )
+    return odo
 
 
 def replace_fixes_with_wrong(
