@@ -22,116 +22,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
+
+from fusion.sim.placement import (
+    Occupancy,
+    place_buildings,
+    place_cars,
+    place_poles,
+    place_trees,
+    range_pair,
+    shuffle_cars,
+)
+from fusion.sim.shapes import (
+    Box,
+    Path2,
+    Polygon,
+    Road,
+    Tree,
+    arc_points,
+    ribbon,
+    seg_dist,
+    smooth_path,
+    subtract_intervals,
+)
 
 #: default origin of local (0, 0) in EPSG:32632 (Munich-Pasing, roughly); the world adds a random offset
 DEFAULT_CRS = "EPSG:32632"
 DEFAULT_ORIGIN_XY = (683_517.0, 5_334_187.0)
-
-
-# ---------------------------------------------------------------------------------------------
-# records
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Polygon:
-    """A painted ground polygon: ``xy`` (N, 2) local metres, ``material`` a palette key, ``layer``
-    the draw order (higher on top)."""
-
-    xy: np.ndarray
-    material: str
-    layer: int
-    bbox: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-
-    @staticmethod
-    def make(xy: np.ndarray, material: str, layer: int) -> Polygon:
-        xy = np.asarray(xy, dtype=np.float64)
-        return Polygon(xy, material, layer, (float(xy[:, 0].min()), float(xy[:, 1].min()),
-                                             float(xy[:, 0].max()), float(xy[:, 1].max())))
-
-
-@dataclass(frozen=True)
-class Box:
-    """An upright box: centre (cx, cy) local metres, heading ``yaw`` (rad, CCW from east, along
-    ``length``), extents in metres, from ``z0`` to ``z1`` above the ground. ``kind``: building, car, pole,
-    trunk. ``color``: BGR 0-255."""
-
-    cx: float
-    cy: float
-    yaw: float
-    length: float
-    width: float
-    z0: float
-    z1: float
-    kind: str
-    color: tuple[float, float, float]
-
-    def corners(self) -> np.ndarray:
-        """(4, 2) footprint corners, local metres, counter-clockwise."""
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        hl, hw = self.length / 2, self.width / 2
-        loc = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-        return loc @ np.array([[c, s], [-s, c]]) + [self.cx, self.cy]
-
-
-@dataclass(frozen=True)
-class Tree:
-    """A street tree: trunk at (cx, cy) local metres, crown a sphere of ``crown_r`` at ``crown_z``."""
-
-    cx: float
-    cy: float
-    trunk_r: float
-    crown_r: float
-    crown_z: float
-
-
-@dataclass
-class Path2:
-    """A polyline with arclength: ``xy`` (N, 2) local metres, ``s`` (N,) metres."""
-
-    xy: np.ndarray
-    s: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    def __post_init__(self) -> None:
-        self.xy = np.asarray(self.xy, dtype=np.float64)
-        d = np.hypot(*np.diff(self.xy, axis=0).T)
-        keep = np.concatenate([[True], d > 1e-9])
-        self.xy = self.xy[keep]
-        self.s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(self.xy, axis=0).T))])
-
-    @property
-    def length(self) -> float:
-        return float(self.s[-1])
-
-    def at(self, s: np.ndarray | float) -> np.ndarray:
-        """Points at arclength ``s`` (clipped to the path), (N, 2)."""
-        s = np.clip(np.atleast_1d(np.asarray(s, dtype=np.float64)), 0, self.length)
-        return np.stack([np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1])], axis=1)
-
-    def heading(self, s: np.ndarray | float, ds: float = 0.5) -> np.ndarray:
-        """Tangent heading (rad, CCW from east) at ``s`` by a central difference over +-ds."""
-        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
-        a = self.at(s - ds)
-        b = self.at(s + ds)
-        return np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
-
-
-@dataclass
-class Road:
-    """A road: centreline ``path``, asphalt ``width_m``, sidewalk width; ``no_marking`` arclength
-    intervals (featureless stretches) and ``gaps`` intervals (junction boxes) where no marking or
-    curb line is painted."""
-
-    path: Path2
-    width_m: float
-    sidewalk_m: float
-    no_marking: list[tuple[float, float]] = field(default_factory=list)
-    gaps: list[tuple[float, float]] = field(default_factory=list)
-    on_route: bool = True
-
-    def normal(self, s: np.ndarray) -> np.ndarray:
-        h = self.path.heading(s)
-        return np.stack([-np.sin(h), np.cos(h)], axis=1)  # left of the direction of travel
 
 
 @dataclass
@@ -193,80 +110,6 @@ class World:
 
 
 # ---------------------------------------------------------------------------------------------
-# geometry helpers
-# ---------------------------------------------------------------------------------------------
-def ribbon(road: Road, s0: float, s1: float, off_a: float, off_b: float, step_m: float = 1.0) -> np.ndarray:
-    """The polygon between lateral offsets ``off_a`` and ``off_b`` (m, left positive) of the road's
-    centreline from arclength s0 to s1: (N, 2) local metres."""
-    n = max(2, int(np.ceil((s1 - s0) / step_m)) + 1)
-    s = np.linspace(s0, s1, n)
-    c = road.path.at(s)
-    nrm = road.normal(s)
-    a = c + nrm * off_a
-    b = c + nrm * off_b
-    return np.concatenate([a, b[::-1]])
-
-
-def _subtract(intervals: list[tuple[float, float]], s0: float, s1: float) -> list[tuple[float, float]]:
-    """[s0, s1] minus the union of ``intervals``."""
-    out = [(s0, s1)]
-    for a, b in intervals:
-        nxt = []
-        for lo, hi in out:
-            if b <= lo or a >= hi:
-                nxt.append((lo, hi))
-                continue
-            if a > lo:
-                nxt.append((lo, a))
-            if b < hi:
-                nxt.append((b, hi))
-        out = nxt
-    return [(a, b) for a, b in out if b - a > 0.05]
-
-
-def _arc_points(p: np.ndarray, heading: float, radius: float, angle: float, step: float = 1.0) -> np.ndarray:
-    """Points of a circular arc starting at ``p`` with ``heading``, turning ``angle`` rad (CCW
-    positive) at ``radius`` m; excludes the start point."""
-    n = max(2, int(np.ceil(abs(angle) * radius / step)))
-    sign = np.sign(angle)
-    centre = p + radius * np.array([-np.sin(heading), np.cos(heading)]) * sign
-    a0 = heading - sign * np.pi / 2
-    a = a0 + np.linspace(0, angle, n + 1)[1:]
-    return centre + radius * np.stack([np.cos(a), np.sin(a)], axis=1)
-
-
-def _smooth_path(xy: np.ndarray, sigma_m: float, step_m: float = 0.25) -> np.ndarray:
-    """Resample a polyline at ``step_m`` and smooth it with a Gaussian of ``sigma_m`` along the
-    arclength (ends held)."""
-    p = Path2(xy)
-    s = np.arange(0.0, p.length, step_m)
-    pts = p.at(s)
-    k = int(np.ceil(3 * sigma_m / step_m))
-    if k < 1 or len(pts) < 2 * k + 2:
-        return pts
-    w = np.exp(-0.5 * (np.arange(-k, k + 1) * step_m / sigma_m) ** 2)
-    w /= w.sum()
-    pad = np.concatenate([np.repeat(pts[:1], k, 0), pts, np.repeat(pts[-1:], k, 0)])
-    # extrapolate the ends linearly so that they are not pulled inwards
-    d0 = pts[1] - pts[0]
-    d1 = pts[-1] - pts[-2]
-    pad[:k] = pts[0] - d0 * np.arange(k, 0, -1)[:, None]
-    pad[-k:] = pts[-1] + d1 * np.arange(1, k + 1)[:, None]
-    out = np.stack([np.convolve(pad[:, 0], w, mode="valid"), np.convolve(pad[:, 1], w, mode="valid")], axis=1)
-    return out
-
-
-def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distances from points p (N, 2) to the segments a->b (M, 2): (N, M)."""
-    ab = b - a
-    L2 = np.maximum((ab ** 2).sum(1), 1e-12)
-    ap = p[:, None, :] - a[None, :, :]
-    t = np.clip((ap * ab[None]).sum(2) / L2[None], 0, 1)
-    q = a[None] + t[..., None] * ab[None]
-    return np.hypot(*(p[:, None, :] - q).transpose(2, 0, 1))
-
-
-# ---------------------------------------------------------------------------------------------
 # the generator
 # ---------------------------------------------------------------------------------------------
 def _plan_route(preset: object, rng: np.random.Generator) -> tuple[list[np.ndarray], list[str]]:
@@ -289,8 +132,8 @@ def _plan_route(preset: object, rng: np.random.Generator) -> tuple[list[np.ndarr
                 a = rng.uniform(60, 100)
                 pts.append(p + a * np.array([np.cos(heading), np.sin(heading)]))
                 ang = np.deg2rad(rng.uniform(8, 15)) * rng.choice([-1, 1])
-                arc1 = _arc_points(pts[-1], heading, 120.0, ang)
-                arc2 = _arc_points(arc1[-1], heading + ang, 120.0, -ang)
+                arc1 = arc_points(pts[-1], heading, 120.0, ang)
+                arc2 = arc_points(arc1[-1], heading + ang, 120.0, -ang)
                 pts.extend(arc1)
                 pts.extend(arc2)
                 rest = leg_len - a - 2 * abs(ang) * 120.0
@@ -312,7 +155,7 @@ def _plan_route(preset: object, rng: np.random.Generator) -> tuple[list[np.ndarr
             if rng.random() < 0.8:
                 radius = float(rng.uniform(45, 110))
                 ang = min(np.deg2rad(rng.uniform(15, 35)), 0.35 * leg_len / radius) * rng.choice([-1, 1])
-                arc = _arc_points(cur, h, radius, ang)
+                arc = arc_points(cur, h, radius, ang)
                 pts.extend(arc)
                 cur = arc[-1]
                 h += ang
@@ -337,7 +180,7 @@ def _route_ok(legs: list[np.ndarray], clearance_m: float) -> bool:
     samples = [p.at(np.arange(0, p.length, 2.0)) for p in paths]
     for i in range(len(legs)):
         for j in range(i + 2, len(legs)):
-            d = _seg_dist(samples[i], legs[j][:-1], legs[j][1:]).min()
+            d = seg_dist(samples[i], legs[j][:-1], legs[j][1:]).min()
             if d < clearance_m:
                 return False
     return True
@@ -351,6 +194,40 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
             break
     else:  # pragma: no cover - the planner practically never fails 50 times
         raise RuntimeError("could not plan a non-self-intersecting route")
+    roads, widths = _route_roads(pr, legs, rng)
+    drive, turn_s = _drive_path(pr, legs, widths)
+    side_roads, junction_pts = _side_roads(roads, float(pr.road_width_m[0]), rng)  # type: ignore[attr-defined]
+    # the turn junctions, in road coordinates
+    for k in range(len(legs) - 1):
+        j = legs[k][-1]
+        junction_pts.append((k, float(_nearest_s(roads[k].path, j))))
+        junction_pts.append((k + 1, float(_nearest_s(roads[k + 1].path, j))))
+    all_roads = roads + side_roads
+
+    _junction_gaps(all_roads)
+    _featureless_stretches(roads, float(pr.featureless_prob), rng)  # type: ignore[attr-defined]
+    polygons, stop_s_drive = _markings(all_roads, roads, junction_pts, drive, rng)
+
+    # --- buildings, parked cars, trees ---
+    occ = Occupancy(all_roads)
+    buildings, urban = place_buildings(all_roads, drive, occ, rng, float(pr.urban_share),  # type: ignore[attr-defined]
+                                        range_pair(getattr(pr, "building_setback_m", (0.5, 4.0))),
+                                        bool(getattr(pr, "flush_facades", False)))
+    cars, spots = place_cars(all_roads, rng)
+    cars_aerial = shuffle_cars(cars, spots, rng)
+    trees = place_trees(all_roads, occ, rng, float(getattr(pr, "tree_share", 0.4)))
+    buildings += place_poles(all_roads, trees, rng)
+    polygons.sort(key=lambda p: p.layer)
+    junction_drive = sorted(set(turn_s) | {float(_nearest_s(drive, roads[k].path.at(s)[0])) for k, s in junction_pts})
+    seed = int(rng.integers(0, 2**31 - 1))
+    ox = DEFAULT_ORIGIN_XY[0] + float(rng.uniform(-3000, 3000))
+    oy = DEFAULT_ORIGIN_XY[1] + float(rng.uniform(-3000, 3000))
+    return World(str(pr.crs), (ox, oy), all_roads, polygons, buildings, cars, cars_aerial,  # type: ignore[attr-defined]
+                 trees, drive, junction_drive, sorted(stop_s_drive), turn_s, urban, seed)
+
+
+def _route_roads(pr: object, legs: list[np.ndarray], rng: np.random.Generator) -> tuple[list[Road], list[float]]:
+    """The route's roads, one per leg, each extended past its junctions (4-way), and their widths."""
     w_lo, w_hi = pr.road_width_m  # type: ignore[attr-defined]
     stub_m = 35.0
     roads: list[Road] = []
@@ -374,25 +251,34 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
             xy = np.concatenate([[xy[0] - 40.0 * d / np.linalg.norm(d)], xy])
         roads.append(Road(Path2(xy), widths[k], sidewalks[k]))
 
-    # --- the drive path: centreline of the route, offset into the right lane, corners rounded ---
+    return roads, widths
+
+
+def _drive_path(pr: object, legs: list[np.ndarray], widths: list[float]) -> tuple[Path2, list[float]]:
+    """The path the vehicle follows, and the arclengths on it of the route's turns."""
     route_xy = np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]])
     # start 25 m before the first leg, end 30 m after the last one (on the extensions)
     d0 = legs[0][1] - legs[0][0]
     d1 = legs[-1][-1] - legs[-1][-2]
     route_xy = np.concatenate([[legs[0][0] - 25.0 * d0 / np.linalg.norm(d0)], route_xy,
                                [legs[-1][-1] + 30.0 * d1 / np.linalg.norm(d1)]])
-    centre = Path2(_smooth_path(route_xy, 3.0))
+    centre = Path2(smooth_path(route_xy, 3.0))
     s_c = centre.s
     h_c = centre.heading(s_c, 1.0)
     lane_off = np.interp(s_c, *_lane_offsets(legs, widths, centre, pr))
     drive_xy = centre.xy + np.stack([-np.sin(h_c), np.cos(h_c)], axis=1) * lane_off[:, None]
-    drive = Path2(_smooth_path(drive_xy, 1.5))
+    drive = Path2(smooth_path(drive_xy, 1.5))
 
     # junction positions along the drive path
     turn_pts = [leg[-1] for leg in legs[:-1]]
     turn_s = [float(_nearest_s(drive, q)) for q in turn_pts]
 
-    # --- through-junctions (side streets) on long straight stretches, with markings gaps ---
+    return drive, turn_s
+
+
+def _side_roads(roads: list[Road], w_lo: float, rng: np.random.Generator) -> tuple[list[Road], list[tuple[int, float]]]:
+    """Through-junctions (side streets) on long straight stretches, clear of the other roads: the side
+    roads and the junctions as (road index, s on that road)."""
     side_roads: list[Road] = []
     junction_pts: list[tuple[int, float]] = []  # (road index, s on that road)
     for k, road in enumerate(roads):
@@ -412,27 +298,24 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
                 for j, other in enumerate(roads):
                     if j == k:
                         continue
-                    if _seg_dist(side.path.at(np.arange(0, 80.1, 2.0)), other.path.xy[:-1], other.path.xy[1:]).min() \
+                    if seg_dist(side.path.at(np.arange(0, 80.1, 2.0)), other.path.xy[:-1], other.path.xy[1:]).min() \
                             < other.width_m / 2 + other.sidewalk_m + 15:
                         ok = False
                 if ok:
                     side_roads.append(side)
                     junction_pts.append((k, cand))
-    # the turn junctions, in road coordinates
-    for k in range(len(legs) - 1):
-        j = legs[k][-1]
-        junction_pts.append((k, float(_nearest_s(roads[k].path, j))))
-        junction_pts.append((k + 1, float(_nearest_s(roads[k + 1].path, j))))
-    all_roads = roads + side_roads
+    return side_roads, junction_pts
 
-    # gaps (junction boxes) on every road: where another road crosses it
+
+def _junction_gaps(all_roads: list[Road]) -> None:
+    """Gaps (junction boxes) on every road where another road crosses it, added to ``road.gaps``."""
     for road in all_roads:
         samples = np.arange(0.0, road.path.length, 1.0)
         pts = road.path.at(samples)
         for other in all_roads:
             if other is road:
                 continue
-            d = _seg_dist(pts, other.path.xy[:-1], other.path.xy[1:]).min(axis=1)
+            d = seg_dist(pts, other.path.xy[:-1], other.path.xy[1:]).min(axis=1)
             inside = d < other.width_m / 2 + other.sidewalk_m * 0.0 + 0.8
             if inside.any():
                 idx = np.nonzero(inside)[0]
@@ -441,10 +324,13 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
                 for r in runs:
                     road.gaps.append((float(samples[r[0]] - 1.0), float(samples[r[-1]] + 1.0)))
 
-    # featureless stretches: a share of each route road carries no marking at all
+
+def _featureless_stretches(roads: list[Road], prob: float, rng: np.random.Generator) -> None:
+    """A share of the route's roads gets a stretch with no marking at all (``road.no_marking``), clear of
+    junctions (a junction keeps its stop line and crossing markings)."""
     for road in roads:
         L = road.path.length
-        if L > 80 and rng.random() < float(pr.featureless_prob):  # type: ignore[attr-defined]
+        if L > 80 and rng.random() < prob:
             # a stretch clear of junctions (a junction keeps its stop line and crossing markings)
             for _ in range(10):
                 a = float(rng.uniform(0.1, 0.6) * L)
@@ -453,6 +339,11 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
                     road.no_marking.append((a, b))
                     break
 
+
+def _markings(all_roads: list[Road], roads: list[Road], junction_pts: list[tuple[int, float]], drive: Path2,
+              rng: np.random.Generator) -> tuple[list[Polygon], list[float]]:
+    """Every road's painted polygons, the stop lines and zebra crossings on the route's approaches to
+    junctions and crossings mid-road: the polygons and the drive's stops (arclength)."""
     polygons: list[Polygon] = []
     stop_s_drive: list[float] = []
     for road in all_roads:
@@ -494,23 +385,7 @@ def _generate(preset: object, rng: np.random.Generator) -> World:
                 w = road.width_m
                 for off in np.arange(-w / 2 + 0.6, w / 2 - 0.6, 1.0):
                     polygons.append(Polygon.make(ribbon(road, zs, zs + 3.0, off, off + 0.5, 0.5), "marking", 6))
-
-    # --- buildings, parked cars, trees ---
-    occ = _Occupancy(all_roads)
-    buildings, urban = _place_buildings(all_roads, drive, occ, rng, float(pr.urban_share),  # type: ignore[attr-defined]
-                                        _pair(getattr(pr, "building_setback_m", (0.5, 4.0))),
-                                        bool(getattr(pr, "flush_facades", False)))
-    cars, spots = _place_cars(all_roads, rng)
-    cars_aerial = _shuffle_cars(cars, spots, rng)
-    trees = _place_trees(all_roads, occ, rng, float(getattr(pr, "tree_share", 0.4)))
-    buildings += _place_poles(all_roads, trees, rng)
-    polygons.sort(key=lambda p: p.layer)
-    junction_drive = sorted(set(turn_s) | {float(_nearest_s(drive, roads[k].path.at(s)[0])) for k, s in junction_pts})
-    seed = int(rng.integers(0, 2**31 - 1))
-    ox = DEFAULT_ORIGIN_XY[0] + float(rng.uniform(-3000, 3000))
-    oy = DEFAULT_ORIGIN_XY[1] + float(rng.uniform(-3000, 3000))
-    return World(str(pr.crs), (ox, oy), all_roads, polygons, buildings, cars, cars_aerial,  # type: ignore[attr-defined]
-                 trees, drive, junction_drive, sorted(stop_s_drive), turn_s, urban, seed)
+    return polygons, stop_s_drive
 
 
 def _nearest_s(path: Path2, q: np.ndarray) -> float:
@@ -564,7 +439,7 @@ def _road_polygons(road: Road, rng: np.random.Generator) -> list[Polygon]:
         out.append(Polygon.make(c + 0.32 * np.stack([np.cos(a), np.sin(a)], 1), "manhole", 5))
     # markings: centre dashes, solid edge lines, not in junction boxes or featureless stretches
     blocked = road.gaps + road.no_marking
-    for s0, s1 in _subtract(blocked, 0.0, L):
+    for s0, s1 in subtract_intervals(blocked, 0.0, L):
         # centre line: 3 m dashes, 6 m gaps, phase tied to the arclength
         dash, gap = 3.0, 6.0
         k0 = int(np.floor(s0 / (dash + gap)))
@@ -580,213 +455,4 @@ def _road_polygons(road: Road, rng: np.random.Generator) -> list[Polygon]:
                 b = min(s1, a + 10.05)
                 if b - a > 0.3:
                     out.append(Polygon.make(ribbon(road, a, b, o - 0.075, o + 0.075, 0.5), "marking", 6))
-    return out
-
-
-class _Occupancy:
-    """A 1 m occupancy grid of the corridor: roads, sidewalks and placed objects."""
-
-    def __init__(self, roads: list[Road]) -> None:
-        pts = np.concatenate([r.path.xy for r in roads])
-        self.x0 = float(pts[:, 0].min() - 60)
-        self.y0 = float(pts[:, 1].min() - 60)
-        self.w = int(pts[:, 0].max() - self.x0 + 60)
-        self.h = int(pts[:, 1].max() - self.y0 + 60)
-        self.grid = np.zeros((self.h, self.w), np.uint8)
-        for r in roads:
-            poly = ribbon(r, 0, r.path.length, -r.width_m / 2 - r.sidewalk_m - 0.5, r.width_m / 2 + r.sidewalk_m + 0.5,
-                          2.0)
-            self.fill(poly)
-
-    def _window(self, xy: np.ndarray) -> tuple[np.ndarray, slice, slice]:
-        px = (xy - [self.x0, self.y0])
-        c0 = max(int(np.floor(px[:, 0].min())) - 1, 0)
-        r0 = max(int(np.floor(px[:, 1].min())) - 1, 0)
-        c1 = min(int(np.ceil(px[:, 0].max())) + 2, self.w)
-        r1 = min(int(np.ceil(px[:, 1].max())) + 2, self.h)
-        pts = np.round((px - [c0, r0]) * 4).astype(np.int32)  # 2 fractional bits
-        return pts, slice(r0, max(r1, r0)), slice(c0, max(c1, c0))
-
-    def fill(self, xy: np.ndarray) -> None:
-        pts, rs, cs = self._window(xy)
-        sub = self.grid[rs, cs]
-        if sub.size:
-            cv2.fillPoly(sub, [pts], 1, lineType=cv2.LINE_8, shift=2)
-
-    def free(self, xy: np.ndarray) -> bool:
-        pts, rs, cs = self._window(xy)
-        sub = self.grid[rs, cs]
-        if not sub.size:
-            return False
-        m = np.zeros_like(sub)
-        cv2.fillPoly(m, [pts], 1, lineType=cv2.LINE_8, shift=2)
-        return bool(m.any()) and not bool((m & sub).any())
-
-
-def _pair(v: object) -> tuple[float, float]:
-    """A preset's (low, high) range as two floats."""
-    a = np.asarray(v, dtype=np.float64).ravel()
-    return float(a[0]), float(a[1])
-
-
-def _place_buildings(roads: list[Road], drive: Path2, occ: _Occupancy, rng: np.random.Generator,
-                     urban_share: float, setback_m: tuple[float, float] = (0.5, 4.0),
-                     flush: bool = False) -> tuple[list[Box], np.ndarray]:
-    """Buildings along both sides of every road, in 'urban' stretches; returns them and the urban
-    factor along the drive (share of the nearby street front that is built up)."""
-    out: list[Box] = []
-    for road in roads:
-        L = road.path.length
-        s = 0.0
-        # alternate urban and open stretches
-        while s < L:
-            stretch = float(rng.uniform(40, 120))
-            urban = rng.random() < urban_share
-            if urban:
-                for side in (-1, 1):
-                    a = s
-                    while a < min(L, s + stretch):
-                        length = float(rng.uniform(10, 26))
-                        depth = float(rng.uniform(9, 16))
-                        height = float(rng.uniform(8, 22))
-                        setback = float(rng.uniform(*setback_m))
-                        mid = a + length / 2
-                        c = road.path.at(mid)[0]
-                        h = float(road.path.heading(mid)[0])
-                        nrm = np.array([-np.sin(h), np.cos(h)])
-                        off = side * (road.width_m / 2 + road.sidewalk_m + 0.6 + setback + depth / 2)
-                        box = Box(float(c[0] + nrm[0] * off), float(c[1] + nrm[1] * off), h, length, depth, 0.0, height,
-                                  "building", _building_color(rng))
-                        # the 1 m occupancy grid cannot tell a facade 0.6 m behind the sidewalk from one on it: with
-                        # ``flush``, the test leaves out the footprint's first metre on the road side
-                        inset = max(0.0, 1.0 - setback) if flush else 0.0
-                        test = box if inset == 0.0 else Box(box.cx + nrm[0] * side * inset / 2,
-                                                            box.cy + nrm[1] * side * inset / 2, h, length,
-                                                            depth - inset, 0.0, height, "building", box.color)
-                        if occ.free(test.corners()):
-                            occ.fill(box.corners())
-                            out.append(box)
-                        a += length + float(rng.uniform(0.0, 6.0))
-            s += stretch
-    # urban factor along the drive: fraction of 10 m bins within 30 m that have a building nearby
-    s_samp = np.arange(0.0, drive.length + 5.0, 5.0)
-    pts = drive.at(s_samp)
-    if out:
-        cen = np.array([[b.cx, b.cy] for b in out])
-        d = np.hypot(pts[:, None, 0] - cen[None, :, 0], pts[:, None, 1] - cen[None, :, 1])
-        dens = (d < 30.0).sum(1).astype(np.float64)
-        urban_f = np.clip(dens / 4.0, 0, 1)
-        k = np.ones(7) / 7
-        urban_f = np.convolve(np.pad(urban_f, 3, mode="edge"), k, mode="valid")
-    else:
-        urban_f = np.zeros(len(s_samp))
-    return out, np.stack([s_samp, urban_f], axis=1)
-
-
-def _building_color(rng: np.random.Generator) -> tuple[float, float, float]:
-    base = [(200, 205, 210), (170, 185, 205), (140, 160, 190), (185, 190, 180), (120, 130, 150), (215, 215, 225)]
-    c = np.array(base[int(rng.integers(len(base)))], dtype=np.float64) * rng.uniform(0.8, 1.1)
-    return tuple(float(v) for v in np.clip(c, 0, 255))  # type: ignore[return-value]
-
-
-def _car_color(rng: np.random.Generator) -> tuple[float, float, float]:
-    base = [(30, 30, 30), (200, 200, 200), (235, 235, 235), (40, 40, 160), (140, 60, 20), (90, 90, 90), (30, 100, 40),
-            (20, 150, 210)]
-    c = np.array(base[int(rng.integers(len(base)))], dtype=np.float64) * rng.uniform(0.85, 1.1)
-    return tuple(float(v) for v in np.clip(c, 0, 255))  # type: ignore[return-value]
-
-
-def _place_cars(roads: list[Road], rng: np.random.Generator) -> tuple[list[Box], list[tuple[float, float, float]]]:
-    """Cars parked along the right and left road edges on some stretches; returns the cars and
-    every parking spot (x, y, yaw) on those stretches (for the aerial's reshuffle)."""
-    cars: list[Box] = []
-    spots: list[tuple[float, float, float]] = []
-    for road in roads:
-        L = road.path.length
-        for side in (-1, 1):
-            s = float(rng.uniform(5, 30))
-            while s < L - 5:
-                stretch = float(rng.uniform(20, 60))
-                if rng.random() < 0.45:
-                    a = s
-                    while a < min(L - 5, s + stretch):
-                        if any(g0 - 10 < a < g1 + 10 for g0, g1 in road.gaps):
-                            a += 6.0
-                            continue
-                        c = road.path.at(a)[0]
-                        h = float(road.path.heading(a)[0])
-                        nrm = np.array([-np.sin(h), np.cos(h)])
-                        off = side * (road.width_m / 2 - 1.05)
-                        spot = (float(c[0] + nrm[0] * off), float(c[1] + nrm[1] * off), h)
-                        spots.append(spot)
-                        if rng.random() < 0.75:
-                            length = float(rng.uniform(3.9, 4.9))
-                            cars.append(Box(spot[0], spot[1], h + float(rng.normal(0, 0.02)), length,
-                                            float(rng.uniform(1.7, 1.9)), 0.18, float(rng.uniform(1.4, 1.6)), "car",
-                                            _car_color(rng)))
-                        a += 6.0
-                s += stretch + float(rng.uniform(10, 40))
-    return cars, spots
-
-
-def _shuffle_cars(cars: list[Box], spots: list[tuple[float, float, float]], rng: np.random.Generator) -> list[Box]:
-    """The aerial's parked cars: about half of the ground's cars stayed, the others left, and new
-    cars stand in other spots."""
-    kept = [c for c in cars if rng.random() < 0.5]
-    taken = {(round(c.cx, 1), round(c.cy, 1)) for c in cars}
-    free = [sp for sp in spots if (round(sp[0], 1), round(sp[1], 1)) not in taken]
-    n_new = min(len(free), len(cars) - len(kept))
-    out = list(kept)
-    if n_new > 0:
-        for i in rng.choice(len(free), size=n_new, replace=False):
-            x, y, h = free[int(i)]
-            out.append(Box(x, y, h, float(rng.uniform(3.9, 4.9)), float(rng.uniform(1.7, 1.9)), 0.18, 1.5, "car",
-                           _car_color(rng)))
-    return out
-
-
-def _place_poles(roads: list[Road], trees: list[Tree], rng: np.random.Generator) -> list[Box]:
-    """Street lights and sign posts: thin boxes at the outer sidewalk edge, every 18-35 m, both sides."""
-    out: list[Box] = []
-    tc = np.array([[t.cx, t.cy] for t in trees]) if trees else np.zeros((0, 2))
-    for road in roads:
-        L = road.path.length
-        for side in (-1.0, 1.0):
-            a = float(rng.uniform(3, 20))
-            while a < L - 3:
-                if not any(g0 - 3 < a < g1 + 3 for g0, g1 in road.gaps):
-                    c = road.path.at(a)[0]
-                    h = float(road.path.heading(a)[0])
-                    nrm = np.array([-np.sin(h), np.cos(h)])
-                    p = c + nrm * side * (road.width_m / 2 + road.sidewalk_m - 0.35)
-                    if not len(tc) or np.hypot(*(tc - p).T).min() > 1.5:
-                        lamp = rng.random() < 0.6
-                        size = 0.16 if lamp else 0.08
-                        out.append(Box(float(p[0]), float(p[1]), h, size, size, 0.0,
-                                       float(rng.uniform(5.0, 7.0) if lamp else rng.uniform(2.4, 3.0)), "pole",
-                                       (110.0, 115.0, 120.0) if lamp else (160.0, 160.0, 160.0)))
-                a += float(rng.uniform(18, 35))
-    return out
-
-
-def _place_trees(roads: list[Road], occ: _Occupancy, rng: np.random.Generator, share: float = 0.4) -> list[Tree]:
-    """Tree-lined stretches (a ``share`` of the stretches): trunks on the sidewalk, crowns overhanging the road."""
-    out: list[Tree] = []
-    for road in roads:
-        L = road.path.length
-        s = float(rng.uniform(0, 30))
-        while s < L:
-            stretch = float(rng.uniform(30, 80))
-            if rng.random() < share:
-                side = float(rng.choice([-1, 1]))
-                for a in np.arange(s, min(L, s + stretch), float(rng.uniform(9, 14))):
-                    if any(g0 - 6 < a < g1 + 6 for g0, g1 in road.gaps):
-                        continue
-                    c = road.path.at(a)[0]
-                    h = float(road.path.heading(a)[0])
-                    nrm = np.array([-np.sin(h), np.cos(h)])
-                    off = side * (road.width_m / 2 + road.sidewalk_m * 0.5)
-                    out.append(Tree(float(c[0] + nrm[0] * off), float(c[1] + nrm[1] * off), float(rng.uniform(0.15, 0.25)),
-                                    float(rng.uniform(2.5, 4.2)), float(rng.uniform(5.5, 7.5))))
-            s += stretch + float(rng.uniform(10, 40))
     return out

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fusion.sim import plan_sequence
-from fusion.sim.world import _seg_dist
+from fusion.sim.shapes import seg_dist
 
 
 @functools.cache
@@ -77,6 +77,6 @@ def test_camera_stays_on_the_asphalt() -> None:
         xy = w.to_local(p.truth.x, p.truth.y)
         inside = np.zeros(len(xy), bool)
         for road in w.roads:
-            d = _seg_dist(xy, road.path.xy[:-1], road.path.xy[1:]).min(1)
+            d = seg_dist(xy, road.path.xy[:-1], road.path.xy[1:]).min(1)
             inside |= d < road.width_m / 2 - 0.2
         assert inside.all(), f"{preset}: {np.count_nonzero(~inside)} frames off the road"

@@ -7,7 +7,7 @@ import numpy as np
 from fusion.core.geodesy import WorkingFrame
 from fusion.sim import PRESETS, World
 from fusion.sim.paint import GroundPainter, aerial_style, ground_style
-from fusion.sim.world import _seg_dist
+from fusion.sim.shapes import seg_dist
 
 
 def _world(seed: int = 0, preset: str = "set-like") -> World:
@@ -36,7 +36,7 @@ def test_markings_of_every_kind_and_featureless_road() -> None:
             for a, b in r.no_marking:
                 mid = r.path.at(np.linspace(a + 6, b - 6, 20))  # dashes may start right at the ends
                 centres = np.array([p.xy.mean(0) for p in marks])
-                d = _seg_dist(centres, mid[:-1], mid[1:]).min(1)
+                d = seg_dist(centres, mid[:-1], mid[1:]).min(1)
                 # no marking polygon lies on the featureless stretch
                 assert (d > r.width_m / 2).all()
                 found["featureless"] += 1
@@ -61,7 +61,7 @@ def test_canopies_cover_the_road_only_in_the_aerial() -> None:
     for t in w.trees:
         for r in w.roads:
             # crown reaches over the asphalt
-            if _seg_dist(np.array([[t.cx, t.cy]]), r.path.xy[:-1], r.path.xy[1:]).min() < r.width_m / 2 + t.crown_r - 1.0:
+            if seg_dist(np.array([[t.cx, t.cy]]), r.path.xy[:-1], r.path.xy[1:]).min() < r.width_m / 2 + t.crown_r - 1.0:
                 road_trees.append(t)
                 break
     assert road_trees
