@@ -38,7 +38,7 @@ def attitude_to_json(att: Any) -> dict[str, Any]:
 
 
 def attitude_from_json(d: dict[str, Any]) -> Any:
-    from frontend.calibration import Attitude
+    from frontend.attitude import Attitude
 
     return Attitude(d["pitch"], d["roll"], d["sp"], d["sr"], d["status"], d["method"])
 

@@ -203,7 +203,7 @@ class _FrontEnd:
         Rows come in order: each attitude is estimated with the last good one as its prior.
         ``prepared``, ``tracked``: the calibrator's ``prepare`` and ``track`` of ``image``, if computed
         ahead (:meth:`read`, :meth:`track`)."""
-        from frontend.calibration import Attitude
+        from frontend.attitude import Attitude
         from frontend.odometry import OdometryFrame, OdometryResult
 
         t0 = time.perf_counter()
