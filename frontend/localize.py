@@ -68,6 +68,11 @@ class FrameLocalizer:
         self.camera = camera
         self._ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
             update={"far_m": cfg.ipm.localize_far_m})
+        if cfg.ipm.localize_max_footprint is not None:
+            reach = supported_range_m(camera.intrinsics.fy, camera.height_m, cfg.ipm.gsd_m,
+                                      cfg.ipm.localize_max_footprint)
+            far = min(self._ipm_cfg.far_m, max(reach, cfg.ipm.near_m + 8.0))
+            self._ipm_cfg = self._ipm_cfg.model_copy(update={"far_m": far})
         self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
         self._own_stages()
         self.debug_images = debug_images
@@ -236,6 +241,13 @@ class FrameLocalizer:
 
 _ORDER = ("no-aerial", "few-matches", "weak-peak", "few-inliers", "low-inlier-ratio", "bad-scale",
           "far-from-prior", "ok")
+
+
+def supported_range_m(fy_px: float, height_m: float, gsd_m: float, max_footprint: float) -> float:
+    """The ground distance (m) out to which one image row covers at most ``max_footprint`` BEV cells of
+    ``gsd_m`` along the view: a row spans ``(d^2 + h^2) / (f_y h)`` metres of ground at distance d,
+    whatever the pitch (d = h / tan(depression), dd/d(depression) = -(d^2 + h^2) / h)."""
+    return float(np.sqrt(max(max_footprint * gsd_m * fy_px * height_m - height_m**2, 0.0)))
 
 
 def _rank(reg: Registration) -> tuple[int, float]:

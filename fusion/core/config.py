@@ -139,6 +139,10 @@ class IpmConfig(Section):
     # the visual localizer's BEV reaches further than the odometry's: a deeper view sees more than one
     # dash period (9 m) and more non-repeating structure (measured on set-like: fewer aliased fixes)
     localize_far_m: float | None = Field(30.0, gt=0)
+    # ... and no further than where one image row covers this many BEV cells along the view (the camera's own
+    # sampling: (d^2 + h^2) / (f_y h) metres per row at distance d); None: localize_far_m alone. Off by
+    # default: 7 helped the car regimes and cost set-like a little on sharp simulated frames (docs/tuning.md)
+    localize_max_footprint: float | None = Field(None, gt=0)
 
     @model_validator(mode="after")
     def _range(self) -> IpmConfig:

@@ -94,3 +94,18 @@ def test_a_far_from_prior_registration_keeps_its_fix_as_a_candidate(setup) -> No
     assert ok.status == "ok" and ok.candidate is None
     assert r.status == "far-from-prior" and r.fix is None
     assert np.allclose(r.candidate.xy, ok.fix.xy, atol=1e-9) and np.allclose(r.candidate.cov, ok.fix.cov, atol=1e-12)
+
+
+@pytest.mark.parametrize("pitch_deg", [0.5, 6.0, 12.0])
+def test_the_localizers_bev_ends_where_a_row_covers_its_footprint_of_cells(pitch_deg) -> None:
+    # one image row at distance d covers (d^2 + h^2) / (f_y h) m of ground, whatever the pitch: at the range
+    # supported_range_m gives, the ground of one row is max_footprint cells long
+    from frontend.localize import supported_range_m
+    from fusion.core.camera import Intrinsics, pixel_from_ground
+
+    intr = Intrinsics(960, 540, 480.0, 480.0, 479.5, 269.5)
+    h, gsd, k = 1.65, 0.1, 5.0
+    d = supported_range_m(intr.fy, h, gsd, k)
+    v = pixel_from_ground(intr, h, np.deg2rad(pitch_deg), 0.0, np.array([[d - 0.05, 0.0], [d + 0.05, 0.0]]))[:, 1]
+    cells_per_row = (0.1 / gsd) / abs(v[0] - v[1])
+    assert abs(cells_per_row - k) < 0.02 * k
