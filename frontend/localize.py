@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from frontend.aerial import AerialWindow, AerialWindower, best_cover, cover_at
+from frontend.height import BevGeometry, bev_scale
 from frontend.ipm import Bev
 from frontend.ipm_report import make_ipm
 from frontend.matchers import DenseAlignment, Matches, make_matcher
@@ -66,16 +67,20 @@ class FrameLocalizer:
     def __init__(self, cfg: Config, camera: CameraMount, ortho: Orthophoto, *, debug_images: bool = False) -> None:
         self.cfg = cfg
         self.camera = camera
-        self._ipm_cfg = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(
-            update={"far_m": cfg.ipm.localize_far_m})
-        if cfg.ipm.localize_max_footprint is not None:
-            reach = supported_range_m(camera.intrinsics.fy, camera.height_m, cfg.ipm.gsd_m,
-                                      cfg.ipm.localize_max_footprint)
-            far = min(self._ipm_cfg.far_m, max(reach, cfg.ipm.near_m + 8.0))
-            self._ipm_cfg = self._ipm_cfg.model_copy(update={"far_m": far})
+        self._ipm_cfg = _range_cfg(cfg, camera)
         self.windower = AerialWindower(cfg.aerial, ortho, cfg.ipm.gsd_m)
         self._own_stages()
         self.debug_images = debug_images
+
+    def with_height(self, height_m: float) -> FrameLocalizer:
+        """A localizer for the same orthophoto (its windower shared) with the camera ``height_m`` up."""
+        from dataclasses import replace
+
+        c = copy.copy(self)
+        c.camera = replace(self.camera, height_m=float(height_m))
+        c._ipm_cfg = _range_cfg(self.cfg, c.camera)
+        c._own_stages()
+        return c
 
     def _own_stages(self) -> None:
         """The stages with per-call state (remap tables, timings): one set per localizer."""
@@ -163,7 +168,15 @@ class FrameLocalizer:
         if reg.xy_m is None or reg.cov_m2 is None or not (reg.ok or reg.status == "far-from-prior"):
             return done(reg.status, reg, dbg=dbg)
         yaw = float(wrap_angle(reg.yaw_rad)) if np.isfinite(reg.yaw_rad) else float("nan")
-        q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, reg.scale, yaw)
+        scale = reg.scale
+        if (self.cfg.calibration.estimate_height and isinstance(res, DenseAlignment) and reg.ok
+                and reg.A_window_from_bev is not None):
+            t4 = time.perf_counter()  # the rigid dense fit has no scale: measure it (frontend/height.py)
+            geo = BevGeometry(self.camera.intrinsics, self.camera.height_m, pitch, roll, bev.origin_px, bev.gsd_m)
+            s = bev_scale(bev.image, bev.valid, win.image, win.valid, reg.A_window_from_bev, geo)
+            scale = float("nan") if s is None else s
+            tm["scale"] = (time.perf_counter() - t4) * 1e3
+        q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, scale, yaw)
         cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
                                           float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
         fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
@@ -241,6 +254,16 @@ class FrameLocalizer:
 
 _ORDER = ("no-aerial", "few-matches", "weak-peak", "few-inliers", "low-inlier-ratio", "bad-scale",
           "far-from-prior", "ok")
+
+
+def _range_cfg(cfg: Config, camera: CameraMount) -> Any:
+    """The localizer's IPM config: out to ``ipm.localize_far_m``, and no further than the camera's sampling
+    supports where ``ipm.localize_max_footprint`` is set."""
+    ipm = cfg.ipm if cfg.ipm.localize_far_m is None else cfg.ipm.model_copy(update={"far_m": cfg.ipm.localize_far_m})
+    if cfg.ipm.localize_max_footprint is not None:
+        reach = supported_range_m(camera.intrinsics.fy, camera.height_m, cfg.ipm.gsd_m, cfg.ipm.localize_max_footprint)
+        ipm = ipm.model_copy(update={"far_m": min(ipm.far_m, max(reach, cfg.ipm.near_m + 8.0))})
+    return ipm
 
 
 def supported_range_m(fy_px: float, height_m: float, gsd_m: float, max_footprint: float) -> float:

@@ -29,7 +29,9 @@ FULL_ARGS = {
 }
 #: left out of the full run unless named with ``only``
 FULL_SKIP = {"bench_sim.py": "the simulator's own speed: `skyfix bench --only sim`",
-             "bench_integrity.py": "every regime's faults, about 5 min a sequence: `skyfix bench --only integrity`"}
+             "bench_integrity.py": "every regime's faults, about 5 min a sequence: `skyfix bench --only integrity`",
+             "bench_height.py": "a wrong camera height in sequence.yaml, three regimes, about 15 min: "
+                                "`skyfix bench --only height`"}
 #: left out of ``--quick`` (the two-minute budget) unless named with ``only``
 QUICK_SKIP = {"bench_memory.py": "memory over a long run says little in a minute: `skyfix bench --only memory`",
               "bench_profile.py": "three regimes' stage profile, 30 s: `skyfix bench --quick --only profile`",

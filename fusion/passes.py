@@ -107,19 +107,20 @@ def _take(rec: dict[str, Any], attitudes: list[Any], deltas: list[OdometryDelta]
         deltas.append(d)
 
 
-def pass_motion(seq: Any, fe: Any, cache: StepCache, *, progress: bool) -> tuple[list[Any], list[OdometryDelta]]:
-    """Pass 1: every row's attitude and the odometry deltas; the rows the cache holds are taken
-    from it and only the others computed (all of them where the state cannot be restored)."""
+def pass_motion(seq: Any, fe: Any, cache: StepCache, *, progress: bool, kind: str = "mot"
+                ) -> tuple[list[Any], list[OdometryDelta]]:
+    """Pass 1: every row's attitude and the odometry deltas; the rows the cache holds (under ``kind``) are
+    taken from it and only the others computed (all of them where the state cannot be restored)."""
     n = len(seq)
     fids = seq.frames.frame
-    recs = [cache.data.get(("mot", int(f))) for f in fids]
+    recs = [cache.data.get((kind, int(f))) for f in fids]
     done = next((k for k, r in enumerate(recs) if r is None), n)
     if 0 < done < n and not resumable(fe):
         done = 0  # computed whole; put() skips the rows the cache has
     attitudes: list[Any] = []
     deltas: list[OdometryDelta] = []
     for k in range(done):
-        _take(cache.get("mot", int(fids[k])), attitudes, deltas)
+        _take(cache.get(kind, int(fids[k])), attitudes, deltas)
         for w in recs[k].get("w", []):  # type: ignore[union-attr]
             warn_once(seq, w)  # the summary still names the unreadable files
     if 0 < done < n:
@@ -138,7 +139,7 @@ def pass_motion(seq: Any, fe: Any, cache: StepCache, *, progress: bool) -> tuple
             if warned:
                 rec["w"] = warned
             now = time.perf_counter()  # the row's share of the pass's wall time (the stages overlap)
-            cache.put("mot", int(fids[i]), rec, 1e3 * (now - last))
+            cache.put(kind, int(fids[i]), rec, 1e3 * (now - last))
             last = now
             _take(rec, attitudes, deltas)
             advance(1)
@@ -149,17 +150,18 @@ def pass_motion(seq: Any, fe: Any, cache: StepCache, *, progress: bool) -> tuple
 # pass 3: visual fixes
 # ---------------------------------------------------------------------------------------------
 def localize_pass(seq: Any, fe: Any, attitudes: list[Any], priors: list[Estimate] | None, cache: StepCache, *,
-                  progress: bool, debug_dir: Path | None) -> list[FrameStatus]:
+                  progress: bool, debug_dir: Path | None, kind: str = "fix") -> list[FrameStatus]:
     """Pass 3: every row's visual fix around its prior, in ``localize_threads`` threads (each with its
-    own clone of the localizer), handed out and cached in row order. With ``debug_dir`` every row is
-    computed (for its images); the cache is not read."""
+    own clone of the localizer), handed out and cached in row order under ``kind`` (another for a second
+    pass with another localizer). With ``debug_dir`` every row is computed (for its images); the cache is
+    not read."""
     out: list[FrameStatus] = []
     threads = int(fe.cfg.localize_threads)
     local = threading.local()
 
     def one(i: int) -> tuple[FrameStatus, bool]:
         f = int(seq.frames.frame[i])
-        c = cache.get("fix", f) if debug_dir is None else None
+        c = cache.get(kind, f) if debug_dir is None else None
         if c is not None:
             return status_from_json(f, c), False
         loc = getattr(local, "localizer", None)
@@ -173,7 +175,7 @@ def localize_pass(seq: Any, fe: Any, attitudes: list[Any], priors: list[Estimate
         for i, (st, new) in enumerate(prefetched(one, len(seq), ahead=2 * threads, workers=threads)):
             now = time.perf_counter()  # the row's share of the pass's wall time (rows run side by side)
             if new:
-                cache.put("fix", int(seq.frames.frame[i]), status_to_json(st), 1e3 * (now - last))
+                cache.put(kind, int(seq.frames.frame[i]), status_to_json(st), 1e3 * (now - last))
             last = now
             out.append(st)
             advance(1)
@@ -183,7 +185,11 @@ def localize_pass(seq: Any, fe: Any, attitudes: list[Any], priors: list[Estimate
 def resume_note(cache: StepCache) -> str:
     """One line: the steps a run took from its cache, per pass, and the time they had cost."""
     kinds = {"mot": "calibration + odometry", "fix": "visual fixes", "recheck": "re-checks"}
-    per = {k: sum(1 for kind, _f in cache.reused if kind == k) for k in kinds}
-    parts = ", ".join(f"{kinds[k]} {v}" for k, v in per.items() if v)
+    per: dict[str, int] = {}
+    for kind, _f in cache.reused:  # "mot-h1": pass 1 again at a measured camera height
+        base, _, again = kind.partition("-h")
+        label = kinds.get(base, base) + (" at a measured camera height" if again else "")
+        per[label] = per.get(label, 0) + 1
+    parts = ", ".join(f"{k} {v}" for k, v in per.items())
     return (f"resumed {cache.hits} front-end steps from {cache.path} ({parts}): about {cache.saved_s:.1f} s "
             "saved")

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +22,7 @@ import numpy as np
 
 from fusion import frames
 from fusion.cache import StepCache, cache_key
+from fusion.camera_height import OnlineHeight, height_report, measured_height, with_camera_height
 from fusion.core.config import Config, config_to_yaml, load_config
 from fusion.core.types import AbsoluteFix, Estimate, GpsFix, OdometryDelta
 from fusion.frames import WARNED, read_frame, warn_once
@@ -35,73 +34,7 @@ from fusion.passes import localize_pass, pass_motion, resume_note, status_from_j
 from fusion.plausible import check_track_on_orthophoto
 from fusion.progress import progress_bar
 from fusion.repeats import REPEATED, frozen_camera_findings, standstill_delta
-
-
-# ---------------------------------------------------------------------------------------------
-# results
-# ---------------------------------------------------------------------------------------------
-@dataclass
-class RunSummary:
-    """What a run did, in figures (printed by the CLI as a few lines)."""
-
-    out: Path
-    mode: str
-    n_frames: int
-    statuses: list[FrameStatus] = field(default_factory=list)
-    odometry: list[OdometryDelta] = field(default_factory=list)
-    estimates: list[Estimate] = field(default_factory=list)
-    latency_s: np.ndarray | None = None
-    metrics: dict[str, Any] | None = None
-    notes: list[str] = field(default_factory=list)
-    timings_s: dict[str, float] = field(default_factory=dict)
-    resumed_steps: int = 0
-    #: the back end's integrity report (backend.integrity.IntegrityReport), where the run fused anything
-    integrity: Any = None
-
-    @property
-    def n_fixes(self) -> int:
-        return sum(1 for s in self.statuses if s.status == "ok")
-
-    def diagnostics(self) -> list[str]:
-        """Plain-language notes where a reason dominates (a user's data problem, not the method's)."""
-        c = Counter(s.status for s in self.statuses)
-        n = max(self.n_frames, 1)
-        out = []
-        if c.get("no-aerial", 0) > 0.5 * n:
-            out.append(f"{c['no-aerial']} of {self.n_frames} frames have their GPS prior outside the orthophoto "
-                       "(or over its nodata): check that aerial.tif covers the track and that its CRS is right")
-        if c.get("bad-image", 0):
-            out.append(f"{c['bad-image']} frame(s) had an unreadable image; they were localised by GPS and "
-                       "odometry only")
-        if c.get("no-prior", 0) > 0.5 * n:
-            out.append(f"{c['no-prior']} of {self.n_frames} frames had no GPS prior near their time")
-        return out
-
-    def summary(self) -> str:
-        lines = [f"{self.mode}: {self.n_frames} frames -> {self.out}"]
-        if self.statuses:
-            c = Counter(s.status for s in self.statuses)
-            reasons = ", ".join(f"{k} {v}" for k, v in sorted(c.items(), key=lambda kv: -kv[1]) if k != "ok")
-            lines.append(f"  visual fixes: {self.n_fixes}/{self.n_frames} frames "
-                         f"({100.0 * self.n_fixes / max(self.n_frames, 1):.1f} %)" + (f"; no fix: {reasons}"
-                                                                                       if reasons else ""))
-        if self.odometry or self.statuses:
-            lines.append(f"  odometry: {len(self.odometry)}/{max(self.n_frames - 1, 0)} frame pairs")
-        if self.estimates:
-            lines.append(f"  localised: {len(self.estimates)}/{self.n_frames} frames")
-        if self.latency_s is not None and len(self.latency_s):
-            lat = 1e3 * np.asarray(self.latency_s)
-            lines.append(f"  latency per frame: mean {lat.mean():.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
-        if self.metrics:
-            for k, v in self.metrics.items():
-                if isinstance(v, dict) and "value" in v:
-                    lines.append(f"  {k}: {v['value']:.3f} {v.get('unit', '')}")
-        if self.integrity is not None:
-            for v in self.integrity.verdict:
-                lines.append(f"  integrity: {v}")
-        for n in self.notes + self.diagnostics():
-            lines.append(f"  note: {n}")
-        return "\n".join(lines)
+from fusion.summary import RunSummary
 
 
 # ---------------------------------------------------------------------------------------------
@@ -164,6 +97,7 @@ class _FrontEnd:
 
         self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
+        self.camera_height: dict[str, Any] | None = None  # what fusion.camera_height found
         from frontend.repeat import RepeatDetector
 
         self.repeat = RepeatDetector()  # frames that repeat the previous one: neither odometry nor a fix
@@ -290,7 +224,7 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
         write_odometry_csv(out / "odometry.csv", deltas)
         summary = RunSummary(out, "smooth" if smooth_final else "localize", len(seq), statuses, deltas,
                              timings_s=timings, notes=run.notes + notes
-                             + list(WARNED.pop(str(seq.root), []))[:5])
+                             + list(WARNED.pop(str(seq.root), []))[:5], camera_height=fe.camera_height)
         if smooth_final:
             _final_smoothing(seq, fe, cfg, out, gps, summary, attitudes, frozen, cache)
     finally:
@@ -304,15 +238,45 @@ def _run_offline(seq: Sequence, cfg: Config, out: Path, *, smooth_final: bool, d
     return summary
 
 
+#: the most times the front end runs again at a measured camera height
+HEIGHT_PASSES = 2
+
+
 def _front_end_passes(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], cache: StepCache,
                       debug_images: bool, progress: bool) -> tuple[Any, ...]:
-    """Pass 1 (attitude, odometry), the priors and pass 3 (visual fixes): the front end, its
-    attitudes, the deltas (with the standstills' zero motion), the frozen-camera findings, the
-    frames' statuses and the passes' timings."""
+    """The front end's passes (:func:`_front_end_once`), made again at the camera height the fixes measure
+    where it differs from sequence.yaml's (fusion.camera_height): the front end, its attitudes, the deltas,
+    the frozen-camera findings, the frames' statuses and the passes' timings."""
+    fe, attitudes, deltas, frozen, statuses, timings = _front_end_once(seq, cfg, out, gps, cache, debug_images,
+                                                                       progress, "")
+    given, used = seq.camera.height_m, list[float]()
+    est = measured_height(cfg, seq, statuses)
+    t0 = time.perf_counter()
+    # again at the measured height while it differs from the one used: at a wrong height the fixes are fewer
+    # and the calibration's gates in metres move, so the pass at the new height may move it a little more
+    while est is not None and est.significant(cfg.calibration.height_min_change) and len(used) < HEIGHT_PASSES:
+        used.append(est.estimated_m)
+        seq = with_camera_height(seq, est.estimated_m)
+        fe, attitudes, deltas, frozen, statuses, _t = _front_end_once(seq, cfg, out, gps, cache, debug_images,
+                                                                     progress, f"-h{len(used)}")
+        est = measured_height(cfg, seq, statuses)
+    if used:
+        timings["height_passes_s"] = time.perf_counter() - t0
+        fe.camera_height, note = height_report(given, used, est)
+        warn_once(seq, note)
+    elif est is not None:
+        fe.camera_height = est.as_dict(applied=False)
+    return fe, attitudes, deltas, frozen, statuses, timings
+
+
+def _front_end_once(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], cache: StepCache,
+                    debug_images: bool, progress: bool, suffix: str) -> tuple[Any, ...]:
+    """Pass 1 (attitude, odometry), the priors and pass 3 (visual fixes), cached under kinds ending in
+    ``suffix``."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     fe = _FrontEnd(seq, cfg, debug_images=debug_images)
-    attitudes, deltas = pass_motion(seq, fe, cache, progress=progress)
+    attitudes, deltas = pass_motion(seq, fe, cache, progress=progress, kind="mot" + suffix)
     zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
     deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))
     timings["calibration+odometry_s"] = time.perf_counter() - t0
@@ -325,7 +289,8 @@ def _front_end_passes(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], 
     timings["prior_smoothing_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     debug_dir = out / "debug" if debug_images else None
-    statuses = localize_pass(seq, fe, attitudes, priors, cache, progress=progress, debug_dir=debug_dir)
+    statuses = localize_pass(seq, fe, attitudes, priors, cache, progress=progress, debug_dir=debug_dir,
+                             kind="fix" + suffix)
     timings["visual_fixes_s"] = time.perf_counter() - t0
     return fe, attitudes, deltas, frozen, statuses, timings
 
@@ -490,6 +455,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
     n_reloc = 0
     attitudes: list[Any] = []
     ref_row = 0  # the last row that did not repeat its predecessor
+    height = OnlineHeight(cfg, seq.camera.height_m)
     with progress_bar("online", len(seq), enabled=None if progress else False) as advance:
         for i in range(len(seq)):
             f, t = int(seq.frames.frame[i]), float(seq.frames.t[i])
@@ -499,7 +465,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
                 est.add_gps(gps[gi])
                 gi += 1
             att, res = fe.motion(i, img, scan, st)
-            delta = res.delta if (res is not None and res.ok) else None
+            delta = height.delta(res.delta if (res is not None and res.ok) else None)
             attitudes.append(att)
             if att.status == REPEATED and i > 0:  # zero motion at a standstill (causal GPS), else none
                 delta = standstill_delta(seq, gps[:gi], ref_row, i, int(seq.frames.frame[i - 1]))
@@ -513,6 +479,7 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             if fs.fix is not None:
                 est.add_fix(fs.fix)
                 rejected.clear()
+                height.observe(f, fs.fix, fe)
             e = est.add_frame(f, t, delta)
             if cand is not None and prior is not None and hasattr(est, "relocalize"):
                 rejected = [(k, c, d) for k, c, d in rejected if i - k <= cfg.online.relocalize_window] + \
@@ -528,11 +495,20 @@ def filter_sequence(seq_path: Path, out: Path, *, preset: str | Path | None = No
             statuses.append(fs)
             estimates.append(e)
             advance(1)
+    notes = [f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []
+    return _finish_online(seq, cfg, out, run, gps, statuses, deltas, estimates, attitudes, latency, height, notes)
+
+
+def _finish_online(seq: Sequence, cfg: Config, out: Path, run: Any, gps: list[GpsFix], statuses: list[FrameStatus],
+                   deltas: list[OdometryDelta], estimates: list[Estimate], attitudes: list[Any], latency: np.ndarray,
+                   height: OnlineHeight, notes: list[str]) -> RunSummary:
+    """The online run's files, summary and integrity report."""
     write_fixes_csv(out / "fixes.csv", statuses)
     write_odometry_csv(out / "odometry.csv", deltas)
+    h_json, h_note = height.result()
     summary = RunSummary(out, f"filter ({cfg.online.estimator})", len(seq), statuses, deltas, estimates,
-                         latency_s=latency, notes=run.notes + list(WARNED.pop(str(seq.root), []))[:5]
-                         + ([f"re-solved the history {n_reloc} time(s) on agreeing rejected fixes"] if n_reloc else []))
+                         latency_s=latency, notes=run.notes + list(WARNED.pop(str(seq.root), []))[:5] + notes
+                         + ([h_note] if h_note else []), camera_height=h_json)
     summary.integrity = causal_integrity(seq.frames.frame, seq.frames.t, estimates, gps,
                                       [s.fix for s in statuses if s.fix is not None], deltas, cfg)
     _zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)

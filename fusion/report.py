@@ -458,6 +458,8 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
     if integrity is not None:
         extra["integrity"] = integrity.to_json()
         sections.append(integrity.markdown())
+    if getattr(summary, "camera_height", None):
+        extra["camera_height"] = summary.camera_height  # type: ignore[attr-defined]
     if res is not None:
         sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
     _plots_for(out, s, seq, notes)
@@ -479,6 +481,8 @@ def write_integrity_report(out: str | Path, summary: object, *, title: str) -> t
     if integrity is not None:
         js["integrity"] = integrity.to_json()
         md.append(integrity.markdown())
+    if getattr(summary, "camera_height", None):
+        js["camera_height"] = summary.camera_height  # type: ignore[attr-defined]
     if notes:
         md += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     mpath, rpath = out / "metrics.json", out / "report.md"

@@ -80,6 +80,12 @@ class CalibrationConfig(Section):
     # set-like seeds 11-13 (478 frames): 4 -> 10 deg, fixes 58.6 -> 67.8 %, fix error median 0.21 m
     # and p95 0.97 m either way, 0 % over 3 m
     max_abs_roll_deg: float = Field(10.0, gt=0)
+    # the camera's height from the registrations' scale against the orthophoto (fusion/camera_height.py): each
+    # fix's BEV scale is measured; a pooled height off sequence.yaml's by more than height_min_change (relative)
+    # and 3 of its sigmas replaces it (offline: the front end runs again). 10 % off put the fixes 1-1.5 m ahead
+    # of or behind the camera; at the true height the estimate is within 1.3 % (docs/tuning.md)
+    estimate_height: bool = True
+    height_min_change: float = Field(0.025, ge=0)
     min_pitch_deg: float = Field(-20.0, ge=-60, le=60)
     max_pitch_deg: float = Field(40.0, ge=-60, le=80)
     max_search_roll_deg: float = Field(15.0, gt=0, le=45)

@@ -15,7 +15,8 @@ class SimPreset:
     (OpenCV k1 k2 p1 p2 k3), ``platform`` ('helmet': 2.0 m, pitch 8-15 deg drifting, roll jitter with
     frames beyond 4 deg, head yaw jitter; 'car': 1.65 m, a steady pitch drawn from ``mount_pitch_deg``,
     roll within 1 deg),
-    ``known_mount`` (write pitch_deg/roll_deg to sequence.yaml). Motion: ``speed_mps`` cruise,
+    ``known_mount`` (write pitch_deg/roll_deg to sequence.yaml), ``height_error`` (sequence.yaml's
+    camera height is the nominal one times 1 + this: a mount measured wrongly; the truth is unchanged). Motion: ``speed_mps`` cruise,
     ``stop_prob`` at stop lines. GPS: ``gps_rate_hz``, ``gps_bias_rms_m`` (lo, hi) drawn per seed,
     ``gps_bias_tau_s``, ``gps_white_m``, ``multipath_per_min``, ``multipath_m`` (lo, hi) burst size.
     World: ``route_style`` ('random' or 'serpentine'), ``road_width_m`` (lo, hi), ``urban_share``,
@@ -41,6 +42,7 @@ class SimPreset:
     platform: str = "helmet"
     mount_pitch_deg: tuple[float, float] = (5.0, 7.0)
     known_mount: bool = False
+    height_error: float = 0.0
     speed_mps: float = 4.5
     stop_prob: float = 0.5
     gps_rate_hz: float = 1.0

@@ -165,7 +165,7 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
 
     intr = Intrinsics.from_hfov(pr.width, pr.height, pr.hfov_deg, pr.distortion)
     nominal_h = 2.0 if pr.platform == "helmet" else 1.65
-    mount = CameraMount(intr, nominal_h, float(np.rad2deg(pitch.mean())) if pr.known_mount else None,
+    mount = CameraMount(intr, nominal_h * (1.0 + pr.height_error), float(np.rad2deg(pitch.mean())) if pr.known_mount else None,
                         float(np.rad2deg(roll.mean())) if pr.known_mount else None, (0.0, 0.0, 0.0))
     meta = SequenceMeta(f"sim-{pr.name}-seed{seed}", mount, pr.crs, LidarMeta() if pr.lidar else None)
     return SimPlan(pr, seed, world, motion, truth, gps_truth, gps, intr, meta, t_rel, epoch)
