@@ -73,8 +73,8 @@ class OnlineHeight:
     of at least ``min_frames`` has differed significantly from the height in use on ``confirm`` fixes in a
     row, the localizer switches to the estimate (at most ``max_switches`` times; later fixes are measured
     against the new height) and the camera odometry from then on is scaled with it. Frames before the switch
-    keep what they had. (12 fixes and no confirmation switched sim set-like seed 13 to 2.04 m at its true
-    2.01 m: the first fixes' scales lean with the calibration's first frames.)"""
+    keep what they had. (With 12 fixes, no confirmation and a floor of 0.7 % on the sigma, sim set-like seed
+    13 switched to 2.04 m at its true 2.015 m.)"""
 
     def __init__(self, cfg: Any, given_m: float, *, min_frames: int = 20, confirm: int = 5,
                  max_switches: int = 2) -> None:
