@@ -435,7 +435,7 @@ class BatchSmoother:
                 if slot in out:
                     continue
                 tf = b.specs[slot].fix.t  # type: ignore[union-attr]
-                lo, hi = np.searchsorted(t_in, [tf - cfg.fix_support_s, tf + cfg.fix_support_s], side="left")
+                lo = np.searchsorted(t_in, tf - cfg.fix_support_s, side="left")
                 hi = np.searchsorted(t_in, tf + cfg.fix_support_s, side="right")
                 lone_ok = len(b.fix_slots) < 3 and self._near_without(b.specs[slot], without)  # type: ignore[arg-type]
                 if hi - lo < 2 and not lone_ok:

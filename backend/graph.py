@@ -318,19 +318,13 @@ class GraphBuilder:
             alpha = (t - self.frame_t[i_l]) / (self.frame_t[i_r] - self.frame_t[i_l])
             rel_cov = self.interval[i_r]
             assert rel_cov is not None
-            xi = gtsam.Pose2.Logmap(rel_cov[0])
             # causal use without odometry: the later frame, whose filtered estimate it then informs directly
             # (through the earlier one it would only pass the weak zero-motion prior)
             later = self.causal and not self.has_odometry[i_r]
             if alpha <= 0.5 and not later:
-                base, sub, share = i_l, gtsam.Pose2.Expmap(alpha * xi), alpha
+                key, node_guess = self._gps_node(i_l, alpha, rel_cov)
             else:
-                base, sub, share = i_r, gtsam.Pose2.Expmap(-(1.0 - alpha) * xi), 1.0 - alpha
-            key = fx.gps_key(self._n_gps_nodes)
-            self._n_gps_nodes += 1
-            node_guess = self.guess[base].compose(sub)
-            self._add_value(key, node_guess)
-            self._add_spec(BetweenSpec(fx.frame_key(base), key, sub, share * rel_cov[1] + fx.POSE2_COV_FLOOR))
+                key, node_guess = self._gps_node(i_r, -(1.0 - alpha), rel_cov)
         elif not self.causal and len(self.frame_t) > 1 and (k == 0 or k == len(self.frame_t)):
             # just before the first frame or after the last: tied to it by its interval's motion, extrapolated
             # (at most one interval out); the first frame would otherwise wait a GPS period for a fix
@@ -341,12 +335,7 @@ class GraphBuilder:
                 return False
             rel_cov = self.interval[max(i_e, i_n)]
             assert rel_cov is not None
-            sub = gtsam.Pose2.Expmap(alpha * gtsam.Pose2.Logmap(rel_cov[0]))
-            key = fx.gps_key(self._n_gps_nodes)
-            self._n_gps_nodes += 1
-            node_guess = self.guess[i_e].compose(sub)
-            self._add_value(key, node_guess)
-            self._add_spec(BetweenSpec(fx.frame_key(i_e), key, sub, abs(alpha) * rel_cov[1] + fx.POSE2_COV_FLOOR))
+            key, node_guess = self._gps_node(i_e, alpha, rel_cov)
         else:
             self.n_gps_skipped += 1
             return False
@@ -356,6 +345,17 @@ class GraphBuilder:
             spec.bias_key, spec.anchor, spec.yaw_hint_rad = block.key, block.anchor, node_guess.theta()
         self.gps_slots.append(self._add_spec(spec))
         return True
+
+    def _gps_node(self, base: int, alpha: float, rel_cov: tuple[gtsam.Pose2, np.ndarray]) -> tuple[int, gtsam.Pose2]:
+        """A node for a GPS fix between frames: frame ``base`` moved by the share ``alpha`` (signed) of the
+        interval's motion ``rel_cov``, tied to it with that share of its covariance; (its key, its guess)."""
+        sub = gtsam.Pose2.Expmap(alpha * gtsam.Pose2.Logmap(rel_cov[0]))
+        key = fx.gps_key(self._n_gps_nodes)
+        self._n_gps_nodes += 1
+        node_guess = self.guess[base].compose(sub)
+        self._add_value(key, node_guess)
+        self._add_spec(BetweenSpec(fx.frame_key(base), key, sub, abs(alpha) * rel_cov[1] + fx.POSE2_COV_FLOOR))
+        return key, node_guess
 
     def _block_for(self, t: float, z_local: np.ndarray) -> _Block:
         b = max(int(math.floor((t - self.frame_t[0]) / self.cfg.gps_bias_step_s)), 0)  # 0: just before frame 0

@@ -67,7 +67,7 @@ class GpsVelocity:
         """(the step from frame time ``t_i`` to ``t_j`` in the first frame's axes, its 3x3 covariance) or
         None. ``causal``: only fixes up to ``t_j``."""
         dt = t_j - t_i
-        t0 = (t_j - dt - 2 * WINDOW_S) if causal else t_i - WINDOW_S
+        t0 = t_i - (2 * WINDOW_S if causal else WINDOW_S)
         v = self.velocity(t0, t_j if causal else t_j + WINDOW_S)
         if v is None:
             return None

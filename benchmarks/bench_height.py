@@ -12,9 +12,7 @@ the offline median / p95, and the reported height's error against truth.csv's me
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,17 +24,12 @@ from benchmarks._common import CACHE, simulated  # noqa: E402
 
 def _with_height(root: Path, factor: float) -> Path:
     """``root`` copied with sequence.yaml's camera height times ``factor`` (``root`` itself for 1)."""
-    from fusion.io.sequence import load_sequence, write_sequence_yaml
+    from fusion.sim.faults import wrong_height_sequence
 
-    if factor == 1.0:
-        return root
     dst = root.parent / f"{root.name}-h{factor:g}"
-    if not (dst / "truth.csv").exists():
-        shutil.rmtree(dst, ignore_errors=True)
-        shutil.copytree(root, dst)
-        meta = load_sequence(dst).meta
-        write_sequence_yaml(dst, replace(meta, camera=replace(meta.camera, height_m=meta.camera.height_m * factor)))
-    return dst
+    if factor == 1.0 or (dst / "truth.csv").exists():
+        return root if factor == 1.0 else dst
+    return wrong_height_sequence(root, dst, factor)
 
 
 def _one(root: Path, out: Path, estimate: bool) -> dict[str, float]:

@@ -38,7 +38,8 @@ from fusion.core.config import AerialConfig
 from fusion.core.raster import Orthophoto, RasterGeoref
 
 
-def _gray_f32(image: np.ndarray) -> np.ndarray:
+def gray_f32(image: np.ndarray) -> np.ndarray:
+    """HxW[x3] image -> HxW float32 grey."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     return image.astype(np.float32)
@@ -95,7 +96,7 @@ class AerialBase:
             valid = cv2.resize(ortho.valid.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
             # exact pixel size of the resized grid (the extent is kept)
             georef = RasterGeoref((x0, g.width * a / w, 0.0, y0, 0.0, g.height * e / h), w, h, g.crs)
-        gray = _gray_f32(image)
+        gray = gray_f32(image)
         return cls(image, gray, gradients(gray), valid, georef, ortho.source,
                    valid_u8=np.ascontiguousarray(valid, dtype=np.uint8))
 
@@ -135,7 +136,7 @@ class AerialWindow:
     def gray(self) -> np.ndarray:
         if self.gray_ is not None:
             return self.gray_
-        return self._warp(self._base().gray) if self.image_ is None else _gray_f32(self.image_)
+        return self._warp(self._base().gray) if self.image_ is None else gray_f32(self.image_)
 
     @cached_property
     def grad(self) -> np.ndarray:
@@ -278,6 +279,20 @@ class AerialWindower:
 
 
 # --- coverage: the share of the BEV's ground that lands on covered orthophoto pixels ------------------
+def footprint_box(A_window_from_bev: np.ndarray, bev_shape: tuple[int, ...], window_shape: tuple[int, ...],
+                  pad_px: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the window pixels under a BEV of ``bev_shape`` (rows, cols) placed by
+    ``A_window_from_bev`` (2x3 or 3x3, affine part used), padded by ``pad_px`` and clipped to the window."""
+    A = np.asarray(A_window_from_bev, dtype=np.float64)[:2]
+    h0, w0 = bev_shape[:2]
+    corners = np.array([[0, 0], [w0 - 1, 0], [w0 - 1, h0 - 1], [0, h0 - 1]], np.float64)
+    fp = corners @ A[:, :2].T + A[:, 2]
+    H, W = window_shape[:2]
+    x0, y0 = max(int(fp[:, 0].min()) - pad_px, 0), max(int(fp[:, 1].min()) - pad_px, 0)
+    x1, y1 = min(int(fp[:, 0].max()) + pad_px + 1, W), min(int(fp[:, 1].max()) + pad_px + 1, H)
+    return x0, y0, x1, y1
+
+
 def rotated_mask(mask: np.ndarray, origin_px: tuple[float, float], phi_rad: float) -> np.ndarray:
     """float32 ``mask`` (HxW) turned by ``phi_rad`` about ``origin_px`` (x' = R(phi) (x - o) + o_c) into the
     smallest canvas that holds it; values in [0, 1]."""

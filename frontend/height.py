@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from frontend.aerial import footprint_box, gradients, gray_f32
+from frontend.matchers import eroded
 from fusion.core.camera import Intrinsics, ground_homography
 
 #: the largest scale a frame may report: beyond it the fit has left the registration's basin
@@ -29,15 +31,9 @@ SYSTEMATIC_REL = 0.01
 
 
 def _edges(gray: np.ndarray) -> np.ndarray:
-    """Edge strength (float32): the gradient magnitude of the lightly smoothed grey image."""
-    g = cv2.GaussianBlur(gray.astype(np.float32), (5, 5), 1.0)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-    return cv2.magnitude(gx, gy)
-
-
-def _gray(img: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    """Edge strength (float32): the gradient magnitude (:func:`frontend.aerial.gradients`)."""
+    g = gradients(gray)
+    return cv2.magnitude(g[..., 0], g[..., 1])
 
 
 @dataclass(frozen=True)
@@ -103,68 +99,46 @@ def _decompose(H: np.ndarray, b: np.ndarray, geo: BevGeometry, A0: np.ndarray, i
     return float(theta[0]), float(theta[1])
 
 
-def _half(bev_image: np.ndarray, bev_valid: np.ndarray, win_image: np.ndarray, win_valid: np.ndarray
-          ) -> tuple[np.ndarray, ...]:
-    bi, wi = cv2.pyrDown(_gray(bev_image)), cv2.pyrDown(_gray(win_image))
+def bev_scale(bev_image: np.ndarray, bev_valid: np.ndarray, win_gray: np.ndarray, win_valid: np.ndarray,
+              A_window_from_bev: np.ndarray, geometry: BevGeometry, *, iters: int = 30, pad_px: int = 6
+              ) -> float | None:
+    """The camera height's scale (true / used) that the registration ``A_window_from_bev`` (3x3 or 2x3, BEV
+    px -> window px) leaves out, or None when ECC fails, too little of the BEV lands on covered window
+    pixels, or the result leaves the registration's basin (beyond 1 +- MAX_SCALE_DEV).
+
+    A homography ECC of the edge strengths of the BEV and the window (``win_gray``: float32 grey) at half
+    resolution, read through the BEV's ``geometry`` (:func:`_decompose`): the height's scale is uniform, an
+    attitude error's stretch grows with the distance (a pitch 0.1 deg off stretches a level car camera's
+    BEV at 20 m by 2 %; an affine fit takes it for scale)."""
+    A = np.asarray(A_window_from_bev, dtype=np.float64)[:2]
+    bi, wi = cv2.pyrDown(gray_f32(bev_image)), cv2.pyrDown(np.asarray(win_gray, np.float32))
     bv = cv2.resize(bev_valid.astype(np.uint8), bi.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
     wv = cv2.resize(win_valid.astype(np.uint8), wi.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
-    return bi, bv, wi, wv
-
-
-def bev_scale(bev_image: np.ndarray, bev_valid: np.ndarray, win_image: np.ndarray, win_valid: np.ndarray,
-              A_window_from_bev: np.ndarray, geometry: BevGeometry | None = None, *, iters: int = 30,
-              pad_px: int = 6) -> float | None:
-    """The camera height's scale (true / used) that the registration ``A_window_from_bev`` (3x3 or 2x3, BEV
-    px -> window px) leaves out, from an ECC of the edge strengths on both images at half resolution; None
-    when ECC fails, too little of the BEV lands on covered window pixels, or the result leaves the
-    registration's basin (beyond 1 +- MAX_SCALE_DEV).
-
-    With the BEV's ``geometry`` the ECC is a homography, and the scale is separated from the stretch of an
-    attitude error (which grows with the distance, where the height's scale is uniform: a pitch 0.1 deg off
-    stretches a level car camera's BEV at 20 m by 2 %); without it an affine ECC's ``sqrt |det|``."""
-    A = np.asarray(A_window_from_bev, dtype=np.float64)[:2]
-    bi, bv, wi, wv = _half(bev_image, bev_valid, win_image, win_valid)
     D = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])  # full px -> half px (centres)
-    Ah = (D @ np.vstack([A, [0, 0, 1]]) @ np.linalg.inv(D))[:2]
-    h0, w0 = bv.shape
-    corners = np.array([[0, 0], [w0 - 1, 0], [w0 - 1, h0 - 1], [0, h0 - 1]], np.float64)
-    fp = corners @ Ah[:, :2].T + Ah[:, 2]
-    H, W = wv.shape
-    x0, y0 = max(int(fp[:, 0].min()) - pad_px, 0), max(int(fp[:, 1].min()) - pad_px, 0)
-    x1, y1 = min(int(fp[:, 0].max()) + pad_px + 1, W), min(int(fp[:, 1].max()) + pad_px + 1, H)
+    Ah = D @ np.vstack([A, [0, 0, 1]]) @ np.linalg.inv(D)
+    x0, y0, x1, y1 = footprint_box(Ah, bv.shape, wv.shape, pad_px)
     if x1 - x0 < 32 or y1 - y0 < 32:
         return None
-    T, Iw = _edges(bi), _edges(wi[y0:y1, x0:x1])
-    Tm = cv2.erode(bv.astype(np.uint8), np.ones((3, 3), np.uint8))
-    Im = cv2.erode(wv[y0:y1, x0:x1].astype(np.uint8), np.ones((3, 3), np.uint8))
-    if int(Tm.sum()) < 100:
+    Tm = eroded(bv, 1)
+    if np.count_nonzero(Tm) < 100:
         return None
     C = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-    W0 = C @ np.vstack([Ah, [0, 0, 1]])
-    motion = cv2.MOTION_HOMOGRAPHY if geometry is not None else cv2.MOTION_AFFINE
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 1e-5)
     try:
-        _, Wm = cv2.findTransformECCWithMask(T, Iw, Tm, Im, (W0 if geometry is not None else W0[:2]).astype(np.float32),
-                                             motion, crit, 5)
+        _, Wm = cv2.findTransformECCWithMask(_edges(bi), _edges(wi[y0:y1, x0:x1]), Tm,
+                                             eroded(wv[y0:y1, x0:x1], 1), (C @ Ah).astype(np.float32),
+                                             cv2.MOTION_HOMOGRAPHY, crit, 5)
     except cv2.error:
         return None
-    Wm = Wm.astype(np.float64)
-    s0 = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))  # the registration's own scale (1 for the rigid dense fit)
-    if geometry is None:
-        s = float(np.sqrt(abs(np.linalg.det(Wm[:, :2])))) / s0
-    else:
-        Hf = np.linalg.inv(D) @ np.linalg.inv(C) @ Wm @ D  # BEV full px -> window full px
-        vv, uu = np.nonzero(bev_valid[::8, ::8])
-        b = np.stack([uu * 8.0, vv * 8.0], axis=1)
-        if len(b) < 12:
-            return None
-        out = _decompose(Hf, b, geometry, A)
-        if out is None:
-            return None
-        s = out[0] / s0
-    if not np.isfinite(s) or abs(s - 1.0) > MAX_SCALE_DEV:
+    Hf = np.linalg.inv(D) @ np.linalg.inv(C) @ Wm.astype(np.float64) @ D  # BEV full px -> window full px
+    vv, uu = np.nonzero(bev_valid[::8, ::8])
+    if len(uu) < 12:
         return None
-    return s
+    out = _decompose(Hf, np.stack([uu * 8.0, vv * 8.0], axis=1), geometry, A)
+    if out is None:
+        return None
+    s = out[0] / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))  # relative to the registration's own scale
+    return s if np.isfinite(s) and abs(s - 1.0) <= MAX_SCALE_DEV else None
 
 
 @dataclass(frozen=True)
@@ -190,6 +164,10 @@ class HeightEstimate:
         se = 1.2533 * mad / np.sqrt(len(s))  # the median's standard error under a normal spread
         sigma = float(given_m) * float(np.hypot(se, SYSTEMATIC_REL * med))
         return cls(float(given_m), float(given_m) * med, sigma, len(s), med)
+
+    def rebased(self, given_m: float) -> HeightEstimate:
+        """The same estimate against another given height (the sequence.yaml's, after passes at others)."""
+        return HeightEstimate(float(given_m), self.estimated_m, self.sigma_m, self.frames, self.estimated_m / given_m)
 
     def significant(self, min_rel: float = 0.025, k_sigma: float = 3.0) -> bool:
         """Is the estimate off the given height by more than ``min_rel`` and ``k_sigma`` of its sigmas?"""

@@ -173,7 +173,7 @@ class FrameLocalizer:
                 and reg.A_window_from_bev is not None):
             t4 = time.perf_counter()  # the rigid dense fit has no scale: measure it (frontend/height.py)
             geo = BevGeometry(self.camera.intrinsics, self.camera.height_m, pitch, roll, bev.origin_px, bev.gsd_m)
-            s = bev_scale(bev.image, bev.valid, win.image, win.valid, reg.A_window_from_bev, geo)
+            s = bev_scale(bev.image, bev.valid, win.gray, win.valid, reg.A_window_from_bev, geo)
             scale = float("nan") if s is None else s
             tm["scale"] = (time.perf_counter() - t4) * 1e3
         q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, scale, yaw)

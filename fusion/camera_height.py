@@ -11,6 +11,7 @@ height and the camera odometry's translations are scaled with it from then on. T
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any
 
@@ -57,8 +58,7 @@ def height_report(given_m: float, used: list[float], est: Any) -> tuple[dict[str
     ``used``; ``est``: the last pass's measurement (or None: too few fixes), relative to ``used[-1]``."""
     from frontend.height import HeightEstimate
 
-    final = est if est is not None else HeightEstimate(given_m, used[-1], float("nan"), 0, 1.0)
-    final = replace(final, given_m=given_m, scale=final.estimated_m / given_m)
+    final = (est if est is not None else HeightEstimate(given_m, used[-1], float("nan"), 0, 1.0)).rebased(given_m)
     d: dict[str, Any] = dict(final.as_dict(applied=True))
     d["passes_at_m"] = [round(h, 4) for h in used]
     sig = f" (+-{final.sigma_m:.2f} m)" if np.isfinite(final.sigma_m) else ""
@@ -94,7 +94,7 @@ class OnlineHeight:
         """Take one fix's scale; switch ``fe.localizer`` to a significantly different pooled height."""
         from frontend.height import HeightEstimate
 
-        if not self.enabled or fix is None or not (fix.quality.scale == fix.quality.scale):
+        if not self.enabled or fix is None or not math.isfinite(fix.quality.scale):
             return
         self.scales.append(float(fix.quality.scale))
         if len(self.scales) < self.min_frames or len(self.switches) >= self.max_switches:
@@ -117,8 +117,7 @@ class OnlineHeight:
             return None, None
         if est is None:
             est = self.last
-        d: dict[str, Any] = dict(replace(est, given_m=self.given_m, scale=est.estimated_m / self.given_m)
-                                 .as_dict(applied=bool(self.switches)))
+        d: dict[str, Any] = dict(est.rebased(self.given_m).as_dict(applied=bool(self.switches)))
         if not self.switches:
             return d, None
         d["switched_at_frames"] = self.switches

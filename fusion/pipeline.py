@@ -76,7 +76,7 @@ def heading_from_track(gps: list[GpsFix], t: float, span_s: float = 2.0) -> tupl
 class _FrontEnd:
     """Calibration, odometry and the visual localizer for one sequence."""
 
-    def __init__(self, seq: Sequence, cfg: Config, *, debug_images: bool = False) -> None:
+    def __init__(self, seq: Sequence, cfg: Config, *, debug_images: bool = False, localizer: Any = None) -> None:
         from frontend.calibration import make_calibrator
         from frontend.odometry import make_odometry
 
@@ -95,7 +95,9 @@ class _FrontEnd:
             self._flow = None
         from frontend.localize import FrameLocalizer
 
-        self.localizer = FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images)
+        # ``localizer``: one made for this sequence at another height, whose orthophoto and its features are kept
+        self.localizer = (localizer.with_height(seq.camera.height_m) if localizer is not None
+                          else FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images))
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
         self.camera_height: dict[str, Any] | None = None  # what fusion.camera_height found
         from frontend.repeat import RepeatDetector
@@ -258,7 +260,7 @@ def _front_end_passes(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], 
         used.append(est.estimated_m)
         seq = with_camera_height(seq, est.estimated_m)
         fe, attitudes, deltas, frozen, statuses, _t = _front_end_once(seq, cfg, out, gps, cache, debug_images,
-                                                                     progress, f"-h{len(used)}")
+                                                                     progress, f"-h{len(used)}", fe.localizer)
         est = measured_height(cfg, seq, statuses)
     if used:
         timings["height_passes_s"] = time.perf_counter() - t0
@@ -270,12 +272,12 @@ def _front_end_passes(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], 
 
 
 def _front_end_once(seq: Sequence, cfg: Config, out: Path, gps: list[GpsFix], cache: StepCache,
-                    debug_images: bool, progress: bool, suffix: str) -> tuple[Any, ...]:
+                    debug_images: bool, progress: bool, suffix: str, localizer: Any = None) -> tuple[Any, ...]:
     """Pass 1 (attitude, odometry), the priors and pass 3 (visual fixes), cached under kinds ending in
-    ``suffix``."""
+    ``suffix``; ``localizer``: the previous pass's, for another height (:class:`_FrontEnd`)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    fe = _FrontEnd(seq, cfg, debug_images=debug_images)
+    fe = _FrontEnd(seq, cfg, debug_images=debug_images, localizer=localizer)
     attitudes, deltas = pass_motion(seq, fe, cache, progress=progress, kind="mot" + suffix)
     zero, frozen = frozen_camera_findings(seq, attitudes, gps, deltas)
     deltas = sorted(deltas + zero, key=lambda d: (d.frame_j, d.frame_i))

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from frontend.aerial import gradients
+from frontend.aerial import footprint_box, gradients
 from frontend.matchers import DenseAlignment, eroded
 from fusion.core.config import MatcherConfig
 
@@ -231,13 +231,7 @@ class DenseMatcher:
         c, s = np.cos(phi0), np.sin(phi0)
         R = np.array([[c, -s], [s, c]])
         # only the window region under the BEV at the coarse pose (plus the search margin) takes part
-        h0, w0 = vb.shape
-        corners = np.array([[0, 0], [w0 - 1, 0], [w0 - 1, h0 - 1], [0, h0 - 1]], np.float64)
-        fp = (corners - o) @ R.T + cam0
-        H, W = wvalid.shape
-        pad = 3 * F + 8
-        x0, y0 = max(int(fp[:, 0].min()) - pad, 0), max(int(fp[:, 1].min()) - pad, 0)
-        x1, y1 = min(int(fp[:, 0].max()) + pad + 1, W), min(int(fp[:, 1].max()) + pad + 1, H)
+        x0, y0, x1, y1 = footprint_box(np.hstack([R, (cam0 - R @ o)[:, None]]), vb.shape, wvalid.shape, 3 * F + 8)
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         sub = wf[y0:y1, x0:x1]

@@ -95,6 +95,33 @@ def gps_burst(gps: list[GpsFix], t0: float, duration_s: float = 10.0, offset_m: 
     return out, hit
 
 
+def _linked_copy(src: Path, dst: Path) -> None:
+    """``src`` copied to ``dst`` (replaced) by hard links: the images and the orthophoto are not copied; the
+    files a fault rewrites are written whole under a new name (atomically), never modified in place."""
+    if dst.exists():
+        shutil.rmtree(dst)
+    try:
+        shutil.copytree(src, dst, copy_function=os.link)
+    except OSError:
+        if dst.exists():
+            shutil.rmtree(dst)
+        shutil.copytree(src, dst)
+
+
+def wrong_height_sequence(src: Path | str, dst: Path | str, factor: float) -> Path:
+    """A copy of the sequence folder ``src`` at ``dst`` whose sequence.yaml gives the camera height times
+    ``factor`` (a mount measured wrongly; the images are the same drive). Returns ``dst``."""
+    from dataclasses import replace
+
+    from fusion.io.sequence import load_sequence, write_sequence_yaml
+
+    src, dst = Path(src), Path(dst)
+    _linked_copy(src, dst)
+    meta = load_sequence(dst).meta
+    write_sequence_yaml(dst, replace(meta, camera=replace(meta.camera, height_m=meta.camera.height_m * factor)))
+    return dst
+
+
 def frozen_sequence(src: Path | str, dst: Path | str, first_frame: int, n_frames: int = 40) -> list[int]:
     """A copy of the sequence folder ``src`` at ``dst`` whose frames after ``first_frame`` (id), for
     ``n_frames`` frames, show ``first_frame``'s image (frames.csv names it again: a frozen feed). The other
@@ -102,14 +129,7 @@ def frozen_sequence(src: Path | str, dst: Path | str, first_frame: int, n_frames
     from fusion.io.csvtable import read_csv, write_csv
 
     src, dst = Path(src), Path(dst)
-    if dst.exists():
-        shutil.rmtree(dst)
-    try:  # hard links: the images and the orthophoto are not copied (frames.csv is rewritten, not modified)
-        shutil.copytree(src, dst, copy_function=os.link)
-    except OSError:
-        if dst.exists():
-            shutil.rmtree(dst)
-        shutil.copytree(src, dst)
+    _linked_copy(src, dst)
     tab = read_csv(src / "frames.csv", required=("frame", "t"))
     ids = tab.ints("frame")
     cols = list(tab.header)

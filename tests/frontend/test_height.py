@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from frontend.height import MIN_FRAMES, SYSTEMATIC_REL, HeightEstimate, bev_scale
+from frontend.height import MIN_FRAMES, SYSTEMATIC_REL, BevGeometry, HeightEstimate, bev_scale
 from fusion.camera_height import OnlineHeight, scale_delta
+from fusion.core.camera import Intrinsics
 from fusion.core.types import OdometryDelta
 
 
@@ -25,6 +26,12 @@ def _texture(h: int, w: int, seed: int) -> np.ndarray:
     return img.astype(np.uint8)
 
 
+def _geometry(origin_px) -> BevGeometry:  # noqa: ANN001
+    """A helmet camera's BEV grid (2 m up, 10 deg down, 0.1 m cells) with the camera point at ``origin_px``."""
+    return BevGeometry(Intrinsics(960, 540, 480.0, 480.0, 479.5, 269.5), 2.0, np.deg2rad(10.0), 0.0,
+                       (float(origin_px[0]), float(origin_px[1])), 0.1)
+
+
 @pytest.mark.parametrize("true_scale", [0.92, 1.0, 1.07])
 def test_bev_scale_measures_the_scale_a_rigid_registration_leaves_out(true_scale: float) -> None:
     # the BEV is the window seen with the camera height off by 1 / true_scale: window px = s R bev px + t
@@ -39,14 +46,16 @@ def test_bev_scale_measures_the_scale_a_rigid_registration_leaves_out(true_scale
     # what a rigid fit gives: the rotation, and the BEV's centre where the true map puts it
     c = np.array([bw / 2, bh / 2])
     A_rigid = np.vstack([np.hstack([R, (A_true[:, :2] @ c + A_true[:, 2] - R @ c)[:, None]]), [0, 0, 1]])
-    s = bev_scale(bev, valid, win, np.ones(win.shape, bool), A_rigid)
-    assert s is not None and abs(s - true_scale) < 0.005
+    s = bev_scale(bev, valid, win.astype(np.float32), np.ones(win.shape, bool), A_rigid, _geometry(o))
+    # 0.008: the model's pitch and roll trade a little against the scale on a BEV this short (1-19 m)
+    assert s is not None and abs(s - true_scale) < 0.008
 
 
 def test_bev_scale_refuses_a_bev_that_lands_outside_the_window() -> None:
     win = _texture(200, 200, 1)
     A = np.array([[1.0, 0, 900.0], [0, 1.0, 900.0], [0, 0, 1]])
-    assert bev_scale(win[:100, :100], np.ones((100, 100), bool), win, np.ones(win.shape, bool), A) is None
+    assert bev_scale(win[:100, :100], np.ones((100, 100), bool), win.astype(np.float32), np.ones(win.shape, bool),
+                     A, _geometry((50.0, 110.0))) is None
 
 
 def test_the_pooled_height_is_the_median_scale_with_its_standard_error() -> None:
@@ -110,10 +119,9 @@ def test_online_the_height_switches_once_the_pool_is_significant_and_is_measured
 @pytest.mark.parametrize("pitch_err_deg", [0.0, 0.3])
 def test_the_height_scale_is_told_apart_from_a_pitch_error_on_a_level_car_camera(pitch_err_deg: float) -> None:
     # a BEV drawn at a height 10 % too large and a pitch off by pitch_err_deg, of a camera 1.65 m up and
-    # pitched 1 deg down: the homography's model gives the height's 1 / 1.1; an affine fit mixes in the
-    # pitch's stretch (2-3 % per 0.1 deg at these distances)
-    from frontend.height import BevGeometry
-    from fusion.core.camera import Intrinsics, ground_from_pixel, pixel_from_ground
+    # pitched 1 deg down: the homography's model gives the height's 1 / 1.1 (an affine fit said 0.977 with
+    # the 0.3 deg: the pitch's stretch is 2-3 % per 0.1 deg at these distances)
+    from fusion.core.camera import ground_from_pixel, pixel_from_ground
 
     intr = Intrinsics(960, 540, 480.0, 480.0, 479.5, 269.5)
     h_true, p_true, gsd = 1.65, np.deg2rad(1.0), 0.1
@@ -131,8 +139,5 @@ def test_the_height_scale_is_told_apart_from_a_pitch_error_on_a_level_car_camera
     valid = np.isfinite(mu) & (mu > 0) & (mu < 599) & (mv > 0) & (mv < 599)
     # the rigid registration: BEV px -> window px, the camera's ground point onto its true place
     A = np.array([[1.0, 0.0, uw0 - geo.origin_px[0]], [0.0, 1.0, vw0 - geo.origin_px[1]], [0.0, 0.0, 1.0]])
-    s = bev_scale(bev, valid, win, np.ones(win.shape, bool), A, geo)
+    s = bev_scale(bev, valid, win.astype(np.float32), np.ones(win.shape, bool), A, geo)
     assert s is not None and abs(s - 1 / 1.1) < 0.003
-    if pitch_err_deg:
-        s_aff = bev_scale(bev, valid, win, np.ones(win.shape, bool), A)
-        assert s_aff is not None and abs(s_aff - 1 / 1.1) > 0.03

@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import json
-import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fusion.io.sequence import load_sequence, write_sequence_yaml
 from fusion.pipeline import filter_sequence, smooth_sequence
 from fusion.sim import load_truth, simulate
+from fusion.sim.faults import wrong_height_sequence
 
 pytestmark = pytest.mark.slow
 
@@ -25,10 +23,7 @@ def seqs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The same simulated drive twice: sequence.yaml with the true height, and with 1.1 times it."""
     root = tmp_path_factory.mktemp("height")
     simulate(root / "true", "set-like", 3, n_frames=(48, 48))
-    shutil.copytree(root / "true", root / "off")
-    meta = load_sequence(root / "off").meta
-    write_sequence_yaml(root / "off", replace(meta, camera=replace(meta.camera, height_m=meta.camera.height_m * 1.1)))
-    return root / "true", root / "off"
+    return root / "true", wrong_height_sequence(root / "true", root / "off", 1.1)
 
 
 def _fix_median(run, root: Path) -> float:  # noqa: ANN001
