@@ -177,8 +177,9 @@ class FrameLocalizer:
             scale = float("nan") if s is None else s
             tm["scale"] = (time.perf_counter() - t4) * 1e3
         q = FixQuality(reg.matches, reg.inliers, reg.residual_px, reg.score, scale, yaw)
-        cov = reg.cov_m2 + self.pitch_cov(bev, yaw if np.isfinite(yaw) else heading_rad,
-                                          float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0))
+        cov = reg.cov_m2 + attitude_cov(bev, self.camera.height_m, yaw if np.isfinite(yaw) else heading_rad,
+                                        float(getattr(attitude, "sigma_pitch_rad", 0.0) or 0.0),
+                                        float(getattr(attitude, "sigma_roll_rad", 0.0) or 0.0))
         fix = AbsoluteFix(frame, t, float(reg.xy_m[0]), float(reg.xy_m[1]), cov, q)
         if not reg.ok:  # far from the prior: kept aside, not emitted
             return done(reg.status, reg, dbg=dbg, candidate=fix)
@@ -204,22 +205,6 @@ class FrameLocalizer:
                 best = (reg, win, res)
         assert best is not None
         return best
-
-    def pitch_cov(self, bev: Bev, yaw_rad: float, sigma_pitch_rad: float) -> np.ndarray:
-        """2x2 world covariance (m^2) that a pitch uncertainty adds to the fix, along the heading.
-
-        A pitch error dp stretches the BEV's range: a ground point at distance d moves by about
-        d^2 dp / h. The registration centres the BEV's content, so the camera point moves by
-        ~ E[d^2] dp / h along the heading, over the forward distances d of the BEV's valid pixels."""
-        if not (np.isfinite(sigma_pitch_rad) and sigma_pitch_rad > 0):
-            return np.zeros((2, 2))
-        vv = np.nonzero(bev.valid)[0]
-        if len(vv) == 0:
-            return np.zeros((2, 2))
-        d2 = float(np.mean(((bev.origin_px[1] - vv) * bev.gsd_m) ** 2))  # mean square forward distance
-        s = d2 / self.camera.height_m * sigma_pitch_rad
-        f = np.array([np.cos(yaw_rad), np.sin(yaw_rad)])
-        return s * s * np.outer(f, f)
 
     # --- debug figures (the report's 4.1-4.3) -------------------------------------------------------
     def _debug(self, bev: Bev, win: AerialWindow, res: Matches | DenseAlignment | None,
@@ -254,6 +239,29 @@ class FrameLocalizer:
 
 _ORDER = ("no-aerial", "few-matches", "weak-peak", "few-inliers", "low-inlier-ratio", "bad-scale",
           "far-from-prior", "ok")
+
+
+def attitude_cov(bev: Bev, height_m: float, yaw_rad: float, sigma_pitch_rad: float, sigma_roll_rad: float) -> np.ndarray:
+    """2x2 world covariance (m^2) that the attitude's uncertainty adds to the fix.
+
+    A pitch error dp stretches the BEV's range: a ground point at distance d moves by about
+    d^2 dp / h along the heading. A roll error dr moves a ground point at lateral offset x by about
+    (h + x^2 / h) dr across it. The registration centres the BEV's content, so the camera point moves
+    by the mean of these over the BEV's valid pixels: E[d^2] dp / h along, (h + E[x^2] / h) dr across."""
+    vv, uu = np.nonzero(bev.valid)
+    if len(vv) == 0:
+        return np.zeros((2, 2))
+    h = height_m
+    f = np.array([np.cos(yaw_rad), np.sin(yaw_rad)])
+    left = np.array([-f[1], f[0]])
+    cov = np.zeros((2, 2))
+    if np.isfinite(sigma_pitch_rad) and sigma_pitch_rad > 0:
+        d2 = float(np.mean(((bev.origin_px[1] - vv) * bev.gsd_m) ** 2))  # mean square forward distance
+        cov += (d2 / h * sigma_pitch_rad) ** 2 * np.outer(f, f)
+    if np.isfinite(sigma_roll_rad) and sigma_roll_rad > 0:
+        x2 = float(np.mean(((uu - bev.origin_px[0]) * bev.gsd_m) ** 2))  # mean square lateral offset
+        cov += ((h + x2 / h) * sigma_roll_rad) ** 2 * np.outer(left, left)
+    return cov
 
 
 def _range_cfg(cfg: Config, camera: CameraMount) -> Any:

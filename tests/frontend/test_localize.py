@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from frontend.localize import FrameLocalizer
+from frontend.ipm import Bev
+from frontend.localize import FrameLocalizer, attitude_cov
+from fusion.core.camera import R_body_from_cam
 from fusion.core.config import load_config
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -109,3 +111,36 @@ def test_the_localizers_bev_ends_where_a_row_covers_its_footprint_of_cells(pitch
     v = pixel_from_ground(intr, h, np.deg2rad(pitch_deg), 0.0, np.array([[d - 0.05, 0.0], [d + 0.05, 0.0]]))[:, 1]
     cells_per_row = (0.1 / gsd) / abs(v[0] - v[1])
     assert abs(cells_per_row - k) < 0.02 * k
+
+
+def _ground_shift(pts: np.ndarray, h: float, pitch: float, roll: float, dp: float, dr: float) -> np.ndarray:
+    """Where ground points (N, 2: forward, left) land when seen at (pitch, roll) and projected back to
+    the ground at (pitch + dp, roll + dr): their displacement (N, 2) m."""
+    b = np.column_stack([pts, np.full(len(pts), -h)])
+    c = b @ R_body_from_cam(pitch, roll)  # camera-frame rays, (R.T @ b) per row
+    b2 = c @ R_body_from_cam(pitch + dp, roll + dr).T
+    b2 = b2 * (-h / b2[:, 2:3])
+    return b2[:, :2] - pts
+
+
+@pytest.mark.parametrize("h", [1.2, 1.65, 2.0])
+def test_the_attitude_term_is_the_mean_ground_shift_of_a_pitch_and_a_roll_error(h: float) -> None:
+    """The fix's attitude covariance predicts how far the BEV's content moves (on average) for a pitch
+    error along the heading and a roll error across it, to within 5 %, for the BEV's own valid pixels.
+    (The roll is taken on a level camera: a pitched camera's roll also yaws the BEV about the camera
+    point, which the registration's rotation takes and which does not move the camera point.)"""
+    gsd, u0, v0 = 0.1, 60.0, 260.0
+    valid = np.zeros((200, 121), dtype=bool)
+    valid[10:200, 0:121] = True  # 6-25 m ahead, 6 m either side
+    bev = Bev(np.zeros(valid.shape, np.uint8), valid, gsd, (u0, v0))
+    vv, uu = np.nonzero(valid)
+    pts = bev.ground_from_px(np.column_stack([uu, vv])[::7].astype(float))
+    s = np.deg2rad(0.2)
+    cov = attitude_cov(bev, h, 0.0, s, s)  # heading along world x: along = x, across = y
+    along = abs(float(np.mean(_ground_shift(pts, h, 0.03, 0.0, s, 0.0)[:, 0])))
+    across = abs(float(np.mean(_ground_shift(pts, h, 0.0, 0.0, 0.0, s)[:, 1])))
+    assert along == pytest.approx(np.sqrt(cov[0, 0]), rel=0.05)
+    assert across == pytest.approx(np.sqrt(cov[1, 1]), rel=0.05)
+    assert abs(cov[0, 1]) < 1e-12
+    rot = attitude_cov(bev, h, np.pi / 2, s, s)  # heading along world y: the two axes swap
+    assert rot[1, 1] == pytest.approx(cov[0, 0]) and rot[0, 0] == pytest.approx(cov[1, 1])
