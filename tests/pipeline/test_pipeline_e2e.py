@@ -102,7 +102,10 @@ def test_localize_interrupted_keeps_previous_outputs_and_resumes(longer_seq: Pat
     for p in cache_dir.glob("*.jsonl"):
         p.unlink()
     cmd = [sys.executable, "-m", "fusion", "localize", str(tiny_seq), "--out", str(out), "--config", "demo"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIG_DFL in the child: a shell's background job (``make test &``) starts with SIGINT ignored, and an
+    # ignored SIGINT survives exec, so Python would never raise KeyboardInterrupt
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     n0 = {p: p.stat().st_size for p in cache_dir.glob("*.jsonl")}
     while time.time() < deadline and proc.poll() is None:
