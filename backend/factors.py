@@ -206,6 +206,28 @@ def decorrelated_fixes(fixes: list[AbsoluteFix], corr: float, tau_s: float) -> l
     return out
 
 
+def acceleration_factor(keys: tuple[int, int, int], dt: tuple[float, float], sigma_mps: float,
+                        k: float) -> gtsam.NonlinearFactor:
+    """``(t2 - t1) / dt2 - (t1 - t0) / dt1`` (m/s, world frame) of three poses' positions, zero with
+    ``sigma_mps`` per axis under a Huber kernel (``k``). A Pose2's position moves by R(theta) d for a
+    tangent step (d, dtheta), which gives the Jacobians."""
+    c = (1.0 / dt[0], -1.0 / dt[0] - 1.0 / dt[1], 1.0 / dt[1])
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+        poses = [values.atPose2(this.keys()[n]) for n in range(3)]
+        e = sum((cn * p.translation() for cn, p in zip(c, poses, strict=True)), np.zeros(2))
+        if H is not None:
+            for n, p in enumerate(poses):
+                J = np.zeros((2, 3))
+                J[:, :2] = c[n] * p.rotation().matrix()
+                H[n] = J
+        return np.asarray(e, dtype=np.float64)
+
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k),
+                                           gtsam.noiseModel.Isotropic.Sigma(2, sigma_mps))
+    return gtsam.CustomFactor(noise, list(keys), error)
+
+
 def fix_factor(
     key: int, fix: AbsoluteFix, origin_xy: np.ndarray, kernel: str, k: float
 ) -> gtsam.PoseTranslationPrior2D:

@@ -125,7 +125,21 @@ class FixSpec:
         return float(np.sqrt(r @ np.linalg.solve(self.fix.cov, r)))
 
 
-Spec = BetweenSpec | HeadingPriorSpec | BiasPriorSpec | BiasLinkSpec | GpsSpec | FixSpec
+@dataclass
+class AccelSpec:
+    """Three consecutive frames: their change of velocity, ``v(1->2) - v(0->1)`` (m/s), is zero with
+    ``sigma_mps`` (a vehicle's acceleration times the interval), Huber-robust so that a real hard
+    braking is only down-weighted."""
+
+    keys: tuple[int, int, int]
+    dt: tuple[float, float]
+    sigma_mps: float
+
+    def make(self, fix_kernel: str, gps_kernel: str, k: float) -> gtsam.NonlinearFactor:
+        return fx.acceleration_factor(self.keys, self.dt, self.sigma_mps, k)
+
+
+Spec = BetweenSpec | HeadingPriorSpec | BiasPriorSpec | BiasLinkSpec | GpsSpec | FixSpec | AccelSpec
 
 
 def gps_white_sigma(cfg: BackendConfig, fix: GpsFix) -> float:
@@ -272,6 +286,11 @@ class GraphBuilder:
             slot = self._add_spec(BetweenSpec(fx.frame_key(i - 1), key, rel_cov[0], rel_cov[1]))
             if odometry is not None:
                 self.odometry_slots[i] = slot
+        acc = self.cfg.accel_sigma_mps2
+        if acc is not None and i >= 2:
+            dt = (self.frame_t[i - 1] - self.frame_t[i - 2], self.frame_t[i] - self.frame_t[i - 1])
+            self._add_spec(AccelSpec((fx.frame_key(i - 2), fx.frame_key(i - 1), key), dt,
+                                     acc * 0.5 * (dt[0] + dt[1])))
         return i
 
     def add_extra_odometry(self, odometry: OdometryDelta) -> int:

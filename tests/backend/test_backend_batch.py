@@ -330,3 +330,26 @@ def test_fix_correlation_widens_the_covariance_but_not_the_solution():
     fixed = {f.frame for f in s.fixes}
     on_fix = np.array([e.frame in fixed for e in runs[0.0]])
     assert np.median(tr1[on_fix] / tr0[on_fix]) > 1.5
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_acceleration_prior_spreads_a_wrong_step_between_two_fixes(seed: int) -> None:
+    """A car between two fixes: the pair into the middle frame is weak (sigma 2 m), the pair out of it is
+    3 m short with a sigma of 0.5 m (car-suburban seed 32's VO fallbacks). Without a motion model the
+    smoother puts the whole 3 m on the weak pair and the middle frame jumps about 3 m ahead; a car cannot
+    speed up and brake like that in 1.2 s, and the acceleration prior halves the jump."""
+    s = make_sequence(np.random.default_rng([700, seed]), n_frames=80, fix_fraction=1.0, wrong_fraction=0.0)
+    odo = {o.frame_j: o for o in s.odometry}
+    worst = {False: 0.0, True: 0.0}
+    for k in (20, 40, 60):
+        mid, nxt = int(s.frame_ids[k]), int(s.frame_ids[k + 1])
+        bad = dict(odo)
+        bad[mid] = replace(odo[mid], cov=np.diag([4.0, 4.0, np.deg2rad(3.0) ** 2]))
+        bad[nxt] = replace(odo[nxt], dx=odo[nxt].dx - 3.0, cov=np.diag([0.25, 0.25, np.deg2rad(1.0) ** 2]))
+        fixes = [f for f in s.fixes if f.frame != mid]
+        for on in (False, True):
+            cfg = BackendConfig(accel_sigma_mps2=2.0 if on else None)
+            est = smooth(s.frame_ids, s.frame_t, s.gps, fixes, list(bad.values()), cfg)
+            worst[on] = max(worst[on], float(errors_m(s, est)[k]))
+    assert worst[False] > 2.5  # the failure is real without the prior (about 3 m)
+    assert worst[True] < min(2.0, 0.6 * worst[False])  # 1.4-1.6 m with it
