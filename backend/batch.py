@@ -361,6 +361,8 @@ class BatchSmoother:
             b.add_gps(g)
         for f in fixes:
             b.add_fix(f)
+        if self.cfg.accel_sigma_mps2 is not None:
+            b.add_accel_priors(self.cfg.accel_sigma_mps2, np.array([f.t for f in fixes]), self.cfg.accel_fix_window_s)
         self.builder = b
         self._gps_sigma = float(np.median([g.sigma_m for g in gps])) if gps else 0.0
         self.report = SolveReport(

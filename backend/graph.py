@@ -286,12 +286,28 @@ class GraphBuilder:
             slot = self._add_spec(BetweenSpec(fx.frame_key(i - 1), key, rel_cov[0], rel_cov[1]))
             if odometry is not None:
                 self.odometry_slots[i] = slot
-        acc = self.cfg.accel_sigma_mps2
-        if acc is not None and i >= 2:
-            dt = (self.frame_t[i - 1] - self.frame_t[i - 2], self.frame_t[i] - self.frame_t[i - 1])
-            self._add_spec(AccelSpec((fx.frame_key(i - 2), fx.frame_key(i - 1), key), dt,
-                                     acc * 0.5 * (dt[0] + dt[1])))
         return i
+
+    def add_accel_priors(self, sigma_mps2: float, fix_t: np.ndarray, window_s: float) -> int:
+        """An :class:`AccelSpec` on every three consecutive frames that lie between two visual fixes at
+        most ``window_s`` apart (``fix_t``: the fixes' times, s). There the fixes contradict a wrong pair,
+        and the prior spreads the misfit over the pairs; where only the GPS holds the track it would carry
+        a wrong pair's speed on instead. Returns how many were added."""
+        ft = np.sort(np.asarray(fix_t, dtype=np.float64))
+        if len(ft) < 2 or self.n_frames < 3:
+            return 0
+        t = np.asarray(self.frame_t)
+        lo = ft[np.clip(np.searchsorted(ft, t, side="right") - 1, 0, len(ft) - 1)]  # the last fix at or before
+        hi = ft[np.clip(np.searchsorted(ft, t, side="left"), 0, len(ft) - 1)]  # the first at or after
+        ok = (lo <= t) & (hi >= t) & (hi - lo <= window_s)
+        n = 0
+        for i in range(2, self.n_frames):
+            if ok[i - 2] and ok[i - 1] and ok[i]:
+                dt = (t[i - 1] - t[i - 2], t[i] - t[i - 1])
+                self._add_spec(AccelSpec((fx.frame_key(i - 2), fx.frame_key(i - 1), fx.frame_key(i)), dt,
+                                         sigma_mps2 * 0.5 * (dt[0] + dt[1])))
+                n += 1
+        return n
 
     def add_extra_odometry(self, odometry: OdometryDelta) -> int:
         """An odometry record between non-consecutive frames (both already added): an extra between factor."""

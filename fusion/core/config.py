@@ -383,10 +383,12 @@ class BackendConfig(Section):
     fix_error_corr: float = Field(0.5, ge=0, lt=1)
     fix_error_corr_tau_s: float = Field(2.5, gt=0)
     no_odometry_sigma_m: float = Field(5.0, gt=0)
-    # off (None), or the sigma (m/s^2) of consecutive frames' change of velocity (backend.graph.AccelSpec,
-    # Huber): a vehicle cannot speed up and brake by metres within a second; 2 lowers the cars' p95 by
-    # 10-22 % but fails three GPS + odometry integrity tests (docs/tuning.md)
-    accel_sigma_mps2: float | None = Field(None, gt=0)
+    # batch: the sigma (m/s^2) of consecutive frames' change of velocity (backend.graph.AccelSpec, Huber),
+    # on frames between two visual fixes at most accel_fix_window_s apart, or None for none. A vehicle
+    # cannot speed up and brake by metres within a second, which a wrong odometry pair between two fixes
+    # otherwise asks of it. Unseen seeds 31-33: car p95 2.00 -> 1.55 m, 1.83 -> 1.52 m (docs/tuning.md)
+    accel_sigma_mps2: float | None = Field(2.0, gt=0)
+    accel_fix_window_s: float = Field(5.0, gt=0)
     # a pair without odometry moves as the GPS's velocity says (backend.motion_prior), not by zero
     gps_motion_prior: bool = True
     no_odometry_sigma_yaw_deg: float = Field(30.0, gt=0)

@@ -353,3 +353,21 @@ def test_the_acceleration_prior_spreads_a_wrong_step_between_two_fixes(seed: int
             worst[on] = max(worst[on], float(errors_m(s, est)[k]))
     assert worst[False] > 2.5  # the failure is real without the prior (about 3 m)
     assert worst[True] < min(2.0, 0.6 * worst[False])  # 1.4-1.6 m with it
+
+
+def test_the_acceleration_prior_acts_only_between_close_fixes() -> None:
+    """Where only the GPS holds the track the prior would carry a wrong pair's speed on (docs/tuning.md):
+    no fixes, no prior; fixes 10 s apart (beyond the 5-s window), none between them; fixes every frame,
+    one on every three consecutive frames."""
+    s = make_sequence(np.random.default_rng(7), n_frames=40, fix_fraction=1.0, wrong_fraction=0.0)
+
+    def n_priors(fixes: list[AbsoluteFix]) -> int:
+        sm = BatchSmoother(BackendConfig(accel_sigma_mps2=2.0))
+        b = sm.build(s.frame_ids, s.frame_t, s.gps, fixes, s.odometry)
+        return sum(type(spec).__name__ == "AccelSpec" for spec in b.specs)
+
+    t = np.asarray(s.frame_t)
+    assert n_priors([]) == 0
+    far = [f for f in s.fixes if abs(f.t - t[5]) < 1e-6 or abs(f.t - (t[5] + 10.0)) < 0.4]
+    assert len(far) == 2 and n_priors(far) == 0
+    assert n_priors(s.fixes) == len(s.frame_ids) - 2
