@@ -386,7 +386,7 @@ class BackendConfig(Section):
     # batch: the sigma (m/s^2) of consecutive frames' change of velocity (backend.graph.AccelSpec, Huber),
     # on frames between two visual fixes at most accel_fix_window_s apart, or None for none. A vehicle
     # cannot speed up and brake by metres within a second, which a wrong odometry pair between two fixes
-    # otherwise asks of it. Unseen seeds 31-33: car p95 2.00 -> 1.55 m, 1.83 -> 1.52 m (docs/tuning.md)
+    # otherwise asks of it. Seeds 31-33: car p95 2.00 -> 1.55 m, 1.83 -> 1.52 m (docs/tuning.md)
     accel_sigma_mps2: float | None = Field(2.0, gt=0)
     accel_fix_window_s: float = Field(5.0, gt=0)
     # a pair without odometry moves as the GPS's velocity says (backend.motion_prior), not by zero
