@@ -386,8 +386,9 @@ class BackendConfig(Section):
     # batch: the sigma (m/s^2) of consecutive frames' change of velocity (backend.graph.AccelSpec, Huber),
     # on frames between two visual fixes at most accel_fix_window_s apart, or None for none. A vehicle
     # cannot speed up and brake by metres within a second, which a wrong odometry pair between two fixes
-    # otherwise asks of it. Seeds 31-33: car p95 2.00 -> 1.55 m, 1.83 -> 1.52 m (docs/tuning.md)
-    accel_sigma_mps2: float | None = Field(2.0, gt=0)
+    # otherwise asks of it. 2 lowers the cars' p95 on seeds 31-33 from 2.00 to 1.55 m and from 1.83 to
+    # 1.52 m, but its Python factor makes a 5000-frame solve 25x slower, so it is off (docs/tuning.md)
+    accel_sigma_mps2: float | None = Field(None, gt=0)
     accel_fix_window_s: float = Field(5.0, gt=0)
     # a pair without odometry moves as the GPS's velocity says (backend.motion_prior), not by zero
     gps_motion_prior: bool = True
