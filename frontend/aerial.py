@@ -34,6 +34,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from frontend.ipm import bev_ground_from_px
 from fusion.core.config import AerialConfig
 from fusion.core.raster import Orthophoto, RasterGeoref
 
@@ -171,9 +172,8 @@ class AerialWindow:
 def _bev_corners_ground(size_px: tuple[int, int], origin_px: tuple[float, float], gsd_m: float) -> np.ndarray:
     """(4, 2) ground (x forward, y left, m) of the BEV's outer corners (layout of frontend.ipm)."""
     w, h = size_px
-    u0, v0 = origin_px
-    uv = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
-    return np.stack([(v0 - uv[:, 1]) * gsd_m, (u0 - uv[:, 0]) * gsd_m], axis=1)
+    return bev_ground_from_px(np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]]),
+                              origin_px, gsd_m)
 
 
 class AerialWindower:

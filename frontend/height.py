@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from frontend.aerial import footprint_box, gradients, gray_f32
+from frontend.ipm import bev_ground_from_px, bev_px_from_ground
 from frontend.matchers import eroded
 from fusion.core.camera import Intrinsics, ground_homography
 
@@ -50,12 +51,10 @@ class BevGeometry:
 
     def ground(self, b: np.ndarray) -> np.ndarray:
         """(N, 2) BEV px -> (N, 2) ground (x forward, y left, m)."""
-        u0, v0 = self.origin_px
-        return np.stack([(v0 - b[:, 1]) * self.gsd_m, (u0 - b[:, 0]) * self.gsd_m], axis=1)
+        return bev_ground_from_px(b, self.origin_px, self.gsd_m)
 
     def px(self, g: np.ndarray) -> np.ndarray:
-        u0, v0 = self.origin_px
-        return np.stack([u0 - g[:, 1] / self.gsd_m, v0 - g[:, 0] / self.gsd_m], axis=1)
+        return bev_px_from_ground(g, self.origin_px, self.gsd_m)
 
 
 def _model(theta: np.ndarray, g: np.ndarray, geo: BevGeometry) -> np.ndarray:

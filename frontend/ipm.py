@@ -18,6 +18,21 @@ from fusion.core.camera import Intrinsics, R_body_from_cam
 from fusion.core.config import IpmConfig
 
 
+def bev_ground_from_px(uv_px: np.ndarray, origin_px: tuple[float, float], gsd_m: float) -> np.ndarray:
+    """(N, 2) BEV pixels -> (N, 2) ground (x forward, y left) metres from the camera's ground point at
+    ``origin_px`` (the layout above)."""
+    uv = np.atleast_2d(np.asarray(uv_px, dtype=np.float64))
+    u0, v0 = origin_px
+    return np.stack([(v0 - uv[:, 1]) * gsd_m, (u0 - uv[:, 0]) * gsd_m], axis=1)
+
+
+def bev_px_from_ground(xy_m: np.ndarray, origin_px: tuple[float, float], gsd_m: float) -> np.ndarray:
+    """(N, 2) ground (x forward, y left) metres -> (N, 2) BEV pixels (inverse of :func:`bev_ground_from_px`)."""
+    xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
+    u0, v0 = origin_px
+    return np.stack([u0 - xy[:, 1] / gsd_m, v0 - xy[:, 0] / gsd_m], axis=1)
+
+
 @dataclass(frozen=True)
 class Bev:
     """A metric bird's-eye view. ``image``: HxW[x3] uint8; ``valid``: HxW bool (pixels that saw the
@@ -30,15 +45,11 @@ class Bev:
 
     def ground_from_px(self, uv_px: np.ndarray) -> np.ndarray:
         """(N, 2) BEV pixels -> (N, 2) ground (x forward, y left) metres from the camera's ground point."""
-        uv = np.atleast_2d(np.asarray(uv_px, dtype=np.float64))
-        u0, v0 = self.origin_px
-        return np.stack([(v0 - uv[:, 1]) * self.gsd_m, (u0 - uv[:, 0]) * self.gsd_m], axis=1)
+        return bev_ground_from_px(uv_px, self.origin_px, self.gsd_m)
 
     def px_from_ground(self, xy_m: np.ndarray) -> np.ndarray:
         """(N, 2) ground (x forward, y left) metres -> (N, 2) BEV pixels."""
-        xy = np.atleast_2d(np.asarray(xy_m, dtype=np.float64))
-        u0, v0 = self.origin_px
-        return np.stack([u0 - xy[:, 1] / self.gsd_m, v0 - xy[:, 0] / self.gsd_m], axis=1)
+        return bev_px_from_ground(xy_m, self.origin_px, self.gsd_m)
 
 
 def bev_grid(cfg: IpmConfig) -> tuple[int, int, tuple[float, float]]:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -74,8 +74,6 @@ class FrameLocalizer:
 
     def with_height(self, height_m: float) -> FrameLocalizer:
         """A localizer for the same orthophoto (its windower shared) with the camera ``height_m`` up."""
-        from dataclasses import replace
-
         c = copy.copy(self)
         c.camera = replace(self.camera, height_m=float(height_m))
         c._ipm_cfg = _range_cfg(self.cfg, c.camera)
@@ -251,15 +249,14 @@ def attitude_cov(bev: Bev, height_m: float, yaw_rad: float, sigma_pitch_rad: flo
     vv, uu = np.nonzero(bev.valid)
     if len(vv) == 0:
         return np.zeros((2, 2))
+    d2, x2 = np.mean(bev.ground_from_px(np.column_stack([uu, vv])) ** 2, axis=0)  # mean squares: forward, lateral
     h = height_m
     f = np.array([np.cos(yaw_rad), np.sin(yaw_rad)])
     left = np.array([-f[1], f[0]])
     cov = np.zeros((2, 2))
     if np.isfinite(sigma_pitch_rad) and sigma_pitch_rad > 0:
-        d2 = float(np.mean(((bev.origin_px[1] - vv) * bev.gsd_m) ** 2))  # mean square forward distance
         cov += (d2 / h * sigma_pitch_rad) ** 2 * np.outer(f, f)
     if np.isfinite(sigma_roll_rad) and sigma_roll_rad > 0:
-        x2 = float(np.mean(((uu - bev.origin_px[0]) * bev.gsd_m) ** 2))  # mean square lateral offset
         cov += ((h + x2 / h) * sigma_roll_rad) ** 2 * np.outer(left, left)
     return cov
 

@@ -453,13 +453,8 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
         extra["evaluation"] = evaluation
     head = _headline(m, ate_json)
     extra["headline"] = head
-    sections = []
-    integrity = getattr(summary, "integrity", None)
-    if integrity is not None:
-        extra["integrity"] = integrity.to_json()
-        sections.append(integrity.markdown())
-    if getattr(summary, "camera_height", None):
-        extra["camera_height"] = summary.camera_height  # type: ignore[attr-defined]
+    found, sections = _run_findings(summary)
+    extra.update(found)
     if res is not None:
         sections.append("## Trajectory error (ATE / RPE)\n\n```\n" + res.to_text() + "\n```")
     _plots_for(out, s, seq, notes)
@@ -468,21 +463,33 @@ def evaluate_run(out: str | Path, seq: object, summary: object, cfg: object) -> 
     return head
 
 
+def _run_findings(summary: object) -> tuple[dict[str, object], list[str]]:
+    """What the run found beyond its errors, for both reports: metrics.json entries (``integrity``,
+    ``camera_height``) and the report's markdown sections."""
+    js: dict[str, object] = {}
+    sections: list[str] = []
+    integrity = getattr(summary, "integrity", None)
+    if integrity is not None:
+        js["integrity"] = integrity.to_json()
+        sections.append(integrity.markdown())
+    height = getattr(summary, "camera_height", None)
+    if height:
+        js["camera_height"] = height
+    return js, sections
+
+
 def write_integrity_report(out: str | Path, summary: object, *, title: str) -> tuple[Path, Path]:
     """``metrics.json`` and ``report.md`` of a run without a reference: what it did and its integrity
     report (``summary.integrity``, backend.integrity) and the run's notes (:func:`run_notes`), written
     atomically; returns both paths."""
     out = Path(out)
-    integrity = getattr(summary, "integrity", None)
     notes = run_notes(summary)
     js: dict[str, object] = {"run": {"mode": str(getattr(summary, "mode", "")), "folder": str(out),
                                      "frames": int(getattr(summary, "n_frames", 0))}, "notes": notes}
     md = [f"# {title}", "", "No reference: the figures below are the measurements' agreement with each other.", ""]
-    if integrity is not None:
-        js["integrity"] = integrity.to_json()
-        md.append(integrity.markdown())
-    if getattr(summary, "camera_height", None):
-        js["camera_height"] = summary.camera_height  # type: ignore[attr-defined]
+    found, sections = _run_findings(summary)
+    js.update(found)
+    md += sections
     if notes:
         md += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     mpath, rpath = out / "metrics.json", out / "report.md"

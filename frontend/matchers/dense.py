@@ -230,8 +230,9 @@ class DenseMatcher:
         T = np.sqrt((f0 * f0).sum(axis=2)).astype(np.float32)
         c, s = np.cos(phi0), np.sin(phi0)
         R = np.array([[c, -s], [s, c]])
+        A0 = np.hstack([R, (cam0 - R @ o)[:, None]])  # BEV px -> window px at the coarse pose
         # only the window region under the BEV at the coarse pose (plus the search margin) takes part
-        x0, y0, x1, y1 = footprint_box(np.hstack([R, (cam0 - R @ o)[:, None]]), vb.shape, wvalid.shape, 3 * F + 8)
+        x0, y0, x1, y1 = footprint_box(A0, vb.shape, wvalid.shape, 3 * F + 8)
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         sub = wf[y0:y1, x0:x1]
@@ -239,7 +240,7 @@ class DenseMatcher:
         Im = eroded(wvalid[y0:y1, x0:x1], NODATA_ERODE_PX)
         Tm = vb.astype(np.uint8)
         cam0 = cam0 - [x0, y0]
-        W0 = np.hstack([R, (cam0 - R @ o)[:, None]]).astype(np.float32)
+        W0 = (A0 - np.array([[0.0, 0.0, x0], [0.0, 0.0, y0]])).astype(np.float32)  # into the cut-out
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(self.cfg.dense_ecc_iters), 1e-4)
         try:
             _, Wm = cv2.findTransformECCWithMask(T, Iw, Tm, Im, W0, cv2.MOTION_EUCLIDEAN, crit, 5)
