@@ -82,8 +82,9 @@ def cam_from_level(pitch_rad: np.ndarray | float, roll_rad: np.ndarray | float,
 def kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad: float) -> Attitude:
     """Fuse this frame's measurement with the previous estimate propagated by a random walk; a failed
     measurement keeps the prediction (and the measurement's status). An innovation beyond
-    ``INNOVATION_GATE`` sigmas means the prediction is stale (a bump, a re-mount): the measurement is
-    taken alone."""
+    ``INNOVATION_GATE`` sigmas means the prediction is stale (a bump, a re-mount) or the measurement
+    wrong (a horizon fit 4.5 deg off on car-suburban seed 32): the measurement is taken alone, with a
+    sigma of at least half the innovation."""
     var_p = prev.sigma_pitch_rad ** 2 + q_pitch_rad ** 2
     var_r = prev.sigma_roll_rad ** 2 + q_roll_rad ** 2
     if not (np.isfinite(meas.pitch_rad) and np.isfinite(meas.roll_rad)):
@@ -93,7 +94,8 @@ def kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad: 
     def fuse(x0: float, v0: float, x1: float, s1: float) -> tuple[float, float]:
         v1 = s1 * s1
         if abs(x1 - x0) > INNOVATION_GATE * np.sqrt(v0 + v1):
-            return x1, s1
+            # the prediction is stale or the measurement is wrong, and which is not known
+            return x1, float(np.hypot(s1, 0.5 * abs(x1 - x0)))
         k = v0 / (v0 + v1)
         return x0 + k * (x1 - x0), float(np.sqrt(v0 * v1 / (v0 + v1)))
 

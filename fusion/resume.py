@@ -45,7 +45,7 @@ _STATE: dict[str, dict[str, Callable[[Any], Any]]] = {
     "NoOdometry": {},
     "ExternalOdometry": {},
     "GroundOdometry": {},
-    "MonoVo": {"_speed": _plain, "_speed_t": _plain},
+    "MonoVo": {"_speed": _plain, "_speed_t": _plain, "_speed_rel_se": _plain},
     "BevOdometry": {"_last": _tuple},
 }
 

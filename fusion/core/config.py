@@ -63,10 +63,9 @@ class CalibrationConfig(Section):
 
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
-    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors the reported sigmas: with 0.1 (and the
-    few-verticals inflation below) the median |error| / sigma of ``horizon`` (smoothed) on sim set-like
-    (seeds 1-6, 40 frames each) is 0.69 for pitch and 0.54 for roll (0.67 when calibrated), the tails
-    heavier than Gaussian (85 % and 88 % of the frames within 2 sigma). ``inlier_deg`` 0.5 was chosen on the same frames (1.0 and 1.5 gave
+    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors each measurement's sigmas: a single
+    frame's fit is rarely better than 0.2 deg, whatever its own covariance says (docs/tuning.md, "Honest
+    attitude sigmas"). ``inlier_deg`` 0.5 was chosen on sim set-like seeds 1-6 (1.0 and 1.5 gave
     larger errors; seeds 4-6 are the hold-out of bench_calibration). A fit with fewer than
     ``min_vertical_segments`` vertical inliers has its sigmas multiplied by up to
     1 + ``few_verticals_inflation`` (linearly, x3 at none)."""
@@ -98,7 +97,7 @@ class CalibrationConfig(Section):
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
-    min_sigma_deg: float = Field(0.1, gt=0)
+    min_sigma_deg: float = Field(0.2, gt=0)
     road_directions: int = Field(2, ge=1, le=4)
     prior_window_deg: float = Field(6.0, gt=0)
     stale_inlier_ratio: float = Field(0.75, ge=0, le=1)

@@ -277,3 +277,22 @@ def test_tracked_ahead_gives_the_same_estimate(flow_prior_from_horizon: bool) ->
         assert (pa.pitch_rad, pa.roll_rad, pa.sigma_pitch_rad, pa.sigma_roll_rad, pa.status) == \
             (pb.pitch_rad, pb.roll_rad, pb.sigma_pitch_rad, pb.sigma_roll_rad, pb.status)
     assert np.isfinite(pb.pitch_rad) and pa.status == "ok"
+
+
+def test_an_innovation_past_the_gate_takes_the_measurement_with_a_sigma_that_covers_the_conflict() -> None:
+    """The smoothing cannot tell a stale prediction from a wrong measurement: past INNOVATION_GATE it
+    takes the measurement, with a sigma of at least half the innovation; below it, the Kalman step."""
+    from frontend.attitude import INNOVATION_GATE, Attitude, kalman_step
+
+    deg = np.pi / 180.0
+    prev = Attitude(8.0 * deg, 0.0, 0.1 * deg, 0.1 * deg, "ok", "horizon")
+    q = 0.5 * deg
+    far = kalman_step(prev, Attitude(12.5 * deg, 0.0, 0.2 * deg, 0.2 * deg, "ok", "horizon"), q, q)
+    assert 4.5 / np.hypot(0.1 ** 2 + 0.5 ** 2, 0.2) > INNOVATION_GATE  # the case is past the gate
+    assert far.pitch_rad == pytest.approx(12.5 * deg, abs=1e-12)
+    assert far.sigma_pitch_rad == pytest.approx(np.hypot(0.2, 2.25) * deg, rel=1e-9)
+    assert far.roll_rad == pytest.approx(0.0, abs=1e-12)  # roll agreed: fused as usual
+    near = kalman_step(prev, Attitude(8.6 * deg, 0.0, 0.2 * deg, 0.2 * deg, "ok", "horizon"), q, q)
+    v0, v1 = (0.1 ** 2 + 0.5 ** 2), 0.2 ** 2
+    assert np.rad2deg(near.pitch_rad) == pytest.approx(8.0 + v0 / (v0 + v1) * 0.6, abs=1e-9)
+    assert np.rad2deg(near.sigma_pitch_rad) == pytest.approx(np.sqrt(v0 * v1 / (v0 + v1)), rel=1e-9)

@@ -395,3 +395,55 @@ def test_each_source_has_its_sigmas_scaled_by_its_calibration():
     np.testing.assert_array_equal(make_delta(cfg, 0, 1, 4.0, 0.1, 0.02, fit, "ground").cov, base)
     with pytest.raises(ValueError, match="sigma_scale.vo"):
         OdometryConfig(sigma_scale={"vo": (1.0, 0.0, 1.0)})
+
+
+def test_vo_a_wrong_pitch_in_one_frame_widens_the_scale_sigma_to_cover_it(ground):
+    """Frame i's ground ranges come from its pitch: 1.5 deg too high shortens them, and the scale with
+    them (13 % here). Frame j's ground points, with its right pitch, disagree, and the pair's
+    step-length sigma covers the error; with both pitches right it stays as tight as before."""
+    cam = default_camera()
+    poses = arc_trajectory(2, 2.0, 1.0)
+    true_pitch = np.deg2rad(8.0)
+    imgs = [render(ground, cam, *p, true_pitch, 0.0) for p in poses]
+    sig = (np.deg2rad(0.2), np.deg2rad(0.2))
+    tx, ty, _ = relative(poses[0], poses[1])
+
+    def pair(pitch_i: float) -> tuple[float, float]:
+        vo = MonoVo(OdometryConfig(), cam)
+        a = OdometryFrame(0, 0.0, index=0, image=imgs[0], pitch_rad=pitch_i, roll_rad=0.0, attitude_sigma_rad=sig)
+        b = OdometryFrame(1, 0.25, index=1, image=imgs[1], pitch_rad=true_pitch, roll_rad=0.0, attitude_sigma_rad=sig)
+        r = vo.register_pair(a, b)
+        assert r.ok and r.delta.source == "vo"
+        u = np.array([tx, ty]) / np.hypot(tx, ty)
+        err = float(u @ np.array([r.delta.dx - tx, r.delta.dy - ty]))
+        return err, float(np.sqrt(u @ np.asarray(r.delta.cov)[:2, :2] @ u))
+
+    err_ok, sig_ok = pair(true_pitch)
+    err_bad, sig_bad = pair(true_pitch + np.deg2rad(1.5))
+    assert abs(err_ok) < 2.0 * sig_ok
+    assert abs(err_bad) > abs(err_ok) + 0.05  # the wrong pitch does move the step (m, of 2 m)
+    assert abs(err_bad) < 2.0 * sig_bad and sig_bad > 2.0 * sig_ok
+
+
+def test_vo_cv_carries_the_uncertainty_of_the_speed_it_was_scaled_to(ground):
+    """A constant-speed step is as uncertain as the speed it repeats: after a step given with a 25 %
+    sigma its sigma is at least that, after an exact one it is vo_cv_sigma_frac."""
+    from fusion.core.types import OdometryDelta
+
+    cam = default_camera()
+    poses = arc_trajectory(2, 2.0, 1.0)
+    imgs = [render(ground, cam, *p, np.deg2rad(8.0), 0.0) for p in poses]
+    cfg = OdometryConfig(vo_min_ground=10**6)  # no ground scale: every pair is vo-cv
+    rel = []
+    for sd in (1e-6, 0.5):
+        vo = MonoVo(cfg, cam)
+        vo.note_motion(OdometryDelta(0, 1, 2.0, 0.0, 0.0, np.diag([sd**2, 1e-4, 1e-6]), "ground"), 0.25, 0.0)
+        frames = [OdometryFrame(k, 0.25 * k, index=k, image=imgs[k], pitch_rad=np.deg2rad(8.0), roll_rad=0.0)
+                  for k in range(2)]
+        r = vo.register_pair(*frames)
+        assert r.ok and r.delta.source == "vo-cv"
+        rel.append(float(np.sqrt(r.delta.cov[0, 0])) / np.hypot(r.delta.dx, r.delta.dy))
+    # the speed is 0.125 s old at the pair's middle; the OdometryConfig floor adds sigma_frac
+    expected = np.linalg.norm([cfg.vo_cv_sigma_frac, cfg.vo_cv_accel_mps2 * 0.125 / 8.0, cfg.sigma_frac])
+    assert rel[0] == pytest.approx(expected, rel=0.02)
+    assert rel[1] >= 0.25
