@@ -99,6 +99,7 @@ class _FrontEnd:
         self.localizer = (localizer.with_height(seq.camera.height_m) if localizer is not None
                           else FrameLocalizer(cfg, seq.camera, seq.read_aerial(), debug_images=debug_images))
         self._prev_att: Any = None  # the last attitude with finite angles: the calibrator's temporal prior
+        self._sigma_floor = float(np.deg2rad(cfg.calibration.attitude_sigma_floor_deg))  # for the odometry
         self.camera_height: dict[str, Any] | None = None  # what fusion.camera_height found
         from frontend.repeat import RepeatDetector
 
@@ -139,7 +140,7 @@ class _FrontEnd:
         Rows come in order: each attitude is estimated with the last good one as its prior.
         ``prepared``, ``tracked``: the calibrator's ``prepare`` and ``track`` of ``image``, if computed
         ahead (:meth:`read`, :meth:`track`)."""
-        from frontend.attitude import Attitude
+        from frontend.attitude import Attitude, floored_sigmas
         from frontend.odometry import OdometryFrame, OdometryResult
 
         t0 = time.perf_counter()
@@ -168,7 +169,7 @@ class _FrontEnd:
         res = self.odometry.push(OdometryFrame(
             frame=f, t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
             pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
-            attitude_sigma_rad=(att.sigma_pitch_rad, att.sigma_roll_rad) if known else None, ground=ground,
+            attitude_sigma_rad=floored_sigmas(att, self._sigma_floor) if known else None, ground=ground,
             ground_pair=pair))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res

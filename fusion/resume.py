@@ -124,6 +124,7 @@ def _flow_prior(fe: Any, recs: list[dict[str, Any]], atts: list[Any], q: int) ->
 def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> None:
     """Bring a freshly built front end to its state after rows ``0 .. len(recs) - 1``, whose cache
     records ``recs`` and attitudes ``atts`` are given (see the module docstring)."""
+    from frontend.attitude import floored_sigmas
     from frontend.odometry import OdometryFrame
 
     n = len(recs)
@@ -152,7 +153,7 @@ def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> N
         fe.odometry.push(OdometryFrame(
             frame=int(fids[k]), t=float(ts[k]), index=k, image=img, scan=scan,
             pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
-            attitude_sigma_rad=(att.sigma_pitch_rad, att.sigma_roll_rad) if known else None,
+            attitude_sigma_rad=floored_sigmas(att, fe._sigma_floor) if known else None,
             ground=kp if k == q else None))
     restore(fe, recs[-1]["st"])  # last: the pushes above may have touched it
 

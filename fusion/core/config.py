@@ -63,9 +63,11 @@ class CalibrationConfig(Section):
 
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
-    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors each measurement's sigmas: a single
-    frame's fit is rarely better than 0.2 deg, whatever its own covariance says (docs/tuning.md, "Honest
-    attitude sigmas"). ``inlier_deg`` 0.5 was chosen on sim set-like seeds 1-6 (1.0 and 1.5 gave
+    (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors each measurement's sigmas inside the
+    smoothing; ``attitude_sigma_floor_deg`` floors the sigmas the attitude's users take (the visual fix's
+    covariance, VO's scale, the ground odometry's plane): a frame's attitude is rarely better than 0.2 deg,
+    whatever the fit's covariance says, but a floor that high inside the smoothing cost the online mode
+    (docs/tuning.md, "Honest attitude sigmas"). ``inlier_deg`` 0.5 was chosen on sim set-like seeds 1-6 (1.0 and 1.5 gave
     larger errors; seeds 4-6 are the hold-out of bench_calibration). A fit with fewer than
     ``min_vertical_segments`` vertical inliers has its sigmas multiplied by up to
     1 + ``few_verticals_inflation`` (linearly, x3 at none)."""
@@ -97,7 +99,8 @@ class CalibrationConfig(Section):
     min_segment_frac: float = Field(0.03, gt=0, lt=1)
     inlier_deg: float = Field(0.5, gt=0, le=10)
     min_segments: int = Field(8, ge=3)
-    min_sigma_deg: float = Field(0.2, gt=0)
+    min_sigma_deg: float = Field(0.1, gt=0)
+    attitude_sigma_floor_deg: float = Field(0.2, ge=0)
     road_directions: int = Field(2, ge=1, le=4)
     prior_window_deg: float = Field(6.0, gt=0)
     stale_inlier_ratio: float = Field(0.75, ge=0, le=1)
