@@ -81,7 +81,7 @@ def cam_from_level(pitch_rad: np.ndarray | float, roll_rad: np.ndarray | float,
 
 
 def floored_sigmas(att: Any, floor_rad: float) -> tuple[float, float]:
-    """``att``'s (pitch, roll) sigmas, each at least ``floor_rad``: what the attitude's users take
+    """``att``'s (pitch, roll) sigmas, each at least ``floor_rad``: what the odometry takes
     (CalibrationConfig.attitude_sigma_floor_deg); an attitude without sigmas (None) gets the floor."""
     sp = float(getattr(att, "sigma_pitch_rad", 0.0) or 0.0)
     sr = float(getattr(att, "sigma_roll_rad", 0.0) or 0.0)

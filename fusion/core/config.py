@@ -64,10 +64,10 @@ class CalibrationConfig(Section):
     Temporal smoothing (``smooth``) is a causal scalar Kalman step per angle against the previous
     frame's estimate, with the per-frame process noise ``pitch_process_deg`` and ``roll_process_deg``
     (pitch drifts slowly, roll jitters). ``min_sigma_deg`` floors each measurement's sigmas inside the
-    smoothing; ``attitude_sigma_floor_deg`` floors the sigmas the attitude's users take (the visual fix's
-    covariance, VO's scale, the ground odometry's plane): a frame's attitude is rarely better than 0.2 deg,
-    whatever the fit's covariance says, but a floor that high inside the smoothing cost the online mode
-    (docs/tuning.md, "Honest attitude sigmas"). ``inlier_deg`` 0.5 was chosen on sim set-like seeds 1-6 (1.0 and 1.5 gave
+    smoothing; ``attitude_sigma_floor_deg`` floors the sigmas the odometry takes (VO's scale, the ground
+    odometry's plane): a frame's attitude is rarely better than 0.2 deg, whatever the fit's covariance
+    says, but the same floor inside the smoothing or on the visual fix's covariance cost the online mode
+    (docs/tuning.md, "Honest attitude sigmas for the odometry"). ``inlier_deg`` 0.5 was chosen on sim set-like seeds 1-6 (1.0 and 1.5 gave
     larger errors; seeds 4-6 are the hold-out of bench_calibration). A fit with fewer than
     ``min_vertical_segments`` vertical inliers has its sigmas multiplied by up to
     1 + ``few_verticals_inflation`` (linearly, x3 at none)."""
