@@ -5,7 +5,6 @@ and the rotation from the level body to the camera."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import cv2
 import numpy as np
@@ -80,12 +79,10 @@ def cam_from_level(pitch_rad: np.ndarray | float, roll_rad: np.ndarray | float,
     return cx * cr - cy * sr, cx * sr + cy * cr, cz + 0.0 * cx  # Rz(roll)
 
 
-def floored_sigmas(att: Any, floor_rad: float) -> tuple[float, float]:
+def floored_sigmas(att: Attitude, floor_rad: float) -> tuple[float, float]:
     """``att``'s (pitch, roll) sigmas, each at least ``floor_rad``: what the odometry takes
-    (CalibrationConfig.attitude_sigma_floor_deg); an attitude without sigmas (None) gets the floor."""
-    sp = float(getattr(att, "sigma_pitch_rad", 0.0) or 0.0)
-    sr = float(getattr(att, "sigma_roll_rad", 0.0) or 0.0)
-    return max(sp, floor_rad), max(sr, floor_rad)
+    (CalibrationConfig.attitude_sigma_floor_deg)."""
+    return max(float(att.sigma_pitch_rad), floor_rad), max(float(att.sigma_roll_rad), floor_rad)
 
 
 def kalman_step(prev: Attitude, meas: Attitude, q_pitch_rad: float, q_roll_rad: float) -> Attitude:

@@ -133,6 +133,20 @@ class _FrontEnd:
             return row
         return (*row[:-1], self.calibrator.detect_ground(img, tracked))
 
+    def odometry_frame(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, att: Any,
+                       ground: Any = None, pair: Any = None) -> Any:
+        """Row ``i``'s input to the odometry, with its attitude where known: the angles, and their sigmas
+        floored at ``calibration.attitude_sigma_floor_deg`` (the smoothing keeps the calibrator's own)."""
+        from frontend.attitude import floored_sigmas
+        from frontend.odometry import OdometryFrame
+
+        known = bool(np.isfinite(att.pitch_rad))
+        return OdometryFrame(
+            frame=int(self.seq.frames.frame[i]), t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
+            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
+            attitude_sigma_rad=floored_sigmas(att, self._sigma_floor) if known else None, ground=ground,
+            ground_pair=pair)
+
     def motion(self, i: int, image: np.ndarray | None, scan: np.ndarray | None, status: str,
                prepared: Any = None, tracked: Any = None) -> tuple[Any, Any]:
         """Row ``i``'s attitude (NaN angles with ``status`` where there is no image) and the odometry
@@ -140,8 +154,8 @@ class _FrontEnd:
         Rows come in order: each attitude is estimated with the last good one as its prior.
         ``prepared``, ``tracked``: the calibrator's ``prepare`` and ``track`` of ``image``, if computed
         ahead (:meth:`read`, :meth:`track`)."""
-        from frontend.attitude import Attitude, floored_sigmas
-        from frontend.odometry import OdometryFrame, OdometryResult
+        from frontend.attitude import Attitude
+        from frontend.odometry import OdometryResult
 
         t0 = time.perf_counter()
         ground = pair = None
@@ -166,11 +180,7 @@ class _FrontEnd:
             self._prev_att = att
         t1 = time.perf_counter()
         self._last_pushed = f
-        res = self.odometry.push(OdometryFrame(
-            frame=f, t=float(self.seq.frames.t[i]), index=i, image=image, scan=scan,
-            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
-            attitude_sigma_rad=floored_sigmas(att, self._sigma_floor) if known else None, ground=ground,
-            ground_pair=pair))
+        res = self.odometry.push(self.odometry_frame(i, image, scan, att, ground, pair))
         self.timings_ms = {"calibration": 1e3 * (t1 - t0), "odometry": 1e3 * (time.perf_counter() - t1)}
         return att, res
 

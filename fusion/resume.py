@@ -124,11 +124,8 @@ def _flow_prior(fe: Any, recs: list[dict[str, Any]], atts: list[Any], q: int) ->
 def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> None:
     """Bring a freshly built front end to its state after rows ``0 .. len(recs) - 1``, whose cache
     records ``recs`` and attitudes ``atts`` are given (see the module docstring)."""
-    from frontend.attitude import floored_sigmas
-    from frontend.odometry import OdometryFrame
-
     n = len(recs)
-    fids, ts = seq.frames.frame, seq.frames.t
+    fids = seq.frames.frame
     with_image = [k for k in range(n) if recs[k]["img"]]
     pushed = [k for k in range(n) if atts[k].status != REPEATED]  # repeated rows never reach the odometry
     measured = [k for k in pushed if recs[k]["img"]]  # rows the calibrator measured
@@ -148,12 +145,6 @@ def reprime(fe: Any, seq: Any, recs: list[dict[str, Any]], atts: list[Any]) -> N
     again = ([q] if q is not None else []) + ([pushed[-1]] if pushed and pushed[-1] != q else [])
     for k in again:
         img, scan = read_frame(seq, k, warn=False)[:2]
-        att = atts[k]
-        known = _finite(att)
-        fe.odometry.push(OdometryFrame(
-            frame=int(fids[k]), t=float(ts[k]), index=k, image=img, scan=scan,
-            pitch_rad=att.pitch_rad if known else None, roll_rad=att.roll_rad if known else None,
-            attitude_sigma_rad=floored_sigmas(att, fe._sigma_floor) if known else None,
-            ground=kp if k == q else None))
+        fe.odometry.push(fe.odometry_frame(k, img, scan, atts[k], kp if k == q else None))
     restore(fe, recs[-1]["st"])  # last: the pushes above may have touched it
 

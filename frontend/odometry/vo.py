@@ -136,8 +136,8 @@ class MonoVo(PairwiseSource):
         w = X[3]
         with np.errstate(divide="ignore", invalid="ignore"):
             P = (X[:3] / w).T  # in camera i's frame, unit baseline
-        s, rel_se = self._two_view_scale(inl, P, R @ P.T + t[:, None], (raw_i[ia], pitch_i, roll_i, sig_i),
-                                         (raw_j[ib], pitch_j, roll_j, sig_j))
+        s, rel_se = self._two_view_scale(inl, P, P @ R.T + t, (raw_i[ia], pitch_i, roll_i, sig_i),
+                                         (raw_j[ib], pitch_j, roll_j, sig_j))  # P_j = R P_i + t
         dt = t_j - t_i
         cv = s is None  # no measured scale: constant speed
         if s is None:
@@ -191,7 +191,7 @@ class MonoVo(PairwiseSource):
         first = self._scale(inl, P_i, *view_i)
         if first is None:
             return None, float("nan")
-        second = self._scale(inl, P_j.T, *view_j)
+        second = self._scale(inl, P_j, *view_j)
         if second is None:
             return first
         (s1, e1), (s2, e2) = first, second
