@@ -14,9 +14,10 @@ and on each faulty copy, with GPS + odometry alone and with the visual fixes as 
 
 Odometry and GPS faults change the back end's input only: the visual fixes are the clean run's (the faulty
 odometry would also move pass 3's priors, which this leaves out). Printed per case: fused median / p95 (m),
-its ratio to the clean run, GPS's figures, whether the result is worse than GPS alone, and whether the
-integrity verdict names the fault's source on its frames. Then per regime: the clean runs' share of frames
-within 1.5 sigma and the largest error in sigmas.
+its ratio to the clean run (over all frames, and with the visual fixes also over the frames outside the
+fault's: what it costs where it is not), GPS's figures, whether the result is worse than GPS alone, and
+whether the integrity verdict names the fault's source on its frames. Then per regime: the clean runs'
+share of frames within 1.5 sigma and the largest error in sigmas.
 
     python benchmarks/bench_integrity.py [--quick] [--regimes set-like car-canyon ...] [--seeds 1 2 3]
 """
@@ -148,6 +149,7 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
     cases.append(Case("KITTI camera frame", "odometry", {int(f) for f in ids[1:]}, gps, kitti_wrong, fixes, read_as))
     rows = []
     clean: dict[str, float] = {}
+    clean_e: dict[str, np.ndarray] = {}  # the reference run's per-frame errors, for the frames outside a fault
     for c in cases:
         row: dict = {"regime": regime, "seed": seed, "case": c.name}
         for mode, fx in (("gps+odo", []), ("full", c.fixes)):
@@ -157,9 +159,13 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
             med, p95 = float(np.median(e)), float(np.percentile(e, 95))
             base = c.name if c.name != "KITTI camera frame" else "KITTI, right frame"
             if c.name in ("clean", "KITTI, right frame"):
-                clean[f"{base}/{mode}"] = med
-            ref = clean.get(f"{'clean' if c.name != 'KITTI camera frame' else base}/{mode}", med)
-            row[mode] = {"median": med, "p95": p95, "ratio": med / max(ref, 1e-9),
+                clean[f"{base}/{mode}"], clean_e[f"{base}/{mode}"] = med, e
+            key = f"{'clean' if c.name != 'KITTI camera frame' else base}/{mode}"
+            ref = clean.get(key, med)
+            outside = ~np.isin(ids, list(c.frames))  # the frames the fault is not on
+            ratio_out = (float(np.median(e[outside]) / max(np.median(clean_e[key][outside]), 1e-9))
+                         if outside.sum() >= 10 and key in clean_e else float("nan"))
+            row[mode] = {"median": med, "p95": p95, "ratio": med / max(ref, 1e-9), "ratio_outside": ratio_out,
                          "worse_than_gps": med > float(np.median(e_gps)) or p95 > 1.1 * float(np.percentile(e_gps, 95)),
                          "named": _names(report, c), "within_1.5": float(np.mean(ns <= 1.5)), "max_sigma": float(ns.max()),
                          "verdict": report.verdict[0]}
@@ -168,13 +174,14 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
         for mode in ("gps+odo", "full"):
             r = row[mode]
             rec.add(f"{name} {c.name}: {mode} median", r["median"], "m", ratio=round(r["ratio"], 3),
-                    named=r["named"], worse_than_gps=r["worse_than_gps"])
+                    ratio_outside=round(r["ratio_outside"], 3), named=r["named"], worse_than_gps=r["worse_than_gps"])
     return rows
 
 
 def print_table(rows: list[dict]) -> None:
     head = (f"{'regime':<11}{'seed':>5} {'case':<20}| {'GPS med/p95':>12} | {'GPS+odo med/p95':>16} {'x clean':>7} "
-            f"{'>GPS':>4} {'named':>5} | {'full med/p95':>13} {'x clean':>7} {'>GPS':>4} {'named':>5} | verdict (full)")
+            f"{'>GPS':>4} {'named':>5} | {'full med/p95':>13} {'x clean':>7} {'outside':>7} {'>GPS':>4} {'named':>5} "
+            "| verdict (full)")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -182,6 +189,7 @@ def print_table(rows: list[dict]) -> None:
         print(f"{r['regime']:<11}{r['seed']:>5} {r['case']:<20}| {g['median']:5.2f}/{g['p95']:6.2f} | "
               f"{a['median']:6.2f}/{a['p95']:7.2f}  {a['ratio']:6.2f} {'yes' if a['worse_than_gps'] else 'no':>4} "
               f"{'yes' if a['named'] else 'NO':>5} | {b['median']:5.2f}/{b['p95']:6.2f}  {b['ratio']:6.2f} "
+              f"{b['ratio_outside']:7.2f} "
               f"{'yes' if b['worse_than_gps'] else 'no':>4} {'yes' if b['named'] else 'NO':>5} | {b['verdict']}")
 
 
@@ -214,6 +222,8 @@ def main() -> int:
     for mode in ("gps+odo", "full"):
         rec.add(f"faults, {mode}: median ratio to clean, worst", max(r[mode]["ratio"] for r in faulty), "x",
                 goal="<= 1.2")
+        rec.add(f"faults, {mode}: median ratio to clean outside the fault's frames, worst",
+                float(np.nanmax([r[mode]["ratio_outside"] for r in faulty])), "x")
         rec.add(f"faults, {mode}: worse than GPS", sum(r[mode]["worse_than_gps"] for r in faulty), "cases", goal="0")
         rec.add(f"faults, {mode}: verdict names the fault", 100 * float(np.mean([r[mode]["named"] for r in faulty])),
                 "%", goal="100 %")
