@@ -148,8 +148,7 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
     cases.append(Case("KITTI, right frame", "", set(), gps, kitti_right, fixes))
     cases.append(Case("KITTI camera frame", "odometry", {int(f) for f in ids[1:]}, gps, kitti_wrong, fixes, read_as))
     rows = []
-    clean: dict[str, float] = {}
-    clean_e: dict[str, np.ndarray] = {}  # the reference run's per-frame errors, for the frames outside a fault
+    clean: dict[str, np.ndarray] = {}  # the reference runs' per-frame errors, per case/mode
     for c in cases:
         row: dict = {"regime": regime, "seed": seed, "case": c.name}
         for mode, fx in (("gps+odo", []), ("full", c.fixes)):
@@ -157,15 +156,14 @@ def run_sequence(regime: str, seed: int, cache: Path, rec: Recorder, quick: bool
             report.add(c.found)
             e, ns = _errors(est, truth)
             med, p95 = float(np.median(e)), float(np.percentile(e, 95))
-            base = c.name if c.name != "KITTI camera frame" else "KITTI, right frame"
             if c.name in ("clean", "KITTI, right frame"):
-                clean[f"{base}/{mode}"], clean_e[f"{base}/{mode}"] = med, e
-            key = f"{'clean' if c.name != 'KITTI camera frame' else base}/{mode}"
-            ref = clean.get(key, med)
+                clean[f"{c.name}/{mode}"] = e
+            ref = clean[f"{'KITTI, right frame' if c.name == 'KITTI camera frame' else 'clean'}/{mode}"]
             outside = ~np.isin(ids, list(c.frames))  # the frames the fault is not on
-            ratio_out = (float(np.median(e[outside]) / max(np.median(clean_e[key][outside]), 1e-9))
-                         if outside.sum() >= 10 and key in clean_e else float("nan"))
-            row[mode] = {"median": med, "p95": p95, "ratio": med / max(ref, 1e-9), "ratio_outside": ratio_out,
+            ratio_out = (float(np.median(e[outside]) / max(np.median(ref[outside]), 1e-9))
+                         if outside.sum() >= 10 else float("nan"))
+            row[mode] = {"median": med, "p95": p95, "ratio": med / max(float(np.median(ref)), 1e-9),
+                         "ratio_outside": ratio_out,
                          "worse_than_gps": med > float(np.median(e_gps)) or p95 > 1.1 * float(np.percentile(e_gps, 95)),
                          "named": _names(report, c), "within_1.5": float(np.mean(ns <= 1.5)), "max_sigma": float(ns.max()),
                          "verdict": report.verdict[0]}

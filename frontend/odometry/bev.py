@@ -54,6 +54,16 @@ def frame_angles(frame: OdometryFrame, camera: CameraMount) -> tuple[float, floa
     return float(pitch), float(roll)
 
 
+def frame_sigmas(frame: OdometryFrame, cfg: OdometryConfig) -> tuple[float, float]:
+    """(pitch, roll) 1-sigma (rad) of a frame's attitude: the calibrator's where it gave finite ones,
+    else ``ground_attitude_sigma_deg`` (a mount's angles, or none, are no more certain than that)."""
+    sig = frame.attitude_sigma_rad
+    if sig is not None and np.all(np.isfinite(sig)):
+        return float(sig[0]), float(sig[1])
+    fallback = float(np.deg2rad(cfg.ground_attitude_sigma_deg))
+    return fallback, fallback
+
+
 def _highpass(img: np.ndarray, mask: np.ndarray, sigma_px: float = 6.0) -> np.ndarray:
     """float32 image minus its masked Gaussian blur (normalised by the blurred mask, so the dark
     area outside the BEV's footprint does not leak in), zero outside the mask: removes vignetting

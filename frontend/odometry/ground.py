@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from frontend.ground import GroundFeatures, GroundFit, GroundKeypoints, GroundPair
-from frontend.odometry.bev import frame_angles
+from frontend.odometry.bev import frame_angles, frame_sigmas
 from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSource, fail, make_delta
 from frontend.odometry.features import to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_points_cam
@@ -42,7 +42,7 @@ from fusion.core.config import CalibrationConfig, OdometryConfig
 
 # frame, t, keypoints, pitch, roll, whether those are known (else zeros: no calibration, no mount given),
 # their sigmas (None: not given), the calibrator's fit of these keypoints with the previous frame's
-_Feat = tuple[int, float, GroundKeypoints, float, float, bool, tuple[float, float] | None, GroundPair | None]
+_Feat = tuple[int, float, GroundKeypoints, float, float, bool, tuple[float, float], GroundPair | None]
 
 
 class GroundOdometry(PairwiseSource):
@@ -69,7 +69,7 @@ class GroundOdometry(PairwiseSource):
                 return None
             kp, pair = self.features_of.detect(self.features_of.prepare(to_gray(frame.image)), pitch, roll), None
         known = frame.pitch_rad is not None or self.camera.pitch_deg is not None
-        return frame.frame, frame.t, kp, pitch, roll, known, frame.attitude_sigma_rad, pair
+        return frame.frame, frame.t, kp, pitch, roll, known, frame_sigmas(frame, self.cfg), pair
 
     @staticmethod
     def _planar(R: np.ndarray, t: np.ndarray, h: float, Rbc_i: np.ndarray, Rbc_j: np.ndarray
@@ -101,9 +101,7 @@ class GroundOdometry(PairwiseSource):
             cov = self._bootstrap(draws, h, Rbc_i, Rbc_j, x)
         if cfg.ground_solver != "homography" and (known_i or cfg.ground_solver == "plane"):
             # (without an attitude the plane would be the level one: auto keeps the homography's own)
-            sig = sig_i if sig_i is not None and np.all(np.isfinite(sig_i)) else (
-                np.deg2rad(cfg.ground_attitude_sigma_deg),) * 2
-            got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig, cfg.ground_bootstrap)
+            got_plane = plane_motion(fit, h, pitch_i, roll_i, Rbc_j, sig_i, cfg.ground_bootstrap)
             apart = None if got_plane is None else float(np.hypot(*(got_plane[0][:2] - x[:2])))
             if apart is not None and apart > 0.5 * max(float(np.hypot(*x[:2])), 0.5):
                 # the attitude's plane and the homography's give steps that differ by half: either is

@@ -12,7 +12,7 @@ triangulated range at unit baseline gives a scale sample ``s_k = range_metric / 
 The scale is the median of the samples consistent with the median (within 3 robust sigmas or
 5 %); off-ground points (walls, cars) fall out as inconsistent. Its relative standard error is the
 median's (1 % at least) and that of the attitude (a pitch error d moves a ground point at range r by
-about r d / h). Frame j's ground points (with its own attitude) check frame i's: where both give a
+about r d / h, d the calibrator's sigma or ``ground_attitude_sigma_deg``). Frame j's ground points (with its own attitude) check frame i's: where both give a
 scale, the pair takes their weighted mean, and where they disagree beyond 3 sigmas, a standard error
 of at least half their difference. With fewer than ``vo_min_ground``
 consistent samples in frame i, or a robust spread above 25 %, the pair has no measured scale: with
@@ -36,7 +36,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from frontend.odometry.bev import frame_angles
+from frontend.odometry.bev import frame_angles, frame_sigmas
 from frontend.odometry.common import OdometryFrame, OdometryResult, PairwiseSource, fail, make_delta
 from frontend.odometry.features import Features, to_gray
 from fusion.core.camera import CameraMount, R_body_from_cam, ground_from_pixel
@@ -95,8 +95,7 @@ class MonoVo(PairwiseSource):
         else:
             uv, desc = self.feat.detect(gray)
         ideal = (self.intr.rays(uv) @ self.K.T)[:, :2] if len(uv) else np.zeros((0, 2))
-        sig = frame.attitude_sigma_rad if frame.attitude_sigma_rad is not None else (0.0, 0.0)
-        return frame.frame, frame.t, uv, ideal, desc, pitch, roll, sig
+        return frame.frame, frame.t, uv, ideal, desc, pitch, roll, frame_sigmas(frame, self.cfg)
 
     def _pose(self, p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         cv2.setRNGSeed(0)

@@ -312,7 +312,7 @@ class OdometryConfig(Section):
     ground_bootstrap: int = Field(16, ge=0)
     # ground: the step from the homography's own decomposition (which estimates the plane too), from PnP
     # on the plane the frame's attitude gives (plane), or whichever of the two has the smaller position
-    # covariance (auto); the attitude's sigma where the calibrator gives none (degrees)
+    # covariance (auto); the attitude's sigma where the calibrator gives none (degrees; VO's scale too)
     ground_solver: Literal["auto", "homography", "plane"] = "auto"
     ground_attitude_sigma_deg: float = Field(0.3, gt=0)
     # --- kiss-icp ---

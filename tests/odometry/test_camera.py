@@ -425,6 +425,29 @@ def test_vo_a_wrong_pitch_in_one_frame_widens_the_scale_sigma_to_cover_it(ground
     assert abs(err_bad) < 2.0 * sig_bad and sig_bad > 2.0 * sig_ok
 
 
+def test_vo_takes_an_attitude_without_sigmas_as_uncertain_as_the_ground_source_does(ground):
+    """Angles without sigmas (a mount's from sequence.yaml) are ``ground_attitude_sigma_deg`` uncertain
+    in VO's scale as in the ground source's plane: the step's covariance is the one given those sigmas,
+    and wider than with an exact attitude."""
+    cam = default_camera()
+    poses = arc_trajectory(2, 2.0, 1.0)
+    pitch = np.deg2rad(8.0)
+    imgs = [render(ground, cam, *p, pitch, 0.0) for p in poses]
+    cfg = OdometryConfig()
+
+    def cov(sig):
+        vo = MonoVo(cfg, cam)
+        a, b = (OdometryFrame(k, 0.25 * k, index=k, image=imgs[k], pitch_rad=pitch, roll_rad=0.0,
+                              attitude_sigma_rad=sig) for k in range(2))
+        r = vo.register_pair(a, b)
+        assert r.ok and r.delta.source == "vo"
+        return np.asarray(r.delta.cov)
+
+    fallback = np.deg2rad(cfg.ground_attitude_sigma_deg)
+    np.testing.assert_allclose(cov(None), cov((fallback, fallback)), rtol=1e-12, atol=0)
+    assert cov(None)[0, 0] > cov((0.0, 0.0))[0, 0]
+
+
 def test_vo_cv_carries_the_uncertainty_of_the_speed_it_was_scaled_to(ground):
     """A constant-speed step is as uncertain as the speed it repeats: after a step given with a 25 %
     sigma its sigma is at least that, after an exact one it is vo_cv_sigma_frac."""
