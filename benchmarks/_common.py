@@ -25,11 +25,17 @@ QUICK_FRAMES = 20
 
 
 def simulated(root: Path, preset: str, seed: int, n_frames: int | None = None) -> Path:
-    """The simulated sequence at ``root``, simulated first if it is not there yet."""
-    if not (root / "truth.csv").exists():
-        from fusion.sim import simulate
+    """The simulated sequence at ``root``, simulated first if it is not there yet or was made from
+    another preset definition (``root/.sim-preset`` holds the one it was made from)."""
+    from fusion.sim import get_preset, simulate
 
-        simulate(root, preset, seed, **({"n_frames": n_frames} if n_frames else {}))
+    over = {"n_frames": n_frames} if n_frames else {}
+    stamp = f"{get_preset(preset).with_overrides(**over)!r} seed={seed}\n"
+    if not (root / "truth.csv").exists() or not (root / ".sim-preset").exists() \
+            or (root / ".sim-preset").read_text() != stamp:
+        (root / ".sim-preset").unlink(missing_ok=True)  # not the simulator's: replacing the folder would refuse it
+        simulate(root, preset, seed, force=root.exists(), **over)
+        (root / ".sim-preset").write_text(stamp)
     return root
 
 

@@ -113,7 +113,7 @@ def _table(rows: dict[str, dict]) -> None:
     print(f"{'regime':13s} {'frames':>6s} {'GPS med':>8s} " + " ".join(f"{c:>16s}" for c, *_ in cols)
           + f" {'1.5 sigma':>9s}")
     for preset, r in rows.items():
-        goal = GOALS.get(preset)
+        goal = GOALS.get(preset.removesuffix("-sharp"))
         cells = []
         for c, unit, gi, op in cols:
             v = r[c]

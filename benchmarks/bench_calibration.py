@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Recorder  # noqa: E402
+from benchmarks._common import Recorder, simulated  # noqa: E402
 from frontend.calibration import make_calibrator  # noqa: E402
 from frontend.ipm_report import make_ipm  # noqa: E402
 from fusion.core.config import CalibrationConfig, IpmConfig  # noqa: E402
@@ -99,18 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=["horizon", "ground-flow", "fused"])
     ap.add_argument("--out", type=Path, default=None, help="keep (and reuse) the simulated sequences here")
     args = ap.parse_args(argv)
-    from fusion.sim import simulate
-
     seeds = args.seeds[:1] if args.quick else args.seeds
     n_frames = 15 if args.quick else args.frames
     methods = ["horizon"] if args.quick else args.methods
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_calibration_"))
     roots = []
     for seed in seeds:
-        root = work / f"set-like-{seed}-{n_frames}"
-        if not (root / "frames.csv").exists():
-            simulate(root, "set-like", seed, n_frames=n_frames)
-        roots.append(root)
+        roots.append(simulated(work / f"set-like-{seed}-{n_frames}", "set-like", seed, n_frames))
     rec = Recorder("calibration")
     where = f"set-like seeds {' '.join(map(str, seeds))}, {n_frames} frames each"
     for m in methods:

@@ -5,7 +5,7 @@ each --factors value (the images are the same drive), and run `skyfix smooth` wi
 ``calibration.estimate_height``. Per run: the fixes (share of frames, median error, median along-track error),
 the offline median / p95, and the reported height's error against truth.csv's mean height.
 
-    python benchmarks/bench_height.py [--seeds 21] [--presets set-like car-suburban kitti-like]
+    python benchmarks/bench_height.py [--seeds 21] [--presets set-like-sharp car-suburban-sharp kitti-like-sharp]
         [--factors 1.0 1.1 0.9]
 """
 
@@ -60,7 +60,8 @@ def _one(root: Path, out: Path, estimate: bool) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[21])
-    ap.add_argument("--presets", nargs="+", default=["set-like", "car-suburban", "kitti-like"])
+    ap.add_argument("--presets", nargs="+", default=["set-like-sharp", "car-suburban-sharp", "kitti-like-sharp"],
+                    help="sharp presets: the benchmark sets the height error itself")
     ap.add_argument("--factors", type=float, nargs="+", default=[1.0, 1.1, 0.9])
     ap.add_argument("--cache", type=Path, default=CACHE)
     ap.add_argument("--tag", default="height")

@@ -19,7 +19,7 @@ fault's: what it costs where it is not), GPS's figures, whether the result is wo
 whether the integrity verdict names the fault's source on its frames. Then per regime: the clean runs'
 share of frames within 1.5 sigma and the largest error in sigmas.
 
-    python benchmarks/bench_integrity.py [--quick] [--regimes set-like car-canyon ...] [--seeds 1 2 3]
+    python benchmarks/bench_integrity.py [--quick] [--regimes set-like-sharp car-canyon ...] [--seeds 1 2 3]
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._common import CACHE, Recorder, simulated  # noqa: E402
 
-REGIMES = ("set-like", "car-canyon", "car-open", "car-10hz")
+#: the sharp worlds (the unkind camera is bench_accuracy's): the faults are what is injected
+REGIMES = ("set-like-sharp", "car-canyon", "car-open", "car-10hz")
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Every simulator regime at once: is the fused track at least as good as the GPS, are its sigmas honest,
 and does the online estimate stay near the GPS where it cannot do better?
 
-For each preset (set-like, car-open, car-canyon, car-10hz) and seed: the sequence is simulated into
+For each preset (set-like-sharp, car-open, car-canyon, car-10hz) and seed: the sequence is simulated into
 ``--seqs`` (kept), ``skyfix smooth`` and ``skyfix filter`` run into ``--runs`` (kept; existing outputs are
 read, not recomputed), and, pooled over the seeds per preset:
 
@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._common import CACHE, simulated  # noqa: E402
 
-PRESETS = ("set-like", "car-open", "car-canyon", "car-10hz")
+#: the sharp worlds, as the replayed runs were made
+PRESETS = ("set-like-sharp", "car-open", "car-canyon", "car-10hz")
 
 
 def _stats(e: np.ndarray) -> str:

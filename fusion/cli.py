@@ -155,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _cmd(sub, "simulate", "write a synthetic sequence folder with ground truth")
     from fusion.sim.presets import PRESETS
 
-    p.epilog = "presets:\n" + "\n".join(f"  {k:<13} {v.about}" for k, v in PRESETS.items()) + "\n\n" + (p.epilog or "")
+    w = max(len(k) for k in PRESETS) + 1
+    p.epilog = "presets:\n" + "\n".join(f"  {k:<{w}} {v.about}" for k, v in PRESETS.items()) + "\n\n" + (p.epilog or "")
     p.add_argument("out", type=Path)
     p.add_argument("--preset", default="demo", metavar="NAME", help="the world, camera and GNSS (below; default: demo)")
     p.add_argument("--seed", type=int, default=0)

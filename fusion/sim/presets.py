@@ -16,7 +16,10 @@ class SimPreset:
     frames beyond 4 deg, head yaw jitter; 'car': 1.65 m, a steady pitch drawn from ``mount_pitch_deg``,
     roll within 1 deg),
     ``known_mount`` (write pitch_deg/roll_deg to sequence.yaml), ``height_error`` (sequence.yaml's
-    camera height is the nominal one times 1 + this: a mount measured wrongly; the truth is unchanged). Motion: ``speed_mps`` cruise,
+    camera height is the nominal one times 1 + this: a mount measured wrongly; the truth is unchanged),
+    ``height_error_max`` (and off by a further uniform draw within +-this per seed). Image: ``lens_blur_px``,
+    ``far_blur_px_per_m`` and ``noise_sigma`` ((lo, hi) drawn per seed; see :class:`fusion.sim.render.Effects`),
+    ``far_blur_from_m``, ``far_blur_max_px``, ``frame_jpeg`` ((lo, hi) JPEG quality of the frames, per seed). Motion: ``speed_mps`` cruise,
     ``stop_prob`` at stop lines. GPS: ``gps_rate_hz``, ``gps_bias_rms_m`` (lo, hi) drawn per seed,
     ``gps_bias_tau_s``, ``gps_white_m``, ``multipath_per_min``, ``multipath_m`` (lo, hi) burst size.
     World: ``route_style`` ('random' or 'serpentine'), ``road_width_m`` (lo, hi), ``urban_share``,
@@ -43,6 +46,13 @@ class SimPreset:
     mount_pitch_deg: tuple[float, float] = (5.0, 7.0)
     known_mount: bool = False
     height_error: float = 0.0
+    height_error_max: float = 0.0
+    lens_blur_px: tuple[float, float] = (0.0, 0.0)
+    far_blur_px_per_m: tuple[float, float] = (0.0, 0.0)
+    far_blur_from_m: float = 8.0
+    far_blur_max_px: float = 3.0
+    noise_sigma: tuple[float, float] = (2.5, 2.5)
+    frame_jpeg: tuple[int, int] = (92, 92)
     speed_mps: float = 4.5
     stop_prob: float = 0.5
     gps_rate_hz: float = 1.0
@@ -147,6 +157,25 @@ PRESETS["car-suburban"] = replace(PRESETS["car-open"], name="car-suburban",
 # KITTI's rig: 1242x375 at about 81 deg, 1.65 m up and within a degree or so of level, 10 Hz
 PRESETS["kitti-like"] = replace(PRESETS["car-10hz"], name="kitti-like", mount_pitch_deg=(0.5, 1.5),
                                 about="KITTI: 1242x375, 81.5 deg, 1.65 m up, about 1 deg from level, 10 Hz")
+
+
+def unkind(pr: SimPreset, name: str | None = None) -> SimPreset:
+    """``pr`` as a real camera films it: lens blur of 0.5-1 px that grows by 0.04-0.12 px per metre
+    of depth beyond 8 m (to at most 2.5 px more), sensor noise of 2.5-5 DN, frames saved as JPEG at
+    quality 75-90, and the camera height in sequence.yaml off the truth by up to 10 %. (The aerial
+    is another day's already: other sun and shadows, other parked cars, tree crowns over the road.)"""
+    return replace(pr, name=name or pr.name, lens_blur_px=(0.5, 1.0), far_blur_px_per_m=(0.04, 0.12),
+                   far_blur_from_m=8.0, far_blur_max_px=2.5, noise_sigma=(2.5, 5.0), frame_jpeg=(75, 90),
+                   height_error_max=0.1)
+
+
+#: the regimes skyfix is judged on, as a real camera films them; each as the sharp world with the exact
+#: height too, ``<name>-sharp``, for regression (car-canyon, car-open and car-10hz stay sharp as well)
+REGIMES = ("set-like", "car-urban", "car-suburban", "kitti-like")
+for _n in REGIMES:
+    PRESETS[f"{_n}-sharp"] = replace(PRESETS[_n], name=f"{_n}-sharp", about=PRESETS[_n].about + " (sharp, exact height)")
+    PRESETS[_n] = unkind(PRESETS[_n])
+    PRESETS[_n] = replace(PRESETS[_n], about=PRESETS[_n].about + "; blur, noise, JPEG, height off")
 
 
 def get_preset(name: str) -> SimPreset:

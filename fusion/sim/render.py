@@ -9,8 +9,8 @@ gives), through three texture levels (1x, 4x, 16x the finest GSD) blended by the
 footprint so far ground does not alias; beyond 8 m, where a pixel's footprint is much longer than
 wide, each pixel averages two samples a quarter pixel above and below its centre. Buildings (facades with windows), parked cars, poles and tree trunks are boxes, rasterised
 into a face-id view and intersected exactly per pixel; tree crowns are ray-cast spheres. They
-occlude the ground as real ones do, violating the flat-ground assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, motion blur and
-sensor noise.
+occlude the ground as real ones do, violating the flat-ground assumption. Sky and haze above and beyond. :class:`Effects` adds exposure, vignetting, lens blur
+that grows with the depth seen (a real camera's loss of resolution in the far field), motion blur and sensor noise.
 
 The aerial (:func:`render_aerial`) paints the aerial rendition (other noise seed, palette, sun,
 parked cars; canopies and roofs over the ground) north-up at its GSD, then blurs it and passes it
@@ -64,17 +64,30 @@ SUPERSAMPLE_BEYOND_M = 8.0
 class Effects:
     """Per-frame camera effects: ``gain`` (exposure multiplier), ``vignette`` (relative fall-off at
     the corners), ``blur_px`` / ``blur_angle_rad`` (linear motion blur), ``noise_sigma`` (DN, plus
-    shot noise of the same order at full scale)."""
+    shot noise of the same order at full scale). Optical blur, a Gaussian of sigma (px)
+    ``lens_blur_px + min(far_blur_max_px, far_blur_px_per_m * max(0, depth - far_blur_from_m))``, with
+    ``depth`` the distance to what the pixel sees (the sky counts as far): the lens, focus and
+    compression losses that leave a real frame's far field softer than its near field."""
 
     gain: float = 1.0
     vignette: float = 0.25
     blur_px: float = 0.0
     blur_angle_rad: float = 0.0
     noise_sigma: float = 2.5
+    lens_blur_px: float = 0.0
+    far_blur_px_per_m: float = 0.0
+    far_blur_from_m: float = 8.0
+    far_blur_max_px: float = 3.0
 
     @classmethod
     def none(cls) -> Effects:
         return cls(1.0, 0.0, 0.0, 0.0, 0.0)
+
+    def blur_sigma_px(self, depth_m: np.ndarray) -> np.ndarray:
+        """The optical blur's sigma (px) at each depth (m; inf for the sky)."""
+        d = np.where(np.isfinite(depth_m), depth_m, 1e4)
+        far = np.minimum(self.far_blur_max_px, self.far_blur_px_per_m * np.maximum(d - self.far_blur_from_m, 0.0))
+        return (self.lens_blur_px + far).astype(np.float32)
 
 
 class FrameRenderer:
@@ -189,7 +202,8 @@ class FrameRenderer:
         color *= fog
         color += HAZE_BGR[None] * (1 - fog)
         img = color.reshape(H, W, 3)
-        return _apply_effects(img, effects if effects is not None else Effects.none(), rng, self._r2)
+        return _apply_effects(img, effects if effects is not None else Effects.none(), rng, self._r2,
+                              depth.reshape(H, W))
 
     # --- ground -----------------------------------------------------------------------------
     def _ground_colour(self, o3: np.ndarray, d: np.ndarray, t: np.ndarray, g: np.ndarray, h: float,
@@ -402,9 +416,42 @@ class FrameRenderer:
         return col
 
 
+#: the optical blur's sigmas (px) that are rendered; a pixel's own sigma is interpolated between two of them
+_BLUR_LEVELS_PX = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+
+
+def _optical_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """``img`` (HxWx3 float32) blurred per pixel by a Gaussian of ``sigma`` (HxW px): a blend of the
+    two nearest rendered levels of ``_BLUR_LEVELS_PX``."""
+    top = float(sigma.max())
+    if top < 0.25:
+        return img
+    levels = [s for s in _BLUR_LEVELS_PX if s < top] + [top] if top < _BLUR_LEVELS_PX[-1] else list(_BLUR_LEVELS_PX)
+    if len(levels) == 1:
+        return cv2.GaussianBlur(img, (0, 0), levels[0], borderType=cv2.BORDER_REFLECT)
+    sig = np.clip(sigma, 0.0, levels[-1])
+    out = np.zeros_like(img)
+    for i, lv in enumerate(levels):
+        lo = levels[i - 1] if i > 0 else lv
+        hi = levels[i + 1] if i + 1 < len(levels) else lv
+        w = np.zeros_like(sig)  # the hat function of level i over the sigmas
+        if i > 0:
+            w = np.where((sig > lo) & (sig <= lv), (sig - lo) / (lv - lo), w)
+        if i + 1 < len(levels):
+            w = np.where((sig > lv) & (sig < hi), (hi - sig) / (hi - lv), w)
+        w = np.where(sig == lv, 1.0, w).astype(np.float32)
+        if not w.any():
+            continue
+        b = img if lv == 0 else cv2.GaussianBlur(img, (0, 0), lv, borderType=cv2.BORDER_REFLECT)
+        out += b * w[:, :, None]
+    return out
+
+
 def _apply_effects(img: np.ndarray, fx: Effects, rng: np.random.Generator | None,
-                   r2: np.ndarray | None = None) -> np.ndarray:
+                   r2: np.ndarray | None = None, depth: np.ndarray | None = None) -> np.ndarray:
     H, W = img.shape[:2]
+    if fx.lens_blur_px > 0 or fx.far_blur_px_per_m > 0:
+        img = _optical_blur(img, fx.blur_sigma_px(depth if depth is not None else np.full((H, W), np.inf)))
     out = img * np.float32(fx.gain)
     if fx.vignette > 0:
         if r2 is None:

@@ -109,12 +109,33 @@ def _frame_times(pr: SimPreset, n: int, t_max: float, rng: np.random.Generator) 
     return ids[keep], t[keep]
 
 
+@dataclass(frozen=True)
+class CameraDraws:
+    """One sequence's draws of the camera's imperfections (:class:`SimPreset` ``lens_blur_px``,
+    ``far_blur_px_per_m``, ``noise_sigma``, ``frame_jpeg``, ``height_error_max``), from a random stream
+    of their own so that a preset without them keeps its numbers."""
+
+    lens_blur_px: float
+    far_blur_px_per_m: float
+    noise_sigma: float
+    frame_jpeg: int
+    height_error: float
+
+    @classmethod
+    def draw(cls, pr: SimPreset, seed: int) -> CameraDraws:
+        r = np.random.default_rng([seed, 17])
+        return cls(float(r.uniform(*pr.lens_blur_px)), float(r.uniform(*pr.far_blur_px_per_m)),
+                   float(r.uniform(*pr.noise_sigma)), int(r.integers(pr.frame_jpeg[0], pr.frame_jpeg[1] + 1)),
+                   float(pr.height_error + r.uniform(-1.0, 1.0) * pr.height_error_max))
+
+
 @dataclass
 class SimPlan:
     """Everything of a simulated sequence except the rendered images and scans (cheap to make):
     the preset, the world, the fine motion, the frame truth, the GPS truth and the noisy track
     (``gps``: lat/lon and x/y in the working CRS), the camera, and ``t_rel`` (frame times in s from
-    the motion start) with ``epoch`` (the sequence clock at the motion start)."""
+    the motion start) with ``epoch`` (the sequence clock at the motion start), and the camera's
+    imperfections (``camera``: its blur, noise, JPEG quality and how far sequence.yaml's height is off)."""
 
     preset: SimPreset
     seed: int
@@ -127,6 +148,7 @@ class SimPlan:
     meta: SequenceMeta
     t_rel: np.ndarray
     epoch: float
+    camera: CameraDraws
 
 
 def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> SimPlan:
@@ -165,10 +187,11 @@ def plan_sequence(preset: str = "demo", seed: int = 0, **overrides: object) -> S
 
     intr = Intrinsics.from_hfov(pr.width, pr.height, pr.hfov_deg, pr.distortion)
     nominal_h = 2.0 if pr.platform == "helmet" else 1.65
-    mount = CameraMount(intr, nominal_h * (1.0 + pr.height_error), float(np.rad2deg(pitch.mean())) if pr.known_mount else None,
+    cam = CameraDraws.draw(pr, seed)
+    mount = CameraMount(intr, nominal_h * (1.0 + cam.height_error), float(np.rad2deg(pitch.mean())) if pr.known_mount else None,
                         float(np.rad2deg(roll.mean())) if pr.known_mount else None, (0.0, 0.0, 0.0))
     meta = SequenceMeta(f"sim-{pr.name}-seed{seed}", mount, pr.crs, LidarMeta() if pr.lidar else None)
-    return SimPlan(pr, seed, world, motion, truth, gps_truth, gps, intr, meta, t_rel, epoch)
+    return SimPlan(pr, seed, world, motion, truth, gps_truth, gps, intr, meta, t_rel, epoch, cam)
 
 
 def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
@@ -184,6 +207,7 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
     tick = time.perf_counter()
     plan = plan_sequence(preset, seed, **overrides)
     pr, world, motion, truth, intr, meta = plan.preset, plan.world, plan.motion, plan.truth, plan.intrinsics, plan.meta
+    cam = plan.camera
     rng_img = np.random.default_rng([seed, 14])
     rng_lidar = np.random.default_rng([seed, 15])
     ids, t_rel = truth.frame, plan.t_rel
@@ -226,10 +250,12 @@ def simulate(out: Path | str, preset: str = "demo", seed: int = 0, *,
             if renderer is not None:
                 fx = Effects(gain=float(gain[k]), vignette=0.25,
                              blur_px=float(np.clip(speed[k] / 5.0 * rng_img.uniform(0, 3.0), 0, 6)),
-                             blur_angle_rad=float(np.pi / 2 + rng_img.normal(0, 0.3)), noise_sigma=2.5)
+                             blur_angle_rad=float(np.pi / 2 + rng_img.normal(0, 0.3)), noise_sigma=cam.noise_sigma,
+                             lens_blur_px=cam.lens_blur_px, far_blur_px_per_m=cam.far_blur_px_per_m,
+                             far_blur_from_m=pr.far_blur_from_m, far_blur_max_px=pr.far_blur_max_px)
                 img = renderer.render(float(xy_m[k, 0]), float(xy_m[k, 1]), float(yaw[k]), float(pitch[k]),
                                       float(roll[k]), float(height[k]), fx, rng_img)
-                write_image(tmp, image_rel[k], img, jpeg_quality=92)
+                write_image(tmp, image_rel[k], img, jpeg_quality=cam.frame_jpeg)
             t_img += time.perf_counter() - tick
             tick = time.perf_counter()
             if caster is not None and lidar_rel is not None:
@@ -301,4 +327,4 @@ def load_gps_truth(seq_root: Path | str) -> tuple[np.ndarray, np.ndarray, np.nda
     return tab.floats("t"), tab.floats("x"), tab.floats("y")
 
 
-__all__ = ["SimPlan", "plan_sequence", "SimResult", "Truth", "GpsTruth", "simulate", "load_truth", "load_gps_truth"]
+__all__ = ["CameraDraws", "SimPlan", "plan_sequence", "SimResult", "Truth", "GpsTruth", "simulate", "load_truth", "load_gps_truth"]

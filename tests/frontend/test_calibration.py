@@ -211,7 +211,7 @@ def test_calibration_on_the_simulator(tmp_path) -> None:
     errs: dict[str, list[tuple[float, float]]] = {"horizon": [], "fused": []}
     for seed in (1, 2):
         root = tmp_path / f"s{seed}"
-        sim.simulate(root, "set-like", seed, n_frames=8)
+        sim.simulate(root, "set-like-sharp", seed, n_frames=8)
         seq = load_sequence(root)
         truth = sim.load_truth(root)
         for method, out in errs.items():

@@ -133,7 +133,7 @@ def sim(tmp_path_factory):  # noqa: ANN001, ANN201
     from fusion.sim import load_truth, simulate
 
     root = tmp_path_factory.mktemp("partial") / "seq"
-    simulate(root, preset="set-like", seed=SIM_SEED, n_frames=(SIM_FRAMES, SIM_FRAMES))
+    simulate(root, preset="set-like-sharp", seed=SIM_SEED, n_frames=(SIM_FRAMES, SIM_FRAMES))
     seq = load_sequence(root)
     return seq, load_truth(root), seq.read_aerial()
 

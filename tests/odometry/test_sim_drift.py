@@ -23,7 +23,7 @@ def sims(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("odo_sim")
     for seed in CAMERA_SEEDS:
-        simulate(root / f"set-like-{seed}", "set-like", seed, n_frames=50)
+        simulate(root / f"set-like-{seed}", "set-like-sharp", seed, n_frames=50)
     simulate(root / "lidar", "lidar", 3, n_frames=60)
     return root
 

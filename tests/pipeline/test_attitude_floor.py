@@ -14,7 +14,7 @@ from fusion.sim import simulate
 
 
 def test_the_odometry_gets_the_floored_attitude_sigmas_and_the_smoothing_keeps_its_own(tmp_path: Path) -> None:
-    simulate(tmp_path / "seq", "set-like", 3, n_frames=(12, 12))
+    simulate(tmp_path / "seq", "set-like-sharp", 3, n_frames=(12, 12))
     seq = load_sequence(tmp_path / "seq")
     cfg = load_config(None)
     floor = np.deg2rad(cfg.calibration.attitude_sigma_floor_deg)

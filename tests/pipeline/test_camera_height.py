@@ -22,7 +22,7 @@ OFF = {"calibration": {"estimate_height": False}}
 def seqs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The same simulated drive twice: sequence.yaml with the true height, and with 1.1 times it."""
     root = tmp_path_factory.mktemp("height")
-    simulate(root / "true", "set-like", 3, n_frames=(48, 48))
+    simulate(root / "true", "set-like-sharp", 3, n_frames=(48, 48))
     return root / "true", wrong_height_sequence(root / "true", root / "off", 1.1)
 
 
@@ -51,7 +51,7 @@ def test_smooth_measures_a_wrong_height_and_its_fixes_match_the_true_heights(seq
 
 def test_filter_switches_to_the_measured_height(tmp_path: Path) -> None:
     # online, a wrong height gives fewer fixes (35-40 % of the frames) and the switch waits for 25 of them
-    simulate(tmp_path / "seq", "set-like", 5, n_frames=(130, 130), height_error=-0.1)
+    simulate(tmp_path / "seq", "set-like-sharp", 5, n_frames=(130, 130), height_error=-0.1)
     tr = load_truth(tmp_path / "seq")
     h_true = float(np.mean(tr.height_m))
     r = filter_sequence(tmp_path / "seq", tmp_path / "f", preset="default", overrides=ON, progress=False)

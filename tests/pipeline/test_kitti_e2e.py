@@ -36,7 +36,7 @@ def _round_trip(sim: Path, imported: Path) -> None:
 
 def test_a_simulated_kitti_drive_imports_exactly_and_is_localised(tmp_path: Path) -> None:
     sim = tmp_path / "sim"
-    simulate(sim, "kitti-like", 21, n_frames=40)
+    simulate(sim, "kitti-like-sharp", 21, n_frames=40)
     drive = write_kitti_raw(sim, tmp_path / "raw")
     assert (drive.parent / "calib_cam_to_cam.txt").exists() and len(list((drive / "oxts" / "data").iterdir())) == 40
     assert sorted(p.name for p in drive.parent.iterdir() if p.name.startswith(".")) == []  # no partial left
