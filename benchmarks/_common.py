@@ -7,6 +7,7 @@ sets it), writes every figure there. Machine facts are recorded once per run.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -31,11 +32,15 @@ def simulated(root: Path, preset: str, seed: int, n_frames: int | None = None) -
 
     over = {"n_frames": n_frames} if n_frames else {}
     stamp = f"{get_preset(preset).with_overrides(**over)!r} seed={seed}\n"
-    if not (root / "truth.csv").exists() or not (root / ".sim-preset").exists() \
-            or (root / ".sim-preset").read_text() != stamp:
-        (root / ".sim-preset").unlink(missing_ok=True)  # not the simulator's: replacing the folder would refuse it
-        simulate(root, preset, seed, force=root.exists(), **over)
-        (root / ".sim-preset").write_text(stamp)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    # one simulation at a time per folder: benchmarks run side by side share the cache
+    with open(root.parent / f".{root.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "truth.csv").exists() or not (root / ".sim-preset").exists() \
+                or (root / ".sim-preset").read_text() != stamp:
+            (root / ".sim-preset").unlink(missing_ok=True)  # not the simulator's: replacing the folder would refuse it
+            simulate(root, preset, seed, force=root.exists(), **over)
+            (root / ".sim-preset").write_text(stamp)
     return root
 
 
