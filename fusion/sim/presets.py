@@ -174,8 +174,7 @@ def unkind(pr: SimPreset, name: str | None = None) -> SimPreset:
 REGIMES = ("set-like", "car-urban", "car-suburban", "kitti-like")
 for _n in REGIMES:
     PRESETS[f"{_n}-sharp"] = replace(PRESETS[_n], name=f"{_n}-sharp", about=PRESETS[_n].about + " (sharp, exact height)")
-    PRESETS[_n] = unkind(PRESETS[_n])
-    PRESETS[_n] = replace(PRESETS[_n], about=PRESETS[_n].about + "; blur, noise, JPEG, height off")
+    PRESETS[_n] = replace(unkind(PRESETS[_n]), about=PRESETS[_n].about + "; blur, noise, JPEG, height off")
 
 
 def get_preset(name: str) -> SimPreset:
