@@ -13,8 +13,9 @@ the GPS bias states and drags the whole track; one GPS fix a kilometre off moves
    further than ``GPS_JUMP_M`` (and ``GPS_JUMP_SIGMAS`` of the track's own scatter) is rejected.
 2. **Steps between consecutive fixes.** The GPS displacement less the odometry's (rotated onto the GPS by
    a rigid fit of the window around it), against its robust spread: a jump away and a jump back of at least
-   ``MIN_BURST_M`` that cancel within ``MAX_BURST_S`` are a GPS burst (its fixes rejected, and the neighbours
-   on its ramps that are still off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
+   ``MIN_BURST_M`` that cancel within ``MAX_BURST_S`` are a GPS burst (an edge may ramp over two steps; the
+   largest burst first: backend.bursts; its fixes rejected, and the neighbours on its ramps that are still
+   off, ``GROW_ALPHA``); other flagged steps are suspects for 4.
 3. **The GPS noise** (:class:`GpsNoise`): a Gauss-Markov bias (its level from the receiver's reported
    accuracy, at least the configured prior) under white noise; the white part and the time constant are
    read from the unflagged steps one fix and about ``WALK_LAG_S`` apart (medians, the odometry's own
@@ -46,6 +47,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.stats import chi2
 
+from backend.bursts import burst_pairs
 from backend.dead_reckoning import (
     MIN_WINDOW_FIXES,
     WALK_LAG_S,
@@ -347,26 +349,18 @@ def _gps_bursts(track: Track, st: Steps, flag: np.ndarray, v1: float, alpha: flo
                 ) -> tuple[set[int], list[tuple[list[int], float]]]:
     """Flagged steps between consecutive fixes: a jump away and a jump back within ``MAX_BURST_S`` that
     cancel (to ``BURST_CANCEL`` of their size and within the gate), the larger at least ``MIN_BURST_M``, are
-    a GPS burst, whose fixes are rejected. Returns the first fixes of the other flagged steps (for the
-    windows' attribution) and the bursts (their fixes, their size in m)."""
+    a GPS burst, whose fixes are rejected (backend.bursts: an edge may ramp over two steps; the largest
+    burst first). Returns the first fixes of the other flagged steps (for the windows' attribution) and the
+    bursts (their fixes, their size in m)."""
     ks = [int(k) for k in np.flatnonzero(flag)]
-    done: set[int] = set()
+    pairs = burst_pairs(track.tg, st, ks, v1, _gate(2, alpha), min_size_m=MIN_BURST_M, cancel=BURST_CANCEL,
+                        max_s=MAX_BURST_S)
     bursts: list[tuple[list[int], float]] = []
-    for n, k in enumerate(ks):
-        if k in done:
-            continue
-        for k2 in ks[n + 1:]:
-            if k2 in done or track.tg[st.m[k2]] - track.tg[st.m[k] + 1] > MAX_BURST_S:
-                continue
-            r = st.d[k] + st.d[k2]
-            size = max(float(np.hypot(*st.d[k])), float(np.hypot(*st.d[k2])))
-            if (size >= MIN_BURST_M and float(np.hypot(*r)) <= BURST_CANCEL * size
-                    and float(r @ r) / (2 * v1 + st.var[k] + st.var[k2]) <= _gate(2, alpha)):
-                rej = list(range(int(st.m[k]) + 1, int(st.m[k2]) + 1))
-                out.gps_rejected.update(rej)
-                done |= {k, k2}
-                bursts.append((rej, size))
-                break
+    for k, k2, size in pairs:
+        rej = list(range(int(st.m[k]) + 1, int(st.m[k2]) + 1))
+        out.gps_rejected.update(rej)
+        bursts.append((rej, size))
+    done = {k for k, _, _ in pairs} | {k2 for _, k2, _ in pairs}
     return {int(st.m[k]) for k in ks if k not in done}, bursts
 
 
