@@ -10,12 +10,12 @@ were kept.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
+from backend.dead_reckoning import Steps
 
-def _edges(st: Any, k: int, inward: int, stop: int) -> list[tuple[np.ndarray, float]]:
+
+def _edges(st: Steps, k: int, inward: int, stop: int) -> list[tuple[np.ndarray, float]]:
     """Step ``k`` alone, and with its neighbour towards the burst's inside (``inward`` +1 or -1) where that
     neighbour is the step between the next consecutive fixes and short of step ``stop``: (jump, variance)."""
     out = [(st.d[k], float(st.var[k]))]
@@ -25,7 +25,7 @@ def _edges(st: Any, k: int, inward: int, stop: int) -> list[tuple[np.ndarray, fl
     return out
 
 
-def burst_pairs(tg: np.ndarray, st: Any, flagged: list[int], v1: float, gate: float, *, min_size_m: float,
+def burst_pairs(tg: np.ndarray, st: Steps, flagged: list[int], v1: float, gate: float, *, min_size_m: float,
                 cancel: float, max_s: float) -> list[tuple[int, int, float]]:
     """The bursts among the ``flagged`` steps of ``st`` (backend.dead_reckoning.Steps; ``tg`` the fixes'
     times): pairs (k, k2, size m) whose edges are at least ``min_size_m``, cancel to ``cancel`` of it, pass

@@ -427,23 +427,12 @@ def _optical_blur(img: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     if top < 0.25:
         return img
     levels = [s for s in _BLUR_LEVELS_PX if s < top] + [top] if top < _BLUR_LEVELS_PX[-1] else list(_BLUR_LEVELS_PX)
-    if len(levels) == 1:
-        return cv2.GaussianBlur(img, (0, 0), levels[0], borderType=cv2.BORDER_REFLECT)
-    sig = np.clip(sigma, 0.0, levels[-1])
     out = np.zeros_like(img)
     for i, lv in enumerate(levels):
-        lo = levels[i - 1] if i > 0 else lv
-        hi = levels[i + 1] if i + 1 < len(levels) else lv
-        w = np.zeros_like(sig)  # the hat function of level i over the sigmas
-        if i > 0:
-            w = np.where((sig > lo) & (sig <= lv), (sig - lo) / (lv - lo), w)
-        if i + 1 < len(levels):
-            w = np.where((sig > lv) & (sig < hi), (hi - sig) / (hi - lv), w)
-        w = np.where(sig == lv, 1.0, w).astype(np.float32)
-        if not w.any():
-            continue
-        b = img if lv == 0 else cv2.GaussianBlur(img, (0, 0), lv, borderType=cv2.BORDER_REFLECT)
-        out += b * w[:, :, None]
+        w = np.interp(sigma, levels, np.eye(len(levels))[i]).astype(np.float32)  # level i's hat over sigma
+        if w.any():
+            b = img if lv == 0 else cv2.GaussianBlur(img, (0, 0), lv, borderType=cv2.BORDER_REFLECT)
+            out += b * w[:, :, None]
     return out
 
 

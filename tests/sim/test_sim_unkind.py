@@ -85,16 +85,12 @@ def test_a_preset_without_imperfections_draws_its_fixed_values() -> None:
 
 
 def test_unkind_sequence_states_a_wrong_height_and_keeps_the_true_one(tmp_path) -> None:
-    pr = unkind(PRESETS["demo"])
+    pr = PRESETS["set-like"]
     seed = next(s for s in range(50) if abs(CameraDraws.draw(pr, s).height_error) > 0.05)
-    PRESETS["demo-unkind-test"] = unkind(PRESETS["demo"], "demo-unkind-test")
-    try:
-        simulate(tmp_path / "seq", "demo-unkind-test", seed, n_frames=4)
-    finally:
-        del PRESETS["demo-unkind-test"]
+    simulate(tmp_path / "seq", "set-like", seed, n_frames=3)
     seq = load_sequence(tmp_path / "seq")
     tr = load_truth(tmp_path / "seq")
-    assert np.allclose(tr.height_m, tr.height_m.mean(), atol=0.3)  # the helmet's truth is about 2 m
+    assert np.allclose(tr.height_m, 2.0, atol=0.3)  # the helmet's truth is about 2 m
     stated = seq.meta.camera.height_m
     assert stated == pytest.approx(2.0 * (1.0 + CameraDraws.draw(pr, seed).height_error), abs=1e-9)
     assert abs(stated / 2.0 - 1.0) > 0.05
